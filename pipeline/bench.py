@@ -1,0 +1,108 @@
+"""`graspgait bench`: planning time per transcription and grid, replay throughput, and run stages.
+
+Every figure is a median over repeated runs (these machines are shared and noisy); none is asserted
+by a test.
+"""
+
+from __future__ import annotations
+
+import statistics
+import tempfile
+import time
+from pathlib import Path
+from typing import Callable
+
+from models.task import Task
+from planner.grasp import PlannerOptions, build_problem
+
+TRANSCRIPTIONS = ("hermite-simpson", "trapezoid")
+
+
+def bench_plan(transcription: str, elements: int, runs: int = 5, task: Task = Task()) -> dict:
+    """Median build (transcription + solver setup with derivatives) and IPOPT solve time, s."""
+    build, solve, iters = [], [], []
+    for _ in range(runs):
+        t0 = time.perf_counter()
+        nlp = build_problem(task, PlannerOptions(transcription=transcription, elements=elements)).transcribe(
+            transcription)
+        solver = nlp.ipopt_solver()
+        t1 = time.perf_counter()
+        sol = solver(x0=nlp.w0, lbx=nlp.lbw, ubx=nlp.ubw, lbg=nlp.lbg, ubg=nlp.ubg)
+        t2 = time.perf_counter()
+        st = solver.stats()
+        if not st["success"]:
+            raise RuntimeError(f"bench solve failed: {st['return_status']}")
+        build.append(t1 - t0)
+        solve.append(t2 - t1)
+        iters.append(int(st["iter_count"]))
+        del sol
+    return {"transcription": transcription, "elements_per_phase": elements,
+            "build_s_median": statistics.median(build), "solve_s_median": statistics.median(solve),
+            "iterations": int(statistics.median(iters)), "runs": runs}
+
+
+def bench_replay(runs: int = 5) -> tuple[dict, dict]:
+    """Replay throughput beside bare mj_step throughput, logging cost, and `graspgait run` stages."""
+    from planner.grasp import plan_grasp_gait
+    from planner.result import save_plan
+    from validate.logs import write_logs
+    from validate.metrics import compute_report
+    from validate.replay import mj_step_rate, replay
+
+    stages = {"plan": [], "simulate": [], "log": [], "total": []}
+    rates, bare, replay_s, log_s = [], [], [], []
+    with tempfile.TemporaryDirectory() as d:
+        for _ in range(runs):
+            t0 = time.perf_counter()
+            plan = plan_grasp_gait(Task())
+            save_plan(plan, Path(d) / "plan.json")
+            t1 = time.perf_counter()
+            rep = replay(plan)
+            report = compute_report(plan, rep)
+            t2 = time.perf_counter()
+            write_logs(plan, rep, report, Path(d))
+            t3 = time.perf_counter()
+            stages["plan"].append(t1 - t0)
+            stages["simulate"].append(t2 - t1)
+            stages["log"].append(t3 - t2)
+            stages["total"].append(t3 - t0)
+            n = len(rep.t) - 1
+            replay_s.append(t2 - t1)
+            rates.append(n / (t2 - t1))
+            log_s.append(t3 - t2)
+            bare.append(mj_step_rate(None, n))
+    med = statistics.median
+    return ({"replay_steps_per_s": med(rates), "mj_step_steps_per_s": med(bare), "logging_s": med(log_s),
+             "replay_s": med(replay_s), "runs": runs},
+            {k: med(v) for k, v in stages.items()})
+
+
+def run_bench(runs: int = 5, elements: tuple[int, ...] = (30, 60, 120),
+              progress: Callable[[str], None] | None = None) -> dict:
+    """The SPEC §4 benchmark object."""
+    say = progress or (lambda _m: None)
+    plan_rows = []
+    for tr in TRANSCRIPTIONS:
+        for n in elements:
+            say(f"bench: planning {tr} × {n} elements/phase, {runs} runs ...")
+            plan_rows.append(bench_plan(tr, n, runs))
+    say(f"bench: replay and run stages, {runs} runs ...")
+    replay, stages = bench_replay(runs)
+    return {"plan": plan_rows, "replay": replay, "run_stages_s": stages}
+
+
+def format_table(res: dict) -> str:
+    """A table a person reads at a glance."""
+    lines = [f"{'transcription':<16} {'elements':>8} {'build s':>9} {'solve s':>9} {'iters':>6} {'runs':>5}"]
+    for r in res["plan"]:
+        lines.append(f"{r['transcription']:<16} {r['elements_per_phase']:>8} {r['build_s_median']:>9.3f} "
+                     f"{r['solve_s_median']:>9.3f} {r['iterations']:>6} {r['runs']:>5}")
+    rp = res["replay"]
+    lines.append("")
+    lines.append(f"replay: {rp['replay_steps_per_s']:,.0f} steps/s with metrics vs bare mj_step "
+                 f"{rp['mj_step_steps_per_s']:,.0f} steps/s (ratio {rp['replay_steps_per_s'] / rp['mj_step_steps_per_s']:.2f}); "
+                 f"replay {rp['replay_s']:.3f} s, logging {rp['logging_s']:.3f} s "
+                 f"({rp['logging_s'] / rp['replay_s']:.2f}× replay)")
+    st = res["run_stages_s"]
+    lines.append("run stages (median s): " + ", ".join(f"{k} {v:.3f}" for k, v in st.items()))
+    return "\n".join(lines)

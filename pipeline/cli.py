@@ -1,0 +1,220 @@
+"""`graspgait`: plan a grasp gait, prove it in MuJoCo, log it. Thin: parses, calls the library, prints.
+
+Exit status: 0 success; 1 the replay ran but missed a threshold of report.json; 2 bad input (an unknown
+option, an impossible parameter, a bad plan file); 3 no plan exists (infeasible task, solver failure).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+
+EXIT_OK, EXIT_VALIDATION_FAILED, EXIT_BAD_INPUT, EXIT_NO_PLAN = 0, 1, 2, 3
+
+
+class CliError(Exception):
+    def __init__(self, message: str, code: int):
+        super().__init__(message)
+        self.code = code
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with one-line errors (what is wrong, where help is) and exit status 2."""
+
+    def error(self, message: str):  # noqa: D102
+        raise CliError(f"{self.prog}: {message} (see {self.prog} --help)", EXIT_BAD_INPUT)
+
+
+def _switches(v: str):
+    if v == "auto":
+        return v
+    try:
+        n = int(v)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--switches must be an integer >= 0 or 'auto', got {v!r}")
+    if n < 0:
+        raise argparse.ArgumentTypeError(f"--switches must be >= 0 or 'auto', got {n}")
+    return n
+
+
+def _add_plan_options(p: argparse.ArgumentParser) -> None:
+    from planner.grasp import CONSTRAINT_SETS, DEFAULT_ELEMENTS
+
+    g = p.add_argument_group("task (defaults: the paper's example, §4)")
+    g.add_argument("--alpha", type=float, default=15.0, metavar="DEG",
+                   help="workspace half-angle α of each finger's cone, degrees, 0 < α < 90 (default 15)")
+    g.add_argument("--switches", type=_switches, default=2, metavar="N|auto",
+                   help="number of contact switches (modes D1, D2, D1, ...), or 'auto' for the fewest that "
+                        "make the task feasible (default 2)")
+    g.add_argument("--rotation", type=float, default=60.0, metavar="DEG",
+                   help="counter-clockwise rotation of the disk, degrees (default 60)")
+    g.add_argument("--duration", type=float, default=10.0, metavar="S", help="duration, seconds (default 10)")
+    g.add_argument("--inertia", type=float, default=1.0, metavar="KGM2",
+                   help="disk moment of inertia, kg·m² (default 1)")
+    g.add_argument("--friction", type=float, default=1.0, metavar="MU", help="friction coefficient (default 1)")
+    g.add_argument("--min-normal-force", type=float, default=0.5, metavar="N",
+                   help="least normal force of the finger on the disk, N (default 0.5)")
+    s = p.add_argument_group("planner")
+    s.add_argument("--solver", choices=("ipopt", "auglag"), default="ipopt",
+                   help="NLP solver: IPOPT (default) or the paper's augmented Lagrangian with Newton steps")
+    s.add_argument("--transcription", choices=("hermite-simpson", "trapezoid"), default="hermite-simpson",
+                   help="hermite-simpson (default) or trapezoid (the paper's piecewise-linear finite elements)")
+    s.add_argument("--elements", type=int, default=DEFAULT_ELEMENTS, metavar="N",
+                   help=f"finite elements per phase (default {DEFAULT_ELEMENTS})")
+    s.add_argument("--constraints", choices=CONSTRAINT_SETS, default="realistic",
+                   help="realistic (default: unilateral contact, friction cone, clearance; SPEC §3) or paper "
+                        "(the paper's bilateral contact without friction limit, point fingers r = R)")
+
+
+def _task_from_args(a):
+    from models.task import Task, TaskError
+
+    try:
+        return Task(workspace_half_angle_rad=math.radians(a.alpha), rotation_rad=math.radians(a.rotation),
+                    duration_s=a.duration, disk_inertia_kgm2=a.inertia, friction_coefficient=a.friction,
+                    min_normal_force_N=a.min_normal_force,
+                    n_switches=a.switches if isinstance(a.switches, int) else 2)
+    except TaskError as e:
+        raise CliError(str(e), EXIT_BAD_INPUT)
+
+
+def _options_from_args(a):
+    from planner.grasp import PlannerOptions
+
+    if a.elements < 2:
+        raise CliError(f"--elements must be >= 2, got {a.elements}", EXIT_BAD_INPUT)
+    return PlannerOptions(transcription=a.transcription, elements=a.elements, solver=a.solver,
+                          constraints=a.constraints)
+
+
+def _say(msg: str) -> None:
+    print(msg, file=sys.stderr, flush=True)
+
+
+def do_plan(a, out_path: Path):
+    """Plan per the parsed options and write plan.json; returns the plan."""
+    from planner.grasp import InfeasibleTaskError, plan_fewest_switches, plan_grasp_gait
+    from planner.result import save_plan
+
+    task = _task_from_args(a)
+    options = _options_from_args(a)
+    if options.constraints == "paper":
+        _say("paper constraint set: bilateral contact, no friction limit, point fingers (r = R)")
+    _say(f"planning: alpha = {a.alpha:g}°, rotation {a.rotation:g}°, {a.switches} switches, "
+         f"{options.transcription} × {options.elements} elements/phase, {options.solver} ...")
+    if a.switches == "auto":
+        plan, tried = plan_fewest_switches(task, options, progress=lambda m: _say(f"  tried {m}"))
+        if plan is None:
+            raise CliError("no switch count up to the limit gives a plan: " + "; ".join(tried), EXIT_NO_PLAN)
+        _say(f"auto: chose {plan.task.n_switches} switches")
+    else:
+        try:
+            plan = plan_grasp_gait(task, options)
+        except InfeasibleTaskError as e:
+            raise CliError(f"infeasible: {e}", EXIT_NO_PLAN)
+    if not plan.ok:
+        raise CliError(f"no plan: {plan.message} (try more --elements, another --transcription, or "
+                       f"--switches auto)", EXIT_NO_PLAN)
+    save_plan(plan, out_path)
+    s = plan.solver
+    sw = ", ".join(f"{v:.3f} s" for v in plan.switch_times)
+    print(f"plan: {s['status']} in {s['solve_time_s']:.3f} s ({s['iterations']} iterations, {s['name']}); "
+          f"modes {'-'.join(plan.modes)}; switch times {sw}; cost {plan.cost:.6g} N²s; "
+          f"max violation {plan.max_violation:.1e} -> {out_path}")
+    return plan
+
+
+def do_simulate(plan_path: Path, out_dir: Path, spawn: bool = False) -> int:
+    """Replay plan_path in MuJoCo, write report.json and the logs into out_dir; print the summary."""
+    from planner.result import PlanFileError
+    from validate.replay import ReplayInputError
+    from validate.simulate import simulate
+
+    try:
+        report, replay, plan = simulate(plan_path, out_dir, progress=_say)
+    except (PlanFileError, ReplayInputError) as e:
+        raise CliError(str(e), EXIT_BAD_INPUT)
+    from validate.logs import open_instructions, write_logs
+
+    _say("logging: sim.mcap, session.rrd, figure5.png ...")
+    paths = write_logs(plan, replay, report, out_dir, spawn=spawn)
+    from validate.metrics import summary_table
+
+    print(summary_table(report))
+    print(f"report: {out_dir / 'report.json'}")
+    for line in open_instructions(paths):
+        print(line)
+    return EXIT_OK if report["ok"] else EXIT_VALIDATION_FAILED
+
+
+def do_bench(a) -> int:
+    from pipeline.bench import format_table, run_bench
+
+    res = run_bench(runs=a.runs, elements=tuple(a.elements), progress=None if a.json else _say)
+    if a.json:
+        print(json.dumps(res, indent=1))
+    else:
+        print(format_table(res))
+    return EXIT_OK
+
+
+def build_parser() -> argparse.ArgumentParser:
+    top = _Parser(prog="graspgait", description="Plan a two-finger grasp gait (Žefran & Kumar) and prove it "
+                                                "open loop in MuJoCo.")
+    sub = top.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    p = sub.add_parser("plan", help="solve the variational problem and write plan.json")
+    _add_plan_options(p)
+    p.add_argument("--out", type=Path, default=Path("plan.json"), metavar="PATH",
+                   help="where to write the plan (default plan.json)")
+    s = sub.add_parser("simulate", help="replay a plan open loop in MuJoCo; write report.json and logs")
+    s.add_argument("plan", type=Path, metavar="PLAN.json")
+    s.add_argument("--out", type=Path, default=Path("out"), metavar="DIR", help="output folder (default out)")
+    s.add_argument("--spawn", action="store_true", help="open a Rerun viewer on the recording if possible")
+    r = sub.add_parser("run", help="plan then simulate (no arguments: the paper's α = 15° task)")
+    _add_plan_options(r)
+    r.add_argument("--out", type=Path, default=Path("out"), metavar="DIR", help="output folder (default out)")
+    r.add_argument("--spawn", action="store_true", help="open a Rerun viewer on the recording if possible")
+    b = sub.add_parser("bench", help="benchmark planning and replay; --json for machine-readable output")
+    b.add_argument("--json", action="store_true", help="print one JSON object (SPEC §4) instead of a table")
+    b.add_argument("--runs", type=int, default=5, help="solves per configuration, >= 5 for a median (default 5)")
+    b.add_argument("--elements", type=int, nargs="+", default=[30, 60, 120], metavar="N",
+                   help="elements per phase to benchmark (default 30 60 120)")
+    return top
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    try:
+        a = parser.parse_args(argv)
+        if a.command is None:
+            parser.print_help()
+            return EXIT_BAD_INPUT
+        if a.command == "plan":
+            do_plan(a, a.out)
+            return EXIT_OK
+        if a.command == "simulate":
+            if not a.plan.is_file():
+                raise CliError(f"plan file {str(a.plan)!r} does not exist (make one with graspgait plan)",
+                               EXIT_BAD_INPUT)
+            return do_simulate(a.plan, a.out, a.spawn)
+        if a.command == "run":
+            do_plan(a, a.out / "plan.json")
+            return do_simulate(a.out / "plan.json", a.out, a.spawn)
+        if a.command == "bench":
+            if a.runs < 1 or any(n < 2 for n in a.elements):
+                raise CliError("--runs must be >= 1 and --elements >= 2", EXIT_BAD_INPUT)
+            return do_bench(a)
+    except CliError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return e.code
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+    return EXIT_OK
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,256 @@
+"""The two-finger grasp gait of paper §4 (eqs. 17–25) built on the general planner.
+
+Phase j is mode D1 (finger 2 holds the disk, finger 1 is free) for even j and D2 for odd j. In every
+phase the dynamics are eqs. 17–18 with the contact forces F as algebraic variables; the free finger's
+force is zero (eq. 25). The contact finger sticks: r = R + ρ and (R + ρ)·θ̇ = R·φ̇ are imposed where the
+finger lands (phase start) and held by their second derivatives at every collocation point, which both
+transcriptions integrate exactly, so the contact never drifts and no constraint is imposed twice.
+
+Constraint sets:
+    realistic (default, SPEC §3): normal force ≥ f_min, friction cone |F_t| ≤ μ F_n, the free finger at
+        least clearance·(4τ(1−τ))² above the disk (zero, with zero slope, at the switches), workspace cones.
+    paper: the paper's own set: bilateral contact without friction limit, the free finger outside the
+        disk (r ≥ R + ρ), workspace cones.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from typing import Callable
+
+import casadi as ca
+import numpy as np
+
+from models.task import Task
+from planner.dynamics import finger_disk_rhs, normal_tangential
+from planner.ocp import NLP, OCPResult, Problem, Transcription
+from planner.result import CONTACT_FORCE_NAMES, INPUT_NAMES, STATE_NAMES, GraspPlan, Status
+
+CONSTRAINT_SETS = ("realistic", "paper")
+DEFAULT_ELEMENTS = 30  # per phase
+MIN_PHASE_FRACTION = 0.02  # each phase lasts at least this fraction of the duration
+
+
+class InfeasibleTaskError(ValueError):
+    """The task cannot be done as asked (e.g. too few switches); the message says what would work."""
+
+
+def check_reachable(task: Task) -> None:
+    """Raise InfeasibleTaskError if the sticking gait with task.n_switches cannot reach the rotation."""
+    reach = task.max_rotation_rad()
+    if task.rotation_rad <= reach * (1 - 1e-9):
+        return
+    need = task.min_switches()
+    a = math.degrees(task.workspace_half_angle_rad)
+    n = task.n_switches
+    what = f"try --switches {need}" if need is not None else "no switch count up to the limit can; widen alpha"
+    raise InfeasibleTaskError(
+        f"with alpha = {a:g}° and {n} switch{'es' if n != 1 else ''} the disk can turn at most "
+        f"{math.degrees(reach):.1f}° (finger 2 turns it at most alpha, each later phase at most 2·alpha), "
+        f"not {math.degrees(task.rotation_rad):g}°: {what}")
+
+
+@dataclasses.dataclass(frozen=True)
+class PlannerOptions:
+    """How to transcribe and solve. `elements` is per phase."""
+
+    transcription: str = Transcription.HERMITE_SIMPSON.value
+    elements: int = DEFAULT_ELEMENTS
+    solver: str = "ipopt"
+    constraints: str = "realistic"
+    solver_options: tuple = ()  # (key, value) pairs passed to the NLP solver
+
+
+def _rotation_split(task: Task) -> np.ndarray:
+    """Guess of how much each phase turns the disk: proportional to what its contact finger can do."""
+    cap = np.array([1.0] + [2.0] * task.n_switches)
+    return task.rotation_rad * cap / cap.sum()
+
+
+def _guess(task: Task):
+    """A kinematically consistent initial guess: phase functions of tau and switch times."""
+    P = task.n_switches + 1
+    R, Rc, rho_ratio = task.disk_radius_m, task.contact_radius_m, task.disk_radius_m / task.contact_radius_m
+    dphi = _rotation_split(task)
+    phi_at = np.concatenate([[0.0], np.cumsum(dphi)])
+    T = task.duration_s / P
+    # contact angles (offset from each finger's cone axis) at the start/end of each of its contact phases
+    theta_c = {1: [], 2: []}
+    axis = {1: 0.0, 2: math.pi}
+    start_off = {1: 0.0, 2: 0.0}
+    land = {}  # finger -> landing offset for its next contact phase
+    for j in range(P):
+        c = task.contact_finger(j)
+        d = dphi[j] * rho_ratio
+        a0 = 0.0 if j == 0 else -d / 2
+        theta_c[c].append((j, a0, a0 + d))
+        land.setdefault(c, a0)
+    del start_off
+
+    def finger_track(i: int):
+        """(phase j) -> (theta0, theta1, contact?) offsets from the axis for finger i."""
+        segs = {}
+        contacts = {j: (a0, a1) for j, a0, a1 in theta_c[i]}
+        prev_end = 0.0
+        for j in range(P):
+            if j in contacts:
+                segs[j] = (contacts[j][0], contacts[j][1], True)
+                prev_end = contacts[j][1]
+            else:
+                nxt = contacts.get(j + 1, (0.0, 0.0))[0] if j + 1 < P else 0.0
+                segs[j] = (prev_end, nxt, False)
+                prev_end = nxt
+        return segs
+
+    tracks = {1: finger_track(1), 2: finger_track(2)}
+
+    def phase_guess(j: int):
+        def fn(tau: np.ndarray):
+            n = tau.size
+            x = np.zeros((n, 10))
+            smooth = 3 * tau**2 - 2 * tau**3  # rest-to-rest
+            dsm = (6 * tau - 6 * tau**2) / T
+            x[:, 0] = phi_at[j] + dphi[j] * smooth
+            x[:, 1] = dphi[j] * dsm
+            for i in (1, 2):
+                th0, th1, on = tracks[i][j]
+                b = 2 + 4 * (i - 1)
+                x[:, b + 1] = axis[i] + th0 + (th1 - th0) * smooth
+                x[:, b + 3] = (th1 - th0) * dsm
+                bump = (4 * tau * (1 - tau)) ** 2
+                x[:, b] = Rc + (0 if on else 2 * task.clearance_m + 0.02) * bump
+            u = np.zeros((n, 4))
+            z = np.zeros((n, 4))
+            c = task.contact_finger(j)
+            th = x[:, 3 + 4 * (c - 1)]
+            fn_ = task.min_normal_force_N + 0.5
+            z[:, 2 * (c - 1)] = -fn_ * np.cos(th)
+            z[:, 2 * (c - 1) + 1] = -fn_ * np.sin(th)
+            u[:, 2 * (c - 1): 2 * c] = z[:, 2 * (c - 1): 2 * c]
+            return x, u, z
+        return fn
+
+    switches = T * np.arange(1, P)
+    return [phase_guess(j) for j in range(P)], switches
+
+
+def build_problem(task: Task, options: PlannerOptions = PlannerOptions()) -> Problem:
+    """The grasp-gait variational problem for `task` (paper §4), on the general planner."""
+    if options.constraints not in CONSTRAINT_SETS:
+        raise ValueError(f"unknown constraint set {options.constraints!r}; use one of {CONSTRAINT_SETS}")
+    realistic = options.constraints == "realistic"
+    R, Rc, alpha = task.disk_radius_m, task.contact_radius_m, task.workspace_half_angle_rad
+    mu, fmin, clear = task.friction_coefficient, task.min_normal_force_N, task.clearance_m
+
+    def dynamics(x, u, z):
+        return finger_disk_rhs(task, x, u, z)
+
+    def energy(x, u, z):  # eq. 21
+        return 0.5 * ca.sumsqr(u)
+
+    ocp = Problem(STATE_NAMES, INPUT_NAMES, CONTACT_FORCE_NAMES, t_initial=0.0, t_final=task.duration_s,
+                  min_phase_duration=MIN_PHASE_FRACTION * task.duration_s)
+    guesses, switch_guess = _guess(task)
+    for j, mode in enumerate(task.modes):
+        c = task.contact_finger(j)
+        fr = 3 - c
+        ph = ocp.add_phase(mode, dynamics, energy, elements=options.elements)
+        ph.bound(f"F{fr}x", 0.0, 0.0).bound(f"F{fr}y", 0.0, 0.0)  # eq. 25: the free finger exerts no force
+        # sticking contact held at acceleration level (its position/velocity levels are set where it lands)
+        ph.subject_to_path("contact_radial_accel", lambda p, c=c: p.dot(f"r{c}_dot"))
+        ph.subject_to_path("sticking_accel", lambda p, c=c: Rc * p.dot(f"theta{c}_dot") - R * p.dot("phi_dot"))
+        if j > 0:  # the landing finger arrives at the rim with matched velocity: no impact (paper §4.1)
+            ph.subject_to_start("landing_radius", lambda p, c=c: p[f"r{c}"] - Rc)
+            ph.subject_to_start("landing_radial_speed", lambda p, c=c: p[f"r{c}_dot"])
+            ph.subject_to_start("landing_sticking", lambda p, c=c: Rc * p[f"theta{c}_dot"] - R * p["phi_dot"])
+        for i, axis in ((1, 0.0), (2, math.pi)):  # workspace cones, eq. 20
+            ph.subject_to_path(f"workspace{i}", lambda p, i=i, axis=axis: ca.vertcat(
+                p[f"theta{i}"] - (axis + alpha), (axis - alpha) - p[f"theta{i}"]), kind="<=")
+        if realistic:
+            def cone(p, c=c):
+                fn_, ft = normal_tangential(p[f"theta{c}"], p[f"F{c}x"], p[f"F{c}y"])
+                return ca.vertcat(fmin - fn_, ft - mu * fn_, -ft - mu * fn_)
+            ph.subject_to_path("contact_force_cone", cone, kind="<=")
+            ph.subject_to_path("clearance", lambda p, fr=fr: Rc + clear * (4 * p.tau * (1 - p.tau)) ** 2
+                               - p[f"r{fr}"], kind="<=", interior=True)
+        else:
+            ph.subject_to_path("clearance", lambda p, fr=fr: Rc - p[f"r{fr}"], kind="<=", interior=True)
+        ph.set_guess(guesses[j])
+    ocp.link_phases()
+    x0 = np.array([0, 0, Rc, 0, 0, 0, Rc, math.pi, 0, 0], float)
+    ocp.subject_to_initial(lambda x: x - x0, name="initial_state")
+    # At the end the last phase's contact finger already sits on the rim with matched velocity (its
+    # landing conditions and the sticking accelerations imply it), so only φ, φ̇ and the free finger's
+    # landing remain; constraining the rest again would make the equalities linearly dependent.
+    c_last = task.contact_finger(task.n_switches)
+    f_last = 3 - c_last
+    b = 2 + 4 * (f_last - 1)
+    final_idx = [0, 1, b, b + 2, b + 3]
+    xf = np.array([task.rotation_rad, 0, Rc, 0, 0], float)
+    ocp.subject_to_final(lambda x: x[final_idx] - xf, name="final_state")
+    ocp.set_switch_guess(switch_guess)
+    return ocp
+
+
+def to_plan(task: Task, res: OCPResult, options: PlannerOptions) -> GraspPlan:
+    """Convert a solved (or failed) OCP result into a GraspPlan (knots in time order per phase)."""
+    solver = dict(res.stats)
+    solver["constraints"] = options.constraints
+    return GraspPlan(status=res.status, message=res.message, task=task, switch_times=res.switch_times,
+                     t=res.t, phase=res.phase, x=res.x, u=res.u, contact_force=res.z, cost=res.cost,
+                     solver=solver, u_interpolation="linear", max_violation=res.max_violation)
+
+
+def planning_task(task: Task, options: PlannerOptions) -> Task:
+    """The task as planned: the paper's constraint set uses the paper's point fingers (r = R, ρ = 0)."""
+    return task.replace(tip_radius_m=0.0) if options.constraints == "paper" else task
+
+
+def plan_grasp_gait(task: Task = Task(), options: PlannerOptions = PlannerOptions()) -> GraspPlan:
+    """Plan the grasp gait for `task`.
+
+    Raises:
+        InfeasibleTaskError: the rotation is out of reach with task.n_switches switches.
+
+    Returns:
+        The plan; check `plan.ok` (the last iterate and the reason are kept on failure).
+    """
+    task = planning_task(task, options)
+    check_reachable(task)
+    nlp = build_problem(task, options).transcribe(options.transcription)
+    res = nlp.solve(options.solver, dict(options.solver_options) or None)
+    return to_plan(task, res, options)
+
+
+def plan_fewest_switches(task: Task, options: PlannerOptions = PlannerOptions(),
+                         progress: Callable[[str], None] | None = None) -> tuple[GraspPlan | None, list[str]]:
+    """`--switches auto`: the plan with the fewest switches that makes the task feasible.
+
+    Switch counts whose gait cannot geometrically reach the rotation are ruled out without solving;
+    from the first reachable count on, each is solved until one succeeds.
+
+    Returns:
+        (plan or None, one line per switch count tried saying what happened).
+    """
+    from models.task import MAX_SWITCHES
+
+    tried: list[str] = []
+    say = progress or (lambda _m: None)
+    planned = planning_task(task, options)
+    for n in range(0, MAX_SWITCHES + 1):
+        t = planned.replace(n_switches=n)
+        reach = t.max_rotation_rad()
+        if reach < t.rotation_rad * (1 - 1e-9):
+            tried.append(f"{n} switches: out of reach (at most {math.degrees(reach):.1f}°)")
+            say(tried[-1])
+            continue
+        plan = plan_grasp_gait(task.replace(n_switches=n), options)
+        if plan.ok:
+            tried.append(f"{n} switches: solved")
+            say(tried[-1])
+            return plan, tried
+        tried.append(f"{n} switches: {plan.message}")
+        say(tried[-1])
+    return None, tried

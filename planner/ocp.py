@@ -1,0 +1,505 @@
+"""A general multi-phase variational planner: the method of Žefran & Kumar §2–§3.
+
+A problem is a fixed sequence of phases (discrete states D_j), each with its own dynamics ẋ = F_j(x, u, z),
+equality and inequality path constraints G_j = 0, H_j ≤ 0, and running cost L_j; the switch times
+t_1 < … < t_N between phases are decision variables. Following §3.2 the switch times are made part of
+the state (ṫ_i = 0, carried here as constant decision variables) and a new independent variable s is
+introduced in which phase j occupies the fixed interval [j/(N+1), (j+1)/(N+1)], so that
+
+    dx/ds = (N+1)(t_{j+1} − t_j) F_j(x, u, z),     Ĵ = ∫ (N+1)(t_{j+1} − t_j) L_j ds.
+
+The problem is transcribed on equal elements in s, either with the paper's finite elements (piecewise-
+linear shape functions, the dynamics integrated over each element: the trapezoid rule, eqs. 7–10) or with
+Hermite–Simpson collocation (cubic states, quadratic inputs; the default, far more accurate per element).
+
+Usage reads like the paper::
+
+    ocp = Problem(state_names, input_names, algebraic_names, t_initial=0.0, t_final=10.0)
+    p = ocp.add_phase("D1", dynamics=f, cost=L, elements=30)
+    p.subject_to_path("contact", lambda pt: ..., kind="==")
+    p.subject_to_path("friction", lambda pt: ..., kind="<=")
+    ocp.link_phases()
+    ocp.subject_to_initial(lambda x: x - x0); ocp.subject_to_final(lambda x: ...)
+    result = ocp.solve()
+
+Nothing here knows about fingers or contact; `planner.grasp` builds the grasp gait on it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import enum
+import time
+from typing import Callable, Sequence
+
+import casadi as ca
+import numpy as np
+
+from planner.result import Status, sample_knots
+
+
+class Transcription(enum.Enum):
+    TRAPEZOID = "trapezoid"  # the paper's piecewise-linear finite elements (eqs. 7–10)
+    HERMITE_SIMPSON = "hermite-simpson"
+
+
+class ProblemError(ValueError):
+    """The problem is ill-posed as built (not a solver failure)."""
+
+
+@dataclasses.dataclass
+class Point:
+    """Symbolic values at one collocation point, handed to constraint and cost callbacks.
+
+    Attributes:
+        x, u, z: state, input and algebraic vectors (CasADi SX column vectors).
+        xdot: dx/dt = F(x, u, z) of the phase, in real time (not s).
+        tau: the point's fraction of its phase, 0 at the phase start and 1 at its end.
+        duration: t_{j+1} − t_j, the phase's length in seconds (symbolic).
+    """
+
+    x: ca.SX
+    u: ca.SX
+    z: ca.SX
+    xdot: ca.SX
+    tau: ca.SX
+    duration: ca.SX
+    names: dict
+
+    def __getitem__(self, name: str) -> ca.SX:
+        kind, i = self.names[name]
+        return getattr(self, kind)[i]
+
+    def dot(self, name: str) -> ca.SX:
+        """Time derivative of a named state."""
+        kind, i = self.names[name]
+        if kind != "x":
+            raise ProblemError(f"{name!r} is not a state; only states have a time derivative")
+        return self.xdot[i]
+
+
+PointFn = Callable[[Point], ca.SX]
+
+
+@dataclasses.dataclass
+class _Constraint:
+    name: str
+    fn: PointFn
+    kind: str  # "==" (g = 0) or "<=" (h <= 0)
+    interior: bool = False  # only at points strictly inside the phase
+
+
+class Phase:
+    """One discrete state D_j: its dynamics, cost, path and boundary constraints, and its grid."""
+
+    def __init__(self, problem: "Problem", name: str, dynamics: Callable, cost: Callable | None, elements: int):
+        if elements < 1:
+            raise ProblemError(f"phase {name!r}: elements must be >= 1, got {elements}")
+        self.problem, self.name, self.dynamics, self.cost, self.elements = problem, name, dynamics, cost, elements
+        self.path: list[_Constraint] = []
+        self.start: list[_Constraint] = []
+        self.end: list[_Constraint] = []
+        self.bounds: dict[str, tuple[float, float]] = {}
+        self.guess: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray]] | None = None
+
+    def subject_to_path(self, name: str, fn: PointFn, kind: str = "==", interior: bool = False) -> "Phase":
+        """Impose fn(point) == 0 or <= 0 at every collocation point of the phase.
+
+        With interior=True the phase's first and last points are left out: use it for a bound that
+        meets a boundary condition at the switches (it would duplicate it there and make the active
+        constraints linearly dependent).
+        """
+        self.path.append(_Constraint(name, fn, _check_kind(kind), interior))
+        return self
+
+    def subject_to_start(self, name: str, fn: PointFn, kind: str = "==") -> "Phase":
+        """Impose a constraint at the phase's first point (e.g. conditions on entering D_j)."""
+        self.start.append(_Constraint(name, fn, _check_kind(kind)))
+        return self
+
+    def subject_to_end(self, name: str, fn: PointFn, kind: str = "==") -> "Phase":
+        """Impose a constraint at the phase's last point."""
+        self.end.append(_Constraint(name, fn, _check_kind(kind)))
+        return self
+
+    def bound(self, name: str, lower: float = -np.inf, upper: float = np.inf) -> "Phase":
+        """Simple bounds on a named input or algebraic variable in this phase (lower == upper fixes it)."""
+        kind, _ = self.problem._names.get(name, (None, None))
+        if kind not in ("u", "z"):
+            raise ProblemError(f"bound: {name!r} is not an input or algebraic variable")
+        self.bounds[name] = (float(lower), float(upper))
+        return self
+
+    def set_guess(self, fn: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray]]) -> "Phase":
+        """Initial guess: fn(tau (n,)) -> (x (n, nx), u (n, nu), z (n, nz)) over the phase fraction tau."""
+        self.guess = fn
+        return self
+
+
+def _check_kind(kind: str) -> str:
+    if kind not in ("==", "<="):
+        raise ProblemError(f"constraint kind must be '==' or '<=', got {kind!r}")
+    return kind
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class OCPResult:
+    """Solution (or last iterate) of a multi-phase problem, as plain numpy arrays.
+
+    Attributes:
+        status, message: how the solve ended and why.
+        t: (K,) s, point times (knots, and element midpoints for Hermite–Simpson), phase by phase;
+            each switch time appears twice (end of one phase, start of the next).
+        s: (K,) the independent variable of §3.2 at the same points.
+        phase: (K,) int, phase index of each point.
+        x, u, z: (K, nx), (K, nu), (K, nz) state, input and algebraic values.
+        switch_times: (N,) s.
+        cost: objective value.
+        max_violation: largest violation of any constraint or bound at the returned point.
+        stats: solver name, iterations, build/solve seconds, transcription, elements per phase, ...
+    """
+
+    status: Status
+    message: str
+    t: np.ndarray
+    s: np.ndarray
+    phase: np.ndarray
+    x: np.ndarray
+    u: np.ndarray
+    z: np.ndarray
+    switch_times: np.ndarray
+    cost: float
+    max_violation: float
+    stats: dict
+    state_names: tuple[str, ...]
+    input_names: tuple[str, ...]
+    algebraic_names: tuple[str, ...]
+
+    def sample(self, name: str, t: np.ndarray | float) -> np.ndarray:
+        """Named column at time(s) t, s, interpolated linearly between points."""
+        for names, arr in ((self.state_names, self.x), (self.input_names, self.u), (self.algebraic_names, self.z)):
+            if name in names:
+                return sample_knots(self.t, arr[:, names.index(name)], t)
+        raise KeyError(f"unknown variable {name!r}")
+
+
+class Problem:
+    """A multi-phase variational problem with free switch times (paper Problem 1.1 and §3.2)."""
+
+    def __init__(self, state_names: Sequence[str], input_names: Sequence[str], algebraic_names: Sequence[str] = (),
+                 t_initial: float = 0.0, t_final: float = 1.0, min_phase_duration: float = 0.0):
+        self.state_names, self.input_names = tuple(state_names), tuple(input_names)
+        self.algebraic_names = tuple(algebraic_names)
+        self._names = {n: ("x", i) for i, n in enumerate(self.state_names)}
+        self._names.update({n: ("u", i) for i, n in enumerate(self.input_names)})
+        self._names.update({n: ("z", i) for i, n in enumerate(self.algebraic_names)})
+        if len(self._names) != len(self.state_names) + len(self.input_names) + len(self.algebraic_names):
+            raise ProblemError("state, input and algebraic names must be distinct")
+        if not t_final > t_initial:
+            raise ProblemError(f"t_final ({t_final}) must exceed t_initial ({t_initial})")
+        self.t_initial, self.t_final, self.min_phase_duration = float(t_initial), float(t_final), float(min_phase_duration)
+        self.phases: list[Phase] = []
+        self.initial: list[_Constraint] = []
+        self.final: list[_Constraint] = []
+        self.linked = False
+        self.switch_guess: np.ndarray | None = None
+
+    @property
+    def nx(self) -> int:
+        return len(self.state_names)
+
+    @property
+    def nu(self) -> int:
+        return len(self.input_names)
+
+    @property
+    def nz(self) -> int:
+        return len(self.algebraic_names)
+
+    def add_phase(self, name: str, dynamics: Callable, cost: Callable | None = None, elements: int = 30) -> Phase:
+        """Append phase D_j with ẋ = dynamics(x, u, z) and running cost cost(x, u, z) (None: no cost)."""
+        ph = Phase(self, name, dynamics, cost, elements)
+        self.phases.append(ph)
+        return ph
+
+    def link_phases(self) -> "Problem":
+        """Continuity of the whole state across every switch (no impact: x(t_i⁻) = x(t_i⁺))."""
+        self.linked = True
+        return self
+
+    def subject_to_initial(self, fn: Callable[[ca.SX], ca.SX], name: str = "initial") -> "Problem":
+        """Boundary condition α(x(t_0)) = 0 (paper eq. 4)."""
+        self.initial.append(_Constraint(name, lambda pt: fn(pt.x), "=="))
+        return self
+
+    def subject_to_final(self, fn: Callable[[ca.SX], ca.SX], name: str = "final") -> "Problem":
+        """Boundary condition β(x(t_1)) = 0 (paper eq. 4)."""
+        self.final.append(_Constraint(name, lambda pt: fn(pt.x), "=="))
+        return self
+
+    def set_switch_guess(self, switch_times: Sequence[float]) -> "Problem":
+        self.switch_guess = np.asarray(switch_times, float)
+        return self
+
+    # ------------------------------------------------------------------------------------------------
+    def transcribe(self, transcription: Transcription | str = Transcription.HERMITE_SIMPSON) -> "NLP":
+        """Build the nonlinear program (eq. 10 in s-time) for this problem."""
+        return NLP(self, Transcription(transcription))
+
+    def solve(self, transcription: Transcription | str = Transcription.HERMITE_SIMPSON, solver: str = "ipopt",
+              options: dict | None = None) -> OCPResult:
+        """Transcribe and solve. solver: "ipopt" (CasADi's IPOPT) or "auglag" (augmented Lagrangian–Newton)."""
+        return self.transcribe(transcription).solve(solver, options)
+
+
+class NLP:
+    """The transcribed problem: decision vector, objective and constraints as CasADi SX, with bounds."""
+
+    def __init__(self, problem: Problem, transcription: Transcription):
+        t0 = time.perf_counter()
+        if not problem.phases:
+            raise ProblemError("the problem has no phases")
+        self.problem, self.transcription = problem, transcription
+        P = len(problem.phases)
+        nx, nu, nz = problem.nx, problem.nu, problem.nz
+        hs = transcription is Transcription.HERMITE_SIMPSON
+        xs, us, zs = ca.SX.sym("x", nx), ca.SX.sym("u", nu), ca.SX.sym("z", nz)
+        tau_s, dur_s = ca.SX.sym("tau"), ca.SX.sym("dur")
+
+        self._w: list[ca.SX] = []  # decision variable blocks
+        self._lbw: list[np.ndarray] = []
+        self._ubw: list[np.ndarray] = []
+        self._w0: list[np.ndarray] = []
+        self._g: list[ca.SX] = []
+        self._lbg: list[np.ndarray] = []
+        self._ubg: list[np.ndarray] = []
+        self.constraint_names: list[tuple[str, int]] = []  # (name, count) blocks, for diagnostics
+
+        N = P - 1
+        T = ca.SX.sym("t_switch", N)
+        if problem.switch_guess is not None and len(problem.switch_guess) != N:
+            raise ProblemError(f"switch guess has {len(problem.switch_guess)} times for {N} switches")
+        T_guess = problem.switch_guess if problem.switch_guess is not None else \
+            problem.t_initial + (problem.t_final - problem.t_initial) * np.arange(1, P) / P
+        self._add_var(T, np.full(N, problem.t_initial), np.full(N, problem.t_final), T_guess)
+        self.T = T
+        bounds_t = ca.vertcat(problem.t_initial, T, problem.t_final)
+        gap = bounds_t[1:] - bounds_t[:-1]
+        self._add_con("phase_duration", gap, problem.min_phase_duration, np.inf)
+
+        self.points = []  # per phase: dict of symbolic point matrices and their tau and s
+        cost = 0
+        h_s = None
+        for j, ph in enumerate(problem.phases):
+            n = ph.elements
+            h_s = 1.0 / (P * n)
+            dur = bounds_t[j + 1] - bounds_t[j]
+            dtds = P * dur  # paper §3.2: dt/ds = (N+1)(t_{j+1} - t_j)
+            f = ca.Function("F", [xs, us, zs], [ph.dynamics(xs, us, zs)])
+            Lf = ca.Function("L", [xs, us, zs], [ph.cost(xs, us, zs) if ph.cost else ca.SX(0)])
+            # knot and midpoint variables, stored as (dim, n_points) matrices
+            if hs:
+                npts = 2 * n + 1  # knot, midpoint, knot, ..., interleaved in time order
+            else:
+                npts = n + 1
+            tau = np.linspace(0.0, 1.0, npts)
+            X = ca.SX.sym(f"X{j}", nx, npts)
+            U = ca.SX.sym(f"U{j}", nu, npts)
+            Z = ca.SX.sym(f"Z{j}", nz, npts)
+            xg, ug, zg = self._phase_guess(ph, tau)
+            lbu, ubu, lbz, ubz = self._phase_bounds(ph)
+            for k in range(npts):  # variables interleaved per point keep the KKT matrix banded
+                self._add_var(X[:, k], -np.inf * np.ones(nx), np.inf * np.ones(nx), xg[k])
+                self._add_var(U[:, k], lbu, ubu, ug[k])
+                self._add_var(Z[:, k], lbz, ubz, zg[k])
+            Fm = f.map(npts)(X, U, Z)
+            G = dtds * Fm  # dx/ds
+            Lm = dtds * Lf.map(npts)(X, U, Z)
+            if hs:
+                Xk, Xm, Xk1 = X[:, 0:-1:2], X[:, 1::2], X[:, 2::2]
+                Gk, Gm, Gk1 = G[:, 0:-1:2], G[:, 1::2], G[:, 2::2]
+                self._add_con(f"{ph.name}.collocation_mid", ca.vec(Xm - (Xk + Xk1) / 2 - h_s / 8 * (Gk - Gk1)), 0, 0)
+                self._add_con(f"{ph.name}.collocation", ca.vec(Xk1 - Xk - h_s / 6 * (Gk + 4 * Gm + Gk1)), 0, 0)
+                Lk, Lmid, Lk1 = Lm[0:-1:2], Lm[1::2], Lm[2::2]
+                cost = cost + ca.sum2(h_s / 6 * (Lk + 4 * Lmid + Lk1))
+            else:
+                self._add_con(f"{ph.name}.defect", ca.vec(X[:, 1:] - X[:, :-1] - h_s / 2 * (G[:, 1:] + G[:, :-1])), 0, 0)
+                cost = cost + ca.sum2(h_s / 2 * (Lm[1:] + Lm[:-1]))
+            # path constraints at every point
+            pt_sym = Point(xs, us, zs, f(xs, us, zs), tau_s, dur_s, problem._names)
+            prev_names = {c.name for c in problem.phases[j - 1].path} if j > 0 and problem.linked else set()
+            for c in ph.path:
+                expr = ca.vec(c.fn(pt_sym))
+                cf = ca.Function("c", [xs, us, zs, tau_s, dur_s], [expr])
+                lo, hi = 0, npts
+                if c.interior:
+                    lo, hi = 1, npts - 1
+                elif c.name in prev_names and not (ca.depends_on(expr, us) or ca.depends_on(expr, zs)):
+                    lo = 1  # a state-only constraint already holds at the previous phase's last point
+                vals = cf.map(hi - lo)(X[:, lo:hi], U[:, lo:hi], Z[:, lo:hi], ca.DM(tau[lo:hi]).T,
+                                       ca.repmat(dur, 1, hi - lo))
+                self._add_kind(f"{ph.name}.{c.name}", ca.vec(vals), c.kind)
+            for cons, k in ((ph.start, 0), (ph.end, npts - 1)):
+                for c in cons:
+                    cf = ca.Function("c", [xs, us, zs, tau_s, dur_s], [ca.vec(c.fn(pt_sym))])
+                    self._add_kind(f"{ph.name}.{c.name}", cf(X[:, k], U[:, k], Z[:, k], tau[k], dur), c.kind)
+            s0 = j / P
+            self.points.append(dict(X=X, U=U, Z=Z, tau=tau, s=s0 + tau / P, j=j))
+            if j == 0:
+                for c in problem.initial:
+                    self._add_kind(c.name, ca.vec(c.fn(Point(X[:, 0], U[:, 0], Z[:, 0], None, 0, dur, problem._names))), "==")
+        if problem.linked:
+            for j in range(P - 1):
+                a, b = self.points[j]["X"][:, -1], self.points[j + 1]["X"][:, 0]
+                self._add_con(f"link_{j}_{j + 1}", a - b, 0, 0)
+        last = self.points[-1]
+        for c in problem.final:
+            self._add_kind(c.name, ca.vec(c.fn(Point(last["X"][:, -1], None, None, None, 1, None, problem._names))), "==")
+
+        self.w = ca.vertcat(*self._w)
+        self.g = ca.vertcat(*self._g)
+        self.f = cost
+        self.lbw, self.ubw = np.concatenate(self._lbw), np.concatenate(self._ubw)
+        self.w0 = np.concatenate(self._w0)
+        self.lbg, self.ubg = np.concatenate(self._lbg), np.concatenate(self._ubg)
+        # one function maps the decision vector to every point's values, for unpacking results
+        outs = [T] + [ca.horzcat(p["X"].T, p["U"].T, p["Z"].T) for p in self.points]
+        self._unpack = ca.Function("unpack", [self.w], outs)
+        self.build_time_s = time.perf_counter() - t0
+
+    # --- construction helpers -----------------------------------------------------------------------
+    def _add_var(self, sym, lb, ub, x0):
+        self._w.append(ca.vec(sym))
+        n = sym.numel()
+        self._lbw.append(np.broadcast_to(np.asarray(lb, float), (n,)).copy())
+        self._ubw.append(np.broadcast_to(np.asarray(ub, float), (n,)).copy())
+        self._w0.append(np.broadcast_to(np.asarray(x0, float), (n,)).copy())
+
+    def _add_con(self, name, expr, lb, ub):
+        expr = ca.vec(expr)
+        n = expr.numel()
+        if n == 0:
+            return
+        self._g.append(expr)
+        self._lbg.append(np.full(n, lb, float))
+        self._ubg.append(np.full(n, ub, float))
+        self.constraint_names.append((name, n))
+
+    def _add_kind(self, name, expr, kind):
+        self._add_con(name, expr, 0.0 if kind == "==" else -np.inf, 0.0)
+
+    def _phase_guess(self, ph: Phase, tau: np.ndarray):
+        p = self.problem
+        if ph.guess is None:
+            return np.zeros((tau.size, p.nx)), np.zeros((tau.size, p.nu)), np.zeros((tau.size, p.nz))
+        x, u, z = ph.guess(tau)
+        return (np.asarray(x, float).reshape(tau.size, p.nx), np.asarray(u, float).reshape(tau.size, p.nu),
+                np.asarray(z, float).reshape(tau.size, p.nz))
+
+    def _phase_bounds(self, ph: Phase):
+        p = self.problem
+        lbu, ubu = np.full(p.nu, -np.inf), np.full(p.nu, np.inf)
+        lbz, ubz = np.full(p.nz, -np.inf), np.full(p.nz, np.inf)
+        for name, (lo, hi) in ph.bounds.items():
+            kind, i = p._names[name]
+            (lbu if kind == "u" else lbz)[i] = lo
+            (ubu if kind == "u" else ubz)[i] = hi
+        return lbu, ubu, lbz, ubz
+
+    # --- solving ------------------------------------------------------------------------------------
+    def max_violation(self, w: np.ndarray, g: np.ndarray) -> float:
+        """Largest violation of a constraint or variable bound at (w, g = g(w)), in the problem's units."""
+        v = np.concatenate([np.maximum(self.lbg - g, 0), np.maximum(g - self.ubg, 0),
+                            np.maximum(self.lbw - w, 0), np.maximum(w - self.ubw, 0)])
+        return float(v.max()) if v.size else 0.0
+
+    def worst_constraint(self, g: np.ndarray) -> tuple[str, float]:
+        """(name, violation) of the constraint block that is violated most."""
+        viol = np.maximum(self.lbg - g, 0) + np.maximum(g - self.ubg, 0)
+        worst, name, i = -1.0, "", 0
+        for nm, n in self.constraint_names:
+            v = float(viol[i:i + n].max())
+            if v > worst:
+                worst, name = v, nm
+            i += n
+        return name, worst
+
+    def ipopt_solver(self, options: dict | None = None) -> ca.Function:
+        opts = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
+                "ipopt.tol": 1e-9, "ipopt.constr_viol_tol": 1e-10, "ipopt.max_iter": 500,
+                "ipopt.mu_strategy": "adaptive"}
+        opts.update(options or {})
+        return ca.nlpsol("ocp", "ipopt", {"x": self.w, "f": self.f, "g": self.g}, opts)
+
+    def solve(self, solver: str = "ipopt", options: dict | None = None, w0: np.ndarray | None = None) -> OCPResult:
+        """Solve from the built-in guess (or `w0`) and return the result (the last iterate on failure)."""
+        w0 = self.w0 if w0 is None else w0
+        t0 = time.perf_counter()
+        if solver == "ipopt":
+            S = self.ipopt_solver(options)
+            t_setup = time.perf_counter() - t0
+            t1 = time.perf_counter()
+            sol = S(x0=w0, lbx=self.lbw, ubx=self.ubw, lbg=self.lbg, ubg=self.ubg)
+            solve_s = time.perf_counter() - t1
+            st = S.stats()
+            w = np.asarray(sol["x"]).ravel()
+            g = np.asarray(sol["g"]).ravel()
+            f = float(sol["f"])
+            rs = st.get("return_status", "")
+            iters = int(st.get("iter_count", -1))
+            status = {"Solve_Succeeded": Status.SOLVED, "Solved_To_Acceptable_Level": Status.SOLVED,
+                      "Maximum_Iterations_Exceeded": Status.MAX_ITERATIONS,
+                      "Infeasible_Problem_Detected": Status.INFEASIBLE,
+                      "Local_Infeasibility": Status.INFEASIBLE}.get(rs, Status.FAILED)
+            message = f"IPOPT: {rs}"
+            extra = {"t_proc_nlp_f_s": st.get("t_proc_nlp_f", 0.0), "t_proc_nlp_g_s": st.get("t_proc_nlp_g", 0.0),
+                     "t_proc_nlp_jac_g_s": st.get("t_proc_nlp_jac_g", 0.0),
+                     "t_proc_nlp_hess_l_s": st.get("t_proc_nlp_hess_l", 0.0),
+                     "t_proc_nlp_grad_f_s": st.get("t_proc_nlp_grad_f", 0.0)}
+        elif solver == "auglag":
+            from planner.auglag import AugLagSolver
+
+            S = AugLagSolver({"x": self.w, "f": self.f, "g": self.g}, options)
+            t_setup = time.perf_counter() - t0
+            r = S.solve(w0, self.lbw, self.ubw, self.lbg, self.ubg)
+            w, g, f, solve_s = r.x, r.g, r.f, r.solve_time_s
+            status = {"solved": Status.SOLVED, "max_iterations": Status.MAX_ITERATIONS}.get(r.status, Status.FAILED)
+            message = f"augmented Lagrangian: {r.message}"
+            iters = r.outer_iterations
+            extra = {"newton_iterations": r.newton_iterations}
+        else:
+            raise ProblemError(f"unknown solver {solver!r}; use 'ipopt' or 'auglag'")
+        viol = self.max_violation(w, g)
+        if status is Status.SOLVED and viol > 1e-6:
+            status = Status.FAILED
+            name, v = self.worst_constraint(g)
+            message += f"; constraint {name} violated by {v:.2e}"
+        elif status is not Status.SOLVED:
+            name, v = self.worst_constraint(g)
+            message += f"; worst constraint {name} violated by {v:.2e}"
+        stats = {"name": solver, "status": status.value, "message": message, "iterations": iters,
+                 "solve_time_s": solve_s, "setup_time_s": t_setup, "build_time_s": self.build_time_s,
+                 "transcription": self.transcription.value,
+                 "elements_per_phase": [ph.elements for ph in self.problem.phases],
+                 "n_variables": int(self.w.numel()), "n_constraints": int(self.g.numel()),
+                 "max_constraint_violation": viol, **extra}
+        return self.result(w, f, viol, status, message, stats)
+
+    def result(self, w, f, viol, status, message, stats) -> OCPResult:
+        outs = self._unpack(w)
+        T = np.asarray(outs[0]).ravel()
+        p = self.problem
+        bt = np.concatenate([[p.t_initial], T, [p.t_final]])
+        ts, ss, ph_idx, rows = [], [], [], []
+        for j, (pts, val) in enumerate(zip(self.points, outs[1:])):
+            val = np.asarray(val)
+            ts.append(bt[j] + pts["tau"] * (bt[j + 1] - bt[j]))
+            ss.append(pts["s"])
+            ph_idx.append(np.full(pts["tau"].size, j))
+            rows.append(val)
+        allv = np.vstack(rows)
+        nx, nu = p.nx, p.nu
+        return OCPResult(status=status, message=message, t=np.concatenate(ts), s=np.concatenate(ss),
+                         phase=np.concatenate(ph_idx), x=allv[:, :nx], u=allv[:, nx:nx + nu], z=allv[:, nx + nu:],
+                         switch_times=T, cost=f, max_violation=viol, stats=stats, state_names=p.state_names,
+                         input_names=p.input_names, algebraic_names=p.algebraic_names)

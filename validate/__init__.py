@@ -1,0 +1,1 @@
+"""Open-loop MuJoCo replay of a plan, its metrics, and the MCAP / Rerun / figure loggers."""
