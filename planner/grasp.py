@@ -136,6 +136,12 @@ def _guess(task: Task):
     return [phase_guess(j) for j in range(P)], switches
 
 
+def _interior(tau: np.ndarray, bound: np.ndarray) -> np.ndarray:
+    """A bound only strictly inside the phase: at the switches the landing/lift-off conditions hold,
+    and an active bound there as well would make the active constraints linearly dependent."""
+    return np.where((tau > 0) & (tau < 1), bound, -np.inf)
+
+
 def build_problem(task: Task, options: PlannerOptions = PlannerOptions()) -> Problem:
     """The grasp-gait variational problem for `task` (paper §4), on the general planner."""
     if options.constraints not in CONSTRAINT_SETS:
@@ -166,17 +172,17 @@ def build_problem(task: Task, options: PlannerOptions = PlannerOptions()) -> Pro
             ph.subject_to_start("landing_radial_speed", lambda p, c=c: p[f"r{c}_dot"])
             ph.subject_to_start("landing_sticking", lambda p, c=c: Rc * p[f"theta{c}_dot"] - R * p["phi_dot"])
         for i, axis in ((1, 0.0), (2, math.pi)):  # workspace cones, eq. 20
-            ph.subject_to_path(f"workspace{i}", lambda p, i=i, axis=axis: ca.vertcat(
-                p[f"theta{i}"] - (axis + alpha), (axis - alpha) - p[f"theta{i}"]), kind="<=")
+            ph.bound(f"theta{i}", axis - alpha, axis + alpha)
         if realistic:
             def cone(p, c=c):
                 fn_, ft = normal_tangential(p[f"theta{c}"], p[f"F{c}x"], p[f"F{c}y"])
                 return ca.vertcat(fmin - fn_, ft - mu * fn_, -ft - mu * fn_)
             ph.subject_to_path("contact_force_cone", cone, kind="<=")
-            ph.subject_to_path("clearance", lambda p, fr=fr: Rc + clear * (4 * p.tau * (1 - p.tau)) ** 2
-                               - p[f"r{fr}"], kind="<=", interior=True)
+            # clear of the disk mid-phase; the bound and its slope vanish at the switches, where the
+            # finger leaves or lands with zero radial speed
+            ph.bound(f"r{fr}", lambda tau: _interior(tau, Rc + clear * (4 * tau * (1 - tau)) ** 2))
         else:
-            ph.subject_to_path("clearance", lambda p, fr=fr: Rc - p[f"r{fr}"], kind="<=", interior=True)
+            ph.bound(f"r{fr}", lambda tau: _interior(tau, np.full_like(tau, Rc)))
         ph.set_guess(guesses[j])
     ocp.link_phases()
     x0 = np.array([0, 0, Rc, 0, 0, 0, Rc, math.pi, 0, 0], float)

@@ -100,6 +100,7 @@ class Phase:
         self.start: list[_Constraint] = []
         self.end: list[_Constraint] = []
         self.bounds: dict[str, tuple[float, float]] = {}
+        self.state_bounds: dict[str, tuple] = {}
         self.guess: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray]] | None = None
 
     def subject_to_path(self, name: str, fn: PointFn, kind: str = "==", interior: bool = False) -> "Phase":
@@ -122,12 +123,20 @@ class Phase:
         self.end.append(_Constraint(name, fn, _check_kind(kind)))
         return self
 
-    def bound(self, name: str, lower: float = -np.inf, upper: float = np.inf) -> "Phase":
-        """Simple bounds on a named input or algebraic variable in this phase (lower == upper fixes it)."""
+    def bound(self, name: str, lower: float | Callable = -np.inf, upper: float | Callable = np.inf) -> "Phase":
+        """Simple bounds on a named variable in this phase (lower == upper fixes an input).
+
+        For a state, lower/upper may also be functions of the phase fraction tau (array -> array); state
+        bounds become variable bounds at the collocation points (cheap for the solver) and, for
+        Hermite–Simpson, inequality constraints on each element's cubic at its quarter points.
+        """
         kind, _ = self.problem._names.get(name, (None, None))
-        if kind not in ("u", "z"):
-            raise ProblemError(f"bound: {name!r} is not an input or algebraic variable")
-        self.bounds[name] = (float(lower), float(upper))
+        if kind is None:
+            raise ProblemError(f"bound: unknown variable {name!r}")
+        if kind == "x":
+            self.state_bounds[name] = (lower, upper)
+        else:
+            self.bounds[name] = (float(lower), float(upper))
         return self
 
     def set_guess(self, fn: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray]]) -> "Phase":
@@ -308,25 +317,38 @@ class NLP:
             Z = ca.SX.sym(f"Z{j}", nz, npts)
             xg, ug, zg = self._phase_guess(ph, tau)
             lbu, ubu, lbz, ubz = self._phase_bounds(ph)
+            lbx, ubx = self._state_bounds(ph, j, tau)
             for k in range(npts):  # variables interleaved per point keep the KKT matrix banded
-                self._add_var(X[:, k], -np.inf * np.ones(nx), np.inf * np.ones(nx), xg[k])
+                self._add_var(X[:, k], lbx[k], ubx[k], xg[k])
                 self._add_var(U[:, k], lbu, ubu, ug[k])
                 self._add_var(Z[:, k], lbz, ubz, zg[k])
             Fm = f.map(npts)(X, U, Z)
             G = dtds * Fm  # dx/ds
             Lm = dtds * Lf.map(npts)(X, U, Z)
             if hs:
-                Xk, Xm, Xk1 = X[:, 0:-1:2], X[:, 1::2], X[:, 2::2]
-                Gk, Gm, Gk1 = G[:, 0:-1:2], G[:, 1::2], G[:, 2::2]
+                knot, mid, nxt = list(range(0, npts - 1, 2)), list(range(1, npts, 2)), list(range(2, npts, 2))
+                Xk, Xm, Xk1 = X[:, knot], X[:, mid], X[:, nxt]
+                Gk, Gm, Gk1 = G[:, knot], G[:, mid], G[:, nxt]
                 self._add_con(f"{ph.name}.collocation_mid", ca.vec(Xm - (Xk + Xk1) / 2 - h_s / 8 * (Gk - Gk1)), 0, 0)
                 self._add_con(f"{ph.name}.collocation", ca.vec(Xk1 - Xk - h_s / 6 * (Gk + 4 * Gm + Gk1)), 0, 0)
-                Lk, Lmid, Lk1 = Lm[0:-1:2], Lm[1::2], Lm[2::2]
+                Lk, Lmid, Lk1 = Lm[:, knot], Lm[:, mid], Lm[:, nxt]
+                quarter = self._hs_quarter_points(X, U, Z, G, knot, mid, nxt, h_s, n)
                 cost = cost + ca.sum2(h_s / 6 * (Lk + 4 * Lmid + Lk1))
             else:
                 self._add_con(f"{ph.name}.defect", ca.vec(X[:, 1:] - X[:, :-1] - h_s / 2 * (G[:, 1:] + G[:, :-1])), 0, 0)
-                cost = cost + ca.sum2(h_s / 2 * (Lm[1:] + Lm[:-1]))
+                cost = cost + ca.sum2(h_s / 2 * (Lm[:, 1:] + Lm[:, :-1]))
             # path constraints at every point
             pt_sym = Point(xs, us, zs, f(xs, us, zs), tau_s, dur_s, problem._names)
+            if hs and ph.state_bounds:
+                Xq, _, _, tq = quarter
+                for name, (lo, hi) in ph.state_bounds.items():
+                    i = problem._names[name][1]
+                    for side, b, sign in (("lower", lo, -1.0), ("upper", hi, 1.0)):
+                        bv = np.broadcast_to(np.asarray(b(tq) if callable(b) else b, float), tq.shape)
+                        keep = np.isfinite(bv)
+                        if keep.any():
+                            idx = list(np.flatnonzero(keep))
+                            self._add_kind(f"{ph.name}.{name}_{side}@quarter", sign * (Xq[i, idx] - ca.DM(bv[keep]).T), "<=")
             prev_names = {c.name for c in problem.phases[j - 1].path} if j > 0 and problem.linked else set()
             for c in ph.path:
                 expr = ca.vec(c.fn(pt_sym))
@@ -339,12 +361,21 @@ class NLP:
                 vals = cf.map(hi - lo)(X[:, lo:hi], U[:, lo:hi], Z[:, lo:hi], ca.DM(tau[lo:hi]).T,
                                        ca.repmat(dur, 1, hi - lo))
                 self._add_kind(f"{ph.name}.{c.name}", ca.vec(vals), c.kind)
+                state_only = not (ca.depends_on(expr, us) or ca.depends_on(expr, zs))
+                if hs and c.kind == "<=" and state_only:
+                    # State bounds also hold at the quarter points of each element, where the exported plan
+                    # samples the element's cubic states (see `result`): a cubic between two points on a
+                    # bound bulges past it. Equalities there would over-determine the element, and inputs
+                    # are quadratic, which barely leave a bound they meet at three points.
+                    Xq, Uq, Zq, tq = quarter
+                    vq = cf.map(Xq.shape[1])(Xq, Uq, Zq, ca.DM(tq).T, ca.repmat(dur, 1, Xq.shape[1]))
+                    self._add_kind(f"{ph.name}.{c.name}@quarter", ca.vec(vq), c.kind)
             for cons, k in ((ph.start, 0), (ph.end, npts - 1)):
                 for c in cons:
                     cf = ca.Function("c", [xs, us, zs, tau_s, dur_s], [ca.vec(c.fn(pt_sym))])
                     self._add_kind(f"{ph.name}.{c.name}", cf(X[:, k], U[:, k], Z[:, k], tau[k], dur), c.kind)
             s0 = j / P
-            self.points.append(dict(X=X, U=U, Z=Z, tau=tau, s=s0 + tau / P, j=j))
+            self.points.append(dict(X=X, U=U, Z=Z, tau=tau, s=s0 + tau / P, j=j, f=f, n=n))
             if j == 0:
                 for c in problem.initial:
                     self._add_kind(c.name, ca.vec(c.fn(Point(X[:, 0], U[:, 0], Z[:, 0], None, 0, dur, problem._names))), "==")
@@ -368,6 +399,20 @@ class NLP:
         self.build_time_s = time.perf_counter() - t0
 
     # --- construction helpers -----------------------------------------------------------------------
+    @staticmethod
+    def _hs_quarter_points(X, U, Z, G, knot, mid, nxt, h_s, n):
+        """Symbolic states (cubic Hermite) and inputs (quadratic) at σ = ¼, ¾ of every element."""
+        xs_, us_, zs_, ts_ = [], [], [], []
+        for sig in (0.25, 0.75):
+            h00, h10, h01, h11 = 2 * sig**3 - 3 * sig**2 + 1, sig**3 - 2 * sig**2 + sig, -2 * sig**3 + 3 * sig**2, \
+                sig**3 - sig**2
+            l0, lm, l1 = 2 * (sig - 0.5) * (sig - 1), -4 * sig * (sig - 1), 2 * sig * (sig - 0.5)
+            xs_.append(h00 * X[:, knot] + h10 * h_s * G[:, knot] + h01 * X[:, nxt] + h11 * h_s * G[:, nxt])
+            us_.append(l0 * U[:, knot] + lm * U[:, mid] + l1 * U[:, nxt])
+            zs_.append(l0 * Z[:, knot] + lm * Z[:, mid] + l1 * Z[:, nxt])
+            ts_.append((np.arange(n) + sig) / n)
+        return ca.horzcat(*xs_), ca.horzcat(*us_), ca.horzcat(*zs_), np.concatenate(ts_)
+
     def _add_var(self, sym, lb, ub, x0):
         self._w.append(ca.vec(sym))
         n = sym.numel()
@@ -395,6 +440,19 @@ class NLP:
         x, u, z = ph.guess(tau)
         return (np.asarray(x, float).reshape(tau.size, p.nx), np.asarray(u, float).reshape(tau.size, p.nu),
                 np.asarray(z, float).reshape(tau.size, p.nz))
+
+    def _state_bounds(self, ph: Phase, j: int, tau: np.ndarray):
+        """(npts, nx) lower and upper state bounds at the phase's points."""
+        p = self.problem
+        lb, ub = np.full((tau.size, p.nx), -np.inf), np.full((tau.size, p.nx), np.inf)
+        prev = p.phases[j - 1].state_bounds if j > 0 and p.linked else {}
+        for name, (lo, hi) in ph.state_bounds.items():
+            i = p._names[name][1]
+            lb[:, i] = np.broadcast_to(np.asarray(lo(tau) if callable(lo) else lo, float), tau.shape)
+            ub[:, i] = np.broadcast_to(np.asarray(hi(tau) if callable(hi) else hi, float), tau.shape)
+            if name in prev:  # already bounded at the previous phase's last point, the same variable value
+                lb[0, i], ub[0, i] = -np.inf, np.inf
+        return lb, ub
 
     def _phase_bounds(self, ph: Phase):
         p = self.problem
@@ -485,21 +543,54 @@ class NLP:
                  "max_constraint_violation": viol, **extra}
         return self.result(w, f, viol, status, message, stats)
 
-    def result(self, w, f, viol, status, message, stats) -> OCPResult:
+    def result(self, w, f, viol, status, message, stats, refine: int | None = None) -> OCPResult:
+        """Unpack a decision vector into an OCPResult.
+
+        Hermite–Simpson points are exported `refine` per element (default 4): states from each element's
+        cubic, inputs and algebraic variables from its quadratic, so that piecewise-linear interpolation
+        between exported points reproduces the transcription's inputs closely. Trapezoid points are the
+        knots (its inputs are piecewise linear already).
+        """
         outs = self._unpack(w)
         T = np.asarray(outs[0]).ravel()
         p = self.problem
+        nx, nu = p.nx, p.nu
+        hs = self.transcription is Transcription.HERMITE_SIMPSON
+        refine = (4 if hs else 1) if refine is None else refine
         bt = np.concatenate([[p.t_initial], T, [p.t_final]])
         ts, ss, ph_idx, rows = [], [], [], []
         for j, (pts, val) in enumerate(zip(self.points, outs[1:])):
             val = np.asarray(val)
-            ts.append(bt[j] + pts["tau"] * (bt[j + 1] - bt[j]))
-            ss.append(pts["s"])
-            ph_idx.append(np.full(pts["tau"].size, j))
+            tau = pts["tau"]
+            if hs and refine != 2:
+                val, tau = self._refine_hs(pts, val, bt[j + 1] - bt[j], refine)
+            ts.append(bt[j] + tau * (bt[j + 1] - bt[j]))
+            ss.append(j / len(self.points) + tau / len(self.points))
+            ph_idx.append(np.full(tau.size, j))
             rows.append(val)
         allv = np.vstack(rows)
-        nx, nu = p.nx, p.nu
         return OCPResult(status=status, message=message, t=np.concatenate(ts), s=np.concatenate(ss),
                          phase=np.concatenate(ph_idx), x=allv[:, :nx], u=allv[:, nx:nx + nu], z=allv[:, nx + nu:],
                          switch_times=T, cost=f, max_violation=viol, stats=stats, state_names=p.state_names,
                          input_names=p.input_names, algebraic_names=p.algebraic_names)
+
+    def _refine_hs(self, pts: dict, val: np.ndarray, duration: float, refine: int):
+        """Resample one Hermite–Simpson phase at `refine` equal sub-intervals per element."""
+        p = self.problem
+        nx, nu = p.nx, p.nu
+        n = pts["n"]
+        X, U, Z = val[:, :nx], val[:, nx:nx + nu], val[:, nx + nu:]
+        Xd = np.asarray(pts["f"].map(X.shape[0])(X.T, U.T, Z.T)).T * duration  # dx/dτ
+        k, m, k1 = np.arange(0, 2 * n, 2), np.arange(1, 2 * n, 2), np.arange(2, 2 * n + 1, 2)
+        sig = np.arange(refine) / refine  # fraction within an element, excluding its end
+        h = 1.0 / n  # element length in τ
+        # cubic Hermite for states, quadratic Lagrange for inputs and algebraic variables
+        h00, h10, h01, h11 = 2 * sig**3 - 3 * sig**2 + 1, sig**3 - 2 * sig**2 + sig, -2 * sig**3 + 3 * sig**2, sig**3 - sig**2
+        l0, lm, l1 = 2 * (sig - 0.5) * (sig - 1), -4 * sig * (sig - 1), 2 * sig * (sig - 0.5)
+        xs = (h00[None, :, None] * X[k][:, None] + h10[None, :, None] * h * Xd[k][:, None]
+              + h01[None, :, None] * X[k1][:, None] + h11[None, :, None] * h * Xd[k1][:, None])
+        uz = val[:, nx:]
+        uzs = l0[None, :, None] * uz[k][:, None] + lm[None, :, None] * uz[m][:, None] + l1[None, :, None] * uz[k1][:, None]
+        out = np.concatenate([np.concatenate([xs, uzs], axis=2).reshape(n * refine, -1), val[-1:]], axis=0)
+        tau = np.concatenate([((np.arange(n)[:, None] + sig[None, :]) * h).ravel(), [1.0]])
+        return out, tau

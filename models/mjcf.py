@@ -1,0 +1,313 @@
+"""The MuJoCo model of the two-finger / disk task, generated from one `Task` (SPEC §2: one source of truth).
+
+The MJCF is rendered from a commented template whose every physical number comes from the `Task`; the
+simulator settings (timestep, contact time constant, impedance, integrator, cone) are the named module
+constants below, each with its unit and the reason for its value. `build_spec` parses the rendered XML
+into a `mujoco.MjSpec` (a template rather than MjSpec calls because `MjSpec.to_xml` drops comments and
+the checked-in XML must explain itself).
+
+Conventions the replay relies on:
+- The disk is centred at the world origin on the hinge `disk_hinge` (axis z); qpos of the hinge is φ.
+- Finger i is a sphere of radius ρ on two world-aligned slide joints `fingeri_x`, `fingeri_y` whose
+  `ref` equals the body's initial position, so qpos of the slides *is* the tip centre's world x, y, and
+  the model's default configuration (qpos0) is the grasp of paper §4: finger 1 at (R+ρ, 0), finger 2 at
+  (−(R+ρ), 0), both just touching.
+- Contacts exist only through the two explicit pairs `finger1_disk`, `finger2_disk` (every geom has
+  contype = conaffinity = 0), so there is no finger–finger or other contact.
+- State and contacts are read by sensor name (`disk_angle`, `finger1_x_pos`, `finger1_contact`, ...).
+
+`python -m models.mjcf` (re)writes the checked-in `models/two_finger_disk.xml` for the default Task.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import mujoco
+
+from models.task import Task
+
+# --- simulator settings (not physics of the task) ----------------------------------------------------
+TIMESTEP_S = 0.00025
+"""Integration step. It must resolve the contact time constant (MuJoCo wants timeconst >= 2 steps), and
+the contact's stored penetration, which pushes a lifting finger off at ~depth/timeconst, shrinks with
+the time constant: measured on the default plan, 1 ms / 2 ms leaves the next landing 41 ms late, 0.5 ms /
+1 ms 29 ms, 0.25 ms / 0.5 ms 20 ms, for 4x the steps (still ~50x faster than real time). Events are
+timed to 0.25 ms."""
+
+CONTACT_TIMECONST_S = 2 * TIMESTEP_S
+"""solref[0] of the finger-disk pairs, the stiffest MuJoCo integrates stably (2 steps). The default
+0.02 s makes the contact a soft spring: an open-loop replay drifts ~0.25 deg and a finger that lifts
+off a loaded contact is pushed off late and too fast by the stored penetration."""
+
+CONTACT_DAMPRATIO = 1.0
+"""solref[1]: critical damping, so the contact settles without bouncing (no chatter at a landing)."""
+
+CONTACT_SOLIMP = (0.9, 0.95, 0.001, 0.5, 2.0)
+"""solimp (dmin, dmax, width_m, midpoint, power), MuJoCo's default impedance, on purpose. MuJoCo's contact
+constraint drives the *Cartesian* normal acceleration to its reference and ignores the centripetal term
+(J̇·q̇), so a tip sliding round the rim with the disk is pulled off it unless the soft-contact share of the
+push covers it: (1 − d)·F_n/m > d·r·θ̇². d = 0.99 breaks that at θ̇ ≈ 0.07 rad/s (the default plan turns at
+0.15 rad/s) and the contact chatters every ~20 ms; d = 0.9 holds it up to θ̇ ≈ 0.23 rad/s at F_n = 0.5 N."""
+
+INTEGRATOR = "implicitfast"
+"""Implicit in velocity-dependent forces, explicit in positions; stable with the stiff 2 ms contact and
+as cheap as Euler for this model (no damping/actuator dynamics, so it matches semi-implicit Euler)."""
+
+CONE = "elliptic"
+"""Elliptic friction cone: |F_t| <= μ F_n exactly as the planner's friction constraint (a pyramidal cone
+would let the diagonal friction exceed μ F_n and bias the tangential force direction)."""
+
+IMPRATIO = 10.0
+"""Ratio of frictional to normal constraint impedance. > 1 makes friction stiffer than the normal
+direction, which suppresses the tangential creep of soft contacts (the planner's sticking contact)."""
+
+SOLVER_ITERATIONS = 100
+SOLVER_TOLERANCE = 1e-10
+"""Newton solver: converges in a few iterations here; the tight tolerance keeps replays reproducible."""
+
+DISK_MASS_KG = 1.0
+"""The disk's mass is irrelevant (the hinge holds its centre) but MuJoCo needs it positive."""
+
+DISK_HALF_HEIGHT_PER_TIP_RADIUS = 2.0
+"""Half-thickness of the disk cylinder in tip radii: > 1 so a tip at z = 0 always meets the side of the
+cylinder, never its rim edge (the contact normal stays radial and in-plane)."""
+
+GAP_SENSOR_CUTOFF_PER_DISK_RADIUS = 1.0
+"""The distance sensors report gaps up to this many disk radii (further gaps read as the cutoff)."""
+
+CONTACT_SENSOR_DATA = ("found", "force", "dist", "normal", "tangent")
+"""Fields of each contact sensor, in MuJoCo's fixed order; sizes below."""
+CONTACT_SENSOR_FIELD_SIZE = {"found": 1, "force": 3, "torque": 3, "dist": 1, "pos": 3, "normal": 3,
+                             "tangent": 3, "linvel": 3, "angvel": 3}
+
+XML_PATH = Path(__file__).with_name("two_finger_disk.xml")
+SCENE_PATH = Path(__file__).with_name("scene.xml")
+
+JOINT_NAMES = ("disk_hinge", "finger1_x", "finger1_y", "finger2_x", "finger2_y")
+ACTUATOR_NAMES = ("finger1_x_act", "finger1_y_act", "finger2_x_act", "finger2_y_act")  # order of plan u
+
+
+def _f(x: float) -> str:
+    """A float as the shortest string that reads back to the same double."""
+    s = repr(float(x))
+    return s[:-2] if s.endswith(".0") else s
+
+
+_TEMPLATE = """\
+<!-- Two point-mass fingers rotating a disk about its axis in a horizontal plane
+     (Zefran & Kumar, "A variational calculus framework for motion planning", section 4).
+     GENERATED by `python -m models.mjcf` from models.task.Task(); do not edit by hand.
+     Units SI. Physical numbers come from the Task; simulator settings from models/mjcf.py constants. -->
+<mujoco model="two_finger_disk">
+  <compiler angle="radian" autolimits="true"/>
+
+  <!-- timestep {timestep} s resolves the {timeconst} s contact time constant (>= 2 steps); a stiffer contact leaves
+       less stored penetration to push a lifting finger off late and too fast.
+       gravity 0: the motion is planar and horizontal; gravity would act only along the hinge axis.
+       {integrator}: stable with stiff contacts, cost of Euler for this model.
+       elliptic cone: |F_t| <= mu F_n exactly as in the planner's friction constraint.
+       impratio {impratio}: friction stiffer than the normal direction, suppresses tangential creep (slip).
+       tolerance {tolerance}: tight Newton convergence so replays are reproducible to round-off. -->
+  <option timestep="{timestep}" gravity="0 0 0" integrator="{integrator}" cone="{cone}" impratio="{impratio}"
+          iterations="{iterations}" tolerance="{tolerance}"/>
+
+  <default>
+    <default class="two_finger_disk">
+      <!-- No geom collides on its own: the only contacts are the explicit finger-disk pairs below. -->
+      <geom contype="0" conaffinity="0"/>
+      <default class="disk">
+        <geom type="cylinder" rgba="0.75 0.75 0.8 1"/>
+      </default>
+      <default class="finger">
+        <geom type="sphere" size="{tip_radius}"/>
+        <!-- Frictionless, undamped slides: the only forces on a finger are u_i and the contact. -->
+        <joint type="slide" damping="0" armature="0" frictionloss="0"/>
+        <!-- Force actuators: ctrl is the planner's u_i in N (gear 1), never clipped. -->
+        <motor gear="1" ctrllimited="false"/>
+      </default>
+      <default class="finger_disk_contact">
+        <!-- condim 3: normal + 2 tangential friction. Torsional/rolling friction (condim 4/6) would act
+             about the radial normal or resist rolling; the tips only translate and the disk only turns
+             about z, so neither can arise. friction = mu of the Task (tangential; spin/roll unused).
+             solref = (time constant {timeconst} s, damping ratio {dampratio}): stiff, critically damped contact
+             (the default 0.02 s lets the replay drift ~0.25 deg and delays lift-off).
+             solimp = MuJoCo's default impedance (dmin {dmin}): a stiffer one (d -> 1) lets a tip sliding round
+             the rim lift off, because the contact ignores the centripetal acceleration (see models/mjcf.py). -->
+        <pair condim="3" friction="{mu} {mu} 0 0 0" solref="{timeconst} {dampratio}" solimp="{solimp}"/>
+      </default>
+    </default>
+  </default>
+
+  <worldbody>
+    <body name="disk" childclass="two_finger_disk">
+      <!-- The disk turns about the world z axis through the origin; qpos of disk_hinge is phi. -->
+      <joint name="disk_hinge" type="hinge" axis="0 0 1" damping="0" armature="0" frictionloss="0"/>
+      <!-- Inertia set explicitly (not from geom density): Izz = Task.disk_inertia_kgm2; the mass and the
+           x/y moments are irrelevant on a fixed hinge but must be positive (Ixx = Iyy = Izz/2). -->
+      <inertial pos="0 0 0" mass="{disk_mass}" diaginertia="{disk_ixx} {disk_ixx} {disk_inertia}"/>
+      <!-- Contact surface: a thin cylinder of radius R, thicker than the tip so the tip meets its side. -->
+      <geom name="disk" class="disk" size="{disk_radius} {disk_half_height}"/>
+      <site name="disk_rim_marker" pos="{disk_radius} 0 0" size="{marker_size}" rgba="1 0.3 0.1 1"/>
+    </body>
+
+    <!-- Finger i: the slides' ref equals the body position, so slide qpos = world x, y of the tip centre
+         and qpos0 is the grasp of paper section 4 (both tips at r = R + rho, just touching). -->
+    <body name="finger1" pos="{r0} 0 0" childclass="two_finger_disk">
+      <joint name="finger1_x" class="finger" axis="1 0 0" ref="{r0}"/>
+      <joint name="finger1_y" class="finger" axis="0 1 0" ref="0"/>
+      <!-- Point mass m1 of the Task (inertia of a solid sphere; unused, the tip only translates). -->
+      <inertial pos="0 0 0" mass="{m1}" diaginertia="{i1} {i1} {i1}"/>
+      <geom name="finger1_tip" class="finger" rgba="0.2 0.5 0.9 1"/>
+      <site name="finger1_tip_site" size="{marker_size}"/>
+    </body>
+    <body name="finger2" pos="-{r0} 0 0" childclass="two_finger_disk">
+      <joint name="finger2_x" class="finger" axis="1 0 0" ref="-{r0}"/>
+      <joint name="finger2_y" class="finger" axis="0 1 0" ref="0"/>
+      <!-- Point mass m2 of the Task. -->
+      <inertial pos="0 0 0" mass="{m2}" diaginertia="{i2} {i2} {i2}"/>
+      <geom name="finger2_tip" class="finger" rgba="0.9 0.4 0.2 1"/>
+      <site name="finger2_tip_site" size="{marker_size}"/>
+    </body>
+  </worldbody>
+
+  <contact>
+    <pair name="finger1_disk" class="finger_disk_contact" geom1="finger1_tip" geom2="disk"/>
+    <pair name="finger2_disk" class="finger_disk_contact" geom1="finger2_tip" geom2="disk"/>
+  </contact>
+
+  <actuator>
+    <!-- u1x, u1y, u2x, u2y of the plan, in this order (world-frame driving forces, N). -->
+    <motor name="finger1_x_act" class="finger" joint="finger1_x"/>
+    <motor name="finger1_y_act" class="finger" joint="finger1_y"/>
+    <motor name="finger2_x_act" class="finger" joint="finger2_x"/>
+    <motor name="finger2_y_act" class="finger" joint="finger2_y"/>
+  </actuator>
+
+  <sensor>
+    <jointpos name="disk_angle" joint="disk_hinge"/>
+    <jointvel name="disk_rate" joint="disk_hinge"/>
+    <jointpos name="finger1_x_pos" joint="finger1_x"/>
+    <jointpos name="finger1_y_pos" joint="finger1_y"/>
+    <jointvel name="finger1_x_vel" joint="finger1_x"/>
+    <jointvel name="finger1_y_vel" joint="finger1_y"/>
+    <jointpos name="finger2_x_pos" joint="finger2_x"/>
+    <jointpos name="finger2_y_pos" joint="finger2_y"/>
+    <jointvel name="finger2_x_vel" joint="finger2_x"/>
+    <jointvel name="finger2_y_vel" joint="finger2_y"/>
+    <!-- The tip-disk contact (at most one for a sphere on a cylinder side), geom1 = tip, geom2 = disk:
+         the normal points from the tip into the disk and the force is the one the FINGER exerts on the
+         DISK, in the contact frame (normal, tangent, normal x tangent). dist < 0 is the penetration;
+         linvel is the disk's velocity relative to the tip at the contact point (slip = its tangential part).
+         reduce="mindist" makes the slot choice deterministic. -->
+    <contact name="finger1_contact" geom1="finger1_tip" geom2="disk" num="1" reduce="mindist"
+             data="{contact_data}"/>
+    <contact name="finger2_contact" geom1="finger2_tip" geom2="disk" num="1" reduce="mindist"
+             data="{contact_data}"/>
+    <!-- Signed surface gap tip-disk (negative = penetration), reported up to the cutoff. -->
+    <distance name="finger1_gap" geom1="finger1_tip" geom2="disk" cutoff="{gap_cutoff}"/>
+    <distance name="finger2_gap" geom1="finger2_tip" geom2="disk" cutoff="{gap_cutoff}"/>
+  </sensor>
+</mujoco>
+"""
+
+_SCENE = """\
+<!-- Viewer scene for the two-finger / disk model (mujoco_menagerie style): light, floor, camera.
+     The physics lives in two_finger_disk.xml; this file adds only visuals.
+     View: python -m mujoco.viewer --mjcf=models/scene.xml -->
+<mujoco model="two_finger_disk scene">
+  <include file="two_finger_disk.xml"/>
+
+  <statistic center="0 0 0" extent="1.5"/>
+
+  <visual>
+    <headlight diffuse="0.6 0.6 0.6" ambient="0.3 0.3 0.3" specular="0 0 0"/>
+    <global azimuth="90" elevation="-70"/>
+  </visual>
+
+  <asset>
+    <texture name="grid" type="2d" builtin="checker" rgb1="0.2 0.3 0.4" rgb2="0.1 0.2 0.3" width="512" height="512"
+             mark="edge" markrgb="0.8 0.8 0.8"/>
+    <material name="grid" texture="grid" texrepeat="4 4" texuniform="true" reflectance="0.1"/>
+  </asset>
+
+  <worldbody>
+    <light name="top" pos="0 0 4" dir="0 0 -1" directional="true"/>
+    <!-- The floor is visual only (contype/conaffinity 0), below the disk; the motion is horizontal. -->
+    <geom name="floor" type="plane" size="0 0 0.05" pos="0 0 -0.1" material="grid" contype="0" conaffinity="0"/>
+    <camera name="top_down" pos="0 0 4" xyaxes="1 0 0 0 1 0"/>
+  </worldbody>
+</mujoco>
+"""
+
+
+def _check_representable(task: Task) -> None:
+    if task.tip_radius_m <= 0:
+        raise ValueError(
+            f"tip_radius_m={task.tip_radius_m!r} cannot be a MuJoCo sphere (its radius must be > 0); "
+            f"use a small tip radius such as 0.001 m to approximate the paper's point fingers")
+
+
+def model_xml(task: Task = Task()) -> str:
+    """The MJCF text (with comments) of the two-finger / disk model for `task`.
+
+    Raises:
+        ValueError: the task cannot be represented (tip_radius_m = 0 is not a valid sphere).
+    """
+    _check_representable(task)
+    R, rho = task.disk_radius_m, task.tip_radius_m
+    m1, m2 = task.finger_mass_kg
+    dmin, dmax, width, mid, power = CONTACT_SOLIMP
+    return _TEMPLATE.format(
+        timestep=_f(TIMESTEP_S), timeconst=_f(CONTACT_TIMECONST_S), dampratio=_f(CONTACT_DAMPRATIO),
+        integrator=INTEGRATOR, cone=CONE, impratio=_f(IMPRATIO), iterations=SOLVER_ITERATIONS,
+        tolerance=_f(SOLVER_TOLERANCE), dmin=_f(dmin),
+        solimp=" ".join(_f(v) for v in CONTACT_SOLIMP),
+        tip_radius=_f(rho), mu=_f(task.friction_coefficient),
+        disk_mass=_f(DISK_MASS_KG), disk_inertia=_f(task.disk_inertia_kgm2),
+        disk_ixx=_f(task.disk_inertia_kgm2 / 2), disk_radius=_f(R),
+        disk_half_height=_f(DISK_HALF_HEIGHT_PER_TIP_RADIUS * rho), marker_size=_f(rho / 2),
+        r0=_f(task.contact_radius_m), m1=_f(m1), m2=_f(m2),
+        i1=_f(0.4 * m1 * rho**2), i2=_f(0.4 * m2 * rho**2),
+        contact_data=" ".join(CONTACT_SENSOR_DATA), gap_cutoff=_f(GAP_SENSOR_CUTOFF_PER_DISK_RADIUS * R),
+    )
+
+
+def scene_xml() -> str:
+    """The viewer scene that includes two_finger_disk.xml."""
+    return _SCENE
+
+
+def build_spec(task: Task = Task()) -> mujoco.MjSpec:
+    """An editable `mujoco.MjSpec` of the model for `task` (parsed from `model_xml(task)`)."""
+    return mujoco.MjSpec.from_string(model_xml(task))
+
+
+def compile_model(task: Task = Task()) -> mujoco.MjModel:
+    """The compiled `mujoco.MjModel` for `task`."""
+    return build_spec(task).compile()
+
+
+def contact_sensor_layout() -> dict[str, slice]:
+    """Offsets of each field inside one contact sensor's block of sensordata."""
+    out, k = {}, 0
+    for name in CONTACT_SENSOR_DATA:
+        n = CONTACT_SENSOR_FIELD_SIZE[name]
+        out[name] = slice(k, k + n)
+        k += n
+    return out
+
+
+def write_model_files(task: Task = Task()) -> list[Path]:
+    """(Re)write the checked-in models/two_finger_disk.xml (for `task`) and models/scene.xml."""
+    from planner.result import atomic_write_text
+
+    atomic_write_text(XML_PATH, model_xml(task))
+    atomic_write_text(SCENE_PATH, scene_xml())
+    return [XML_PATH, SCENE_PATH]
+
+
+if __name__ == "__main__":
+    for p in write_model_files():
+        print(p)

@@ -1,0 +1,85 @@
+"""Checks of a plan that do not trust its transcription: re-integration through the rigid-contact model."""
+
+from __future__ import annotations
+
+import math
+
+import casadi as ca
+import numpy as np
+
+from planner.dynamics import finger_disk_rhs
+from planner.result import GraspPlan, sample_knots
+
+REINTEGRATION_STEP_S = 1e-3  # s, RK4 step; its own error (~dt⁴) is far below the plan's accuracy
+
+
+def _rigid_rhs(task, contact_finger: int) -> ca.Function:
+    """ẋ = f(x, u) with finger `contact_finger` stuck to the disk and the other free (F = 0).
+
+    The contact force is whatever keeps r̈ = 0 and (R+ρ)θ̈ = Rφ̈: both are affine in F, so it is the
+    solution of a 2×2 linear system.
+    """
+    x, u, Fc = ca.SX.sym("x", 10), ca.SX.sym("u", 4), ca.SX.sym("Fc", 2)
+    i = contact_finger - 1
+    F = ca.SX.zeros(4)
+    F[2 * i], F[2 * i + 1] = Fc[0], Fc[1]
+    xd = finger_disk_rhs(task, x, u, F)
+    g = ca.vertcat(xd[4 + 4 * i], task.contact_radius_m * xd[5 + 4 * i] - task.disk_radius_m * xd[1])
+    A = ca.jacobian(g, Fc)
+    b = ca.substitute(g, Fc, ca.SX.zeros(2))
+    F_sol = ca.SX.zeros(4)
+    sol = -ca.solve(A, b)
+    F_sol[2 * i], F_sol[2 * i + 1] = sol[0], sol[1]
+    return ca.Function("rigid", [x, u], [finger_disk_rhs(task, x, u, F_sol)])
+
+
+def _rk4_step(f: ca.Function) -> ca.Function:
+    x, u0, um, u1, h = ca.SX.sym("x", 10), ca.SX.sym("u0", 4), ca.SX.sym("um", 4), ca.SX.sym("u1", 4), ca.SX.sym("h")
+    k1 = f(x, u0)
+    k2 = f(x + h / 2 * k1, um)
+    k3 = f(x + h / 2 * k2, um)
+    k4 = f(x + h * k3, u1)
+    return ca.Function("rk4", [x, u0, um, u1, h], [x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)])
+
+
+def reintegrate(plan: GraspPlan, step_s: float = REINTEGRATION_STEP_S) -> tuple[np.ndarray, np.ndarray]:
+    """Integrate the plan's own u(t) (per its u_interpolation) through the rigid-contact model with RK4.
+
+    Each phase is integrated from its switch to the next in equal steps of at most `step_s`; the state
+    carries over the switches unchanged (the model assumes the landing finger sticks on arrival).
+
+    Returns:
+        (t (n,), x (n, 10)): times, s, and states along the re-integration.
+    """
+    task = plan.task
+    x = plan.x[0].copy()
+    ts, xs = [0.0], [x.copy()]
+    bounds = np.concatenate([[0.0], plan.switch_times, [task.duration_s]])
+    zoh = plan.u_interpolation == "zoh"
+    for j in range(task.n_switches + 1):
+        m = plan.phase == j
+        tk, uk = plan.t[m], plan.u[m]
+        step = _rk4_step(_rigid_rhs(task, task.contact_finger(j)))
+        n = max(1, math.ceil((bounds[j + 1] - bounds[j]) / step_s - 1e-9))
+        h = (bounds[j + 1] - bounds[j]) / n
+        tgrid = bounds[j] + h * np.arange(n + 1)
+        u_at = sample_knots(tk, uk, np.concatenate([tgrid, tgrid[:-1] + h / 2]), zoh=zoh)
+        # zero-order hold must not reach past a knot inside a step: sample the held value at step start
+        u_nodes, u_mid = u_at[: n + 1], u_at[n + 1:]
+        if zoh:
+            u_mid = u_nodes[:-1]
+            u_end = u_nodes[:-1]
+        else:
+            u_end = u_nodes[1:]
+        stepper = step.mapaccum(n)
+        xs_phase = np.asarray(stepper(x, u_nodes[:-1].T, u_mid.T, u_end.T, h)).T
+        x = xs_phase[-1].copy()
+        ts.extend(tgrid[1:])
+        xs.extend(xs_phase)
+    return np.asarray(ts), np.asarray(xs)
+
+
+def final_angle_error_deg(plan: GraspPlan) -> float:
+    """|φ_reintegrated(T) − φ_planned(T)|, degrees."""
+    _, x = reintegrate(plan)
+    return abs(math.degrees(x[-1, 0] - plan.x[-1, 0]))

@@ -1,0 +1,292 @@
+"""The loggers: sim.mcap (Foxglove schemas, read back and checked), session.rrd, figure5.png."""
+
+from __future__ import annotations
+
+import json
+import math
+import shutil
+import struct
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+from mcap_protobuf.decoder import DecoderFactory
+
+from validate import mcap_log
+from validate.figure import time_to_s, write_figure5
+from validate.logs import open_instructions, write_logs
+from validate.rerun_log import spawn_viewer, write_rrd
+from validate.synthetic import synthetic_plan, synthetic_replay, synthetic_report
+
+
+def _rerun() -> str:
+    exe = Path(sys.executable).with_name("rerun")
+    found = str(exe) if exe.exists() else shutil.which("rerun")
+    assert found, "the rerun executable (rerun-sdk) is required"
+    return found
+
+
+@pytest.fixture(scope="module")
+def data():
+    plan = synthetic_plan()
+    replay = synthetic_replay(plan)
+    return plan, replay, synthetic_report(plan, replay)
+
+
+@pytest.fixture(scope="module")
+def out(tmp_path_factory, data):
+    plan, replay, report = data
+    d = tmp_path_factory.mktemp("logs")
+    return write_logs(plan, replay, report, d)
+
+
+def _read(path: Path):
+    """All messages as (topic, schema name, log_time, decoded proto), plus the summary."""
+    msgs = []
+    with open(path, "rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        summary = reader.get_summary()
+        for schema, channel, message, proto in reader.iter_decoded_messages():
+            msgs.append((channel.topic, schema.name, message.log_time, message.publish_time, proto, message.data))
+    return msgs, summary
+
+
+def test_writes_three_files(out):
+    assert set(out) == {"mcap", "rrd", "figure"}
+    for p in out.values():
+        assert p.exists() and p.stat().st_size > 1000
+
+
+def test_mcap_topics_schemas_and_counts(out, data):
+    plan, replay, _ = data
+    msgs, summary = _read(out["mcap"])
+    seen = {}
+    for topic, schema, *_ in msgs:
+        seen.setdefault(topic, set()).add(schema)
+    assert {t: {s} for t, s in mcap_log.TOPICS.items()} == seen
+    counts = {t: 0 for t in mcap_log.TOPICS}
+    for topic, *_ in msgs:
+        counts[topic] += 1
+    k = mcap_log.decimation_step(replay.timestep_s, mcap_log.LOG_RATE_HZ)
+    assert k == 10  # 1 ms replay, 100 Hz
+    n_num = math.ceil(replay.t.size / k)
+    for t in mcap_log.NUMERIC_TOPICS:
+        assert counts[t] == n_num, t
+    n_sc = math.ceil(replay.t.size / mcap_log.decimation_step(replay.timestep_s, mcap_log.SCENE_RATE_HZ))
+    for t in mcap_log.SCENE_TOPICS:
+        assert counts[t] == n_sc, t
+    for t in mcap_log.STATIC_TOPICS:
+        assert counts[t] == 1, t
+    n_switch = len(data[2]["switch_events"])
+    assert counts["/events"] == len(plan.modes) + len(replay.contact_events) + n_switch + 1
+    assert summary.statistics.message_count == len(msgs)
+
+
+def test_mcap_times_are_sim_time(out, data):
+    plan, replay, _ = data
+    msgs, _ = _read(out["mcap"])
+    T_ns = int(round(plan.task.duration_s * 1e9))
+    times = np.array([m[2] for m in msgs])
+    assert times.min() == 0 and times.max() <= T_ns
+    assert all(m[2] == m[3] for m in msgs)  # publish_time = log_time
+    assert np.all(np.diff(times) >= 0)  # written in time order
+    idx = mcap_log.logged_indices(replay)
+    state_times = [m[2] for m in msgs if m[0] == "/sim/state"]
+    assert state_times == mcap_log.time_ns(replay.t[idx]).tolist()
+    # Foxglove header stamps equal the log time
+    for topic, _, lt, _, proto, _ in msgs:
+        if topic == "/tf":
+            assert all(tr.timestamp.ToNanoseconds() == lt for tr in proto.transforms)
+        elif topic == "/events":
+            assert proto.timestamp.ToNanoseconds() == lt
+
+
+def test_mcap_values_equal_replay(out, data):
+    plan, replay, _ = data
+    msgs, _ = _read(out["mcap"])
+    idx = mcap_log.logged_indices(replay)
+
+    def table(topic, fields):
+        rows = [m[4] for m in msgs if m[0] == topic]
+        return np.array([[getattr(r, f) for f in fields] for r in rows])
+
+    names = list(mcap_log.STATE_FIELDS[:10])
+    np.testing.assert_array_equal(table("/sim/state", names), replay.x_sim[idx])
+    np.testing.assert_array_equal(table("/plan/state", names), replay.x_plan[idx])
+    np.testing.assert_allclose(table("/sim/state", ["phi_deg"])[:, 0], np.degrees(replay.x_sim[idx, 0]))
+    np.testing.assert_allclose(table("/sim/state", ["theta2_minus_pi_deg"])[:, 0],
+                               np.degrees(replay.x_sim[idx, 7] - math.pi))
+    np.testing.assert_array_equal(table("/sim/state", ["phase"])[:, 0], replay.mode[idx])
+    np.testing.assert_allclose(table("/tracking_error", names), replay.x_sim[idx] - replay.x_plan[idx])
+    F = ["F1x", "F1y", "F2x", "F2y"]
+    np.testing.assert_array_equal(table("/sim/contact", F), replay.contact_force_sim[idx])
+    np.testing.assert_array_equal(table("/plan/contact", F), replay.contact_force_plan[idx])
+    np.testing.assert_array_equal(table("/sim/contact", ["finger1_in_contact", "finger2_in_contact"]),
+                                  replay.in_contact[idx].astype(float))
+    np.testing.assert_array_equal(table("/input", list(mcap_log.INPUT_FIELDS)), replay.u[idx])
+    # the friction-cone columns: μ·normal, |tangential| from the force and the finger angle
+    nrm = table("/sim/contact", ["finger2_normal_N"])[:, 0]
+    th2 = replay.x_sim[idx, 7]
+    f2 = replay.contact_force_sim[idx, 2:]
+    np.testing.assert_allclose(nrm, -(f2[:, 0] * np.cos(th2) + f2[:, 1] * np.sin(th2)), atol=1e-12)
+    # the disk frame turns with the simulated φ
+    isc = mcap_log.logged_indices(replay, mcap_log.SCENE_RATE_HZ)
+    tf = [m[4] for m in msgs if m[0] == "/tf"]
+    yaw = np.array([2 * math.atan2(p.transforms[0].rotation.z, p.transforms[0].rotation.w) for p in tf])
+    assert tf[0].transforms[0].child_frame_id == "disk" and tf[0].transforms[1].child_frame_id == "disk_plan"
+    np.testing.assert_allclose(yaw, replay.x_sim[isc, 0], atol=1e-12)
+    # finger points: float32 xyz, sim then plan
+    pcs = [m[4] for m in msgs if m[0] == "/points/fingers"]
+    xyz = np.frombuffer(pcs[-1].data, dtype=[("p", "<f4", 3), ("c", "u1", 4)])["p"]
+    np.testing.assert_allclose(xyz[:2, :2], replay.finger_pos_sim[isc[-1]], atol=1e-6)
+    np.testing.assert_allclose(xyz[2:, :2], replay.finger_pos_plan[isc[-1]], atol=1e-6)
+
+
+def test_mcap_scene_content(out, data):
+    plan, _, _ = data
+    msgs, _ = _read(out["mcap"])
+    static = next(m[4] for m in msgs if m[0] == "/scene/static")
+    ids = {e.id: e for e in static.entities}
+    assert {"disk", "disk_plan_mark", "workspace_cones"} <= set(ids)
+    assert ids["disk"].frame_id == "disk" and ids["disk"].cylinders[0].size.x == pytest.approx(2.0)
+    assert len(ids["workspace_cones"].triangles) == 2
+    dyn = [m[4] for m in msgs if m[0] == "/scene/dynamic"]
+    assert {e.id for e in dyn[len(dyn) // 2].entities} == {"fingers_sim", "fingers_plan", "contact_forces"}
+    assert any(a.shaft_length > 0 for a in dyn[len(dyn) // 2].entities[2].arrows)
+    ghost = dyn[0].entities[1].spheres[0].color.a
+    assert 0 < ghost < 1
+    logs = [m[4].message for m in msgs if m[0] == "/events"]
+    assert any("contact make: finger 1" in s for s in logs) and any("phase 1: mode D2" in s for s in logs)
+
+
+def test_every_message_decodes_against_its_schema(out):
+    """Each payload parses with the installed Foxglove class (or the graspgait schema) with no unknown fields."""
+    import importlib
+
+    from google.protobuf.unknown_fields import UnknownFieldSet
+
+    msgs, _ = _read(out["mcap"])
+    classes = {}
+    for topic, schema, _, _, proto, raw in msgs:
+        if schema not in classes:
+            pkg, name = schema.split(".", 1)
+            classes[schema] = (getattr(importlib.import_module(f"foxglove_schemas_protobuf.{name}_pb2"), name)
+                               if pkg == "foxglove" else mcap_log.numeric_message_class(schema))
+        m = classes[schema].FromString(raw)
+        assert len(UnknownFieldSet(m)) == 0, topic
+        assert m.SerializeToString() == proto.SerializeToString()
+
+
+def test_numeric_encoder_matches_protobuf():
+    cls = mcap_log.numeric_message_class("graspgait.State")
+    vals = np.array([[float(i) * 0.5 - 3 + j for i in range(len(mcap_log.STATE_FIELDS))] for j in range(3)])
+    for row, payload in zip(vals, mcap_log.encode_doubles(vals)):
+        m = cls.FromString(payload)
+        assert [getattr(m, f) for f in mcap_log.STATE_FIELDS] == row.tolist()
+
+
+def test_mcap_deterministic(tmp_path, data):
+    plan, replay, report = data
+    a, b = tmp_path / "a.mcap", tmp_path / "b.mcap"
+    mcap_log.write_mcap(plan, replay, a, report=report)
+    mcap_log.write_mcap(plan, replay, b, report=report)
+    assert a.read_bytes() == b.read_bytes()
+
+
+def test_rerun_mcap_check(out):
+    r = subprocess.run([_rerun(), "mcap", "check", str(out["mcap"])], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stdout + r.stderr
+
+
+def test_rerun_mcap_convert_understands_scene(out, tmp_path):
+    rrd = tmp_path / "from_mcap.rrd"
+    r = subprocess.run([_rerun(), "mcap", "convert", "--timeline-type", "duration", str(out["mcap"]), "-o", str(rrd)],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    v = subprocess.run([_rerun(), "rrd", "verify", str(rrd)], capture_output=True, text=True, timeout=60)
+    assert v.returncode == 0, v.stdout + v.stderr
+    p = subprocess.run([_rerun(), "rrd", "print", str(rrd)], capture_output=True, text=True, timeout=60)
+    text = p.stdout
+    assert "/tf - data columns: [Transform3D:child_frame" in text
+    assert "/points/fingers - data columns: [CoordinateFrame:frame" in text and "Points3D:positions" in text
+    assert "/events - data columns: [TextLog:level TextLog:text]" in text
+
+
+def test_rrd_verify_and_entities(out):
+    r = subprocess.run([_rerun(), "rrd", "verify", str(out["rrd"])], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stdout + r.stderr
+    p = subprocess.run([_rerun(), "rrd", "print", str(out["rrd"])], capture_output=True, text=True, timeout=60)
+    text = p.stdout
+    for ent, comp in (("/scene/disk", "Transform3D:quaternion"), ("/scene/disk/body", "Cylinders3D"),
+                      ("/scene/disk/mark", "LineStrips3D"), ("/scene/disk_plan", "Transform3D:quaternion"),
+                      ("/scene/workspace", "LineStrips3D"), ("/scene/fingers/sim", "Points3D:positions"),
+                      ("/scene/fingers/plan", "Points3D:positions"), ("/scene/forces/sim", "Arrows3D"),
+                      ("/plots/angles", "Scalars:scalars"), ("/plots/velocities", "Scalars:scalars"),
+                      ("/plots/tracking_error", "Scalars:scalars"), ("/plots/contact/finger1", "Scalars:scalars"),
+                      ("/plots/contact/finger2", "Scalars:scalars"), ("/modes/planned", "StateChange:state"),
+                      ("/modes/contact", "StateChange:state"), ("/events", "TextLog:text"),
+                      ("/report", "TextDocument")):
+        assert any(f"- {ent} - data columns:" in ln and comp in ln for ln in text.splitlines()), ent
+    v = subprocess.run([_rerun(), "rrd", "print", "-vvv", str(out["rrd"])], capture_output=True, text=True, timeout=60)
+    for view in ("Scene (top view", "TimeSeries", "TextLog", "StateTimeline", "Fig. 5(a)", "Fig. 5(b)", "sim_time"):
+        assert view in v.stdout, view
+    assert "1001 rows" in text  # plots at 100 Hz over 10 s
+
+
+def test_figure_png(out):
+    data = out["figure"].read_bytes()
+    assert data[:8] == b"\x89PNG\r\n\x1a\n"
+    w, h = struct.unpack(">II", data[16:24])
+    assert 600 <= w <= 3000 and 500 <= h <= 3000
+    assert not list(out["figure"].parent.glob(".*.tmp"))
+
+
+def test_time_to_s():
+    sw = np.array([3.22, 7.01])
+    s = time_to_s(np.array([0.0, 3.22, 7.01, 10.0, 5.115, -1.0, 11.0]), sw, 10.0)
+    np.testing.assert_allclose(s, [0, 1 / 3, 2 / 3, 1, 0.5, 0, 1])
+    t = np.linspace(0, 10, 101)
+    assert np.all(np.diff(time_to_s(t, sw, 10.0)) > 0)
+
+
+def test_rrd_without_report(tmp_path, data):
+    plan, replay, _ = data
+    p = tmp_path / "s.rrd"
+    write_rrd(plan, replay, None, p)
+    r = subprocess.run([_rerun(), "rrd", "verify", str(p)], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0
+
+
+def test_open_instructions_and_spawn(out, monkeypatch):
+    lines = open_instructions(out)
+    text = "\n".join(lines)
+    assert f"rerun {out['rrd']}" in text and "Foxglove" in text and f"rerun {out['mcap']}" in text
+    assert "python -m mujoco.viewer --mjcf models/scene.xml" in text
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    if sys.platform.startswith("linux"):
+        assert spawn_viewer(out["rrd"]).startswith("no viewer started: no display")
+
+
+@pytest.mark.slow
+def test_real_pipeline_logs(tmp_path):
+    """Plan the default task, replay it in MuJoCo, and log it: the files pass the rerun checks."""
+    from models.task import Task
+    from planner.grasp import plan_grasp_gait
+    from validate.replay import replay as run_replay
+    from validate.metrics import compute_report
+
+    plan = plan_grasp_gait(Task())
+    rep = run_replay(plan)
+    report = compute_report(plan, rep)
+    json.dumps(report)
+    paths = write_logs(plan, rep, report, tmp_path)
+    for args in (["mcap", "check", str(paths["mcap"])], ["rrd", "verify", str(paths["rrd"])]):
+        r = subprocess.run([_rerun(), *args], capture_output=True, text=True, timeout=60)
+        assert r.returncode == 0, r.stdout + r.stderr
+    msgs, _ = _read(paths["mcap"])
+    n = sum(1 for m in msgs if m[0] == "/sim/state")
+    assert n == len(mcap_log.logged_indices(rep))

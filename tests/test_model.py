@@ -1,0 +1,177 @@
+"""The generated MuJoCo model: compiles cleanly, named, matches the Task, and agrees with the planner's dynamics."""
+
+from __future__ import annotations
+
+import math
+
+import mujoco
+import numpy as np
+import pytest
+
+from models import mjcf
+from models.task import Task
+from planner.dynamics import finger_disk_rhs
+
+OTHER_TASK = Task(disk_radius_m=0.5, disk_inertia_kgm2=0.3, finger_mass_kg=(2.0, 3.0), tip_radius_m=0.02,
+                  friction_coefficient=0.7)
+
+# Both MuJoCo (free finger: qacc = u/m) and the planner evaluate Newton's law exactly; they differ only by
+# round-off and by the polar<->cartesian conversion.
+FREE_ATOL = 1e-10  # m/s², rad/s²
+# In contact MuJoCo applies the force at the middle of the penetration, R - depth/2 from the axis, the
+# planner at the rim R: a relative torque-arm difference depth/(2R) (~1e-6 at the depths used), plus the
+# solver's tolerance on the contact force.
+CONTACT_RTOL = 1e-5
+
+
+def _names(model, objtype, n):
+    return [mujoco.mj_id2name(model, objtype, i) for i in range(n)]
+
+
+@pytest.mark.parametrize("task", [Task(), OTHER_TASK], ids=["default", "other"])
+def test_model_compiles_and_steps_without_warnings(task):
+    model = mjcf.compile_model(task)
+    data = mujoco.MjData(model)
+    rng = np.random.default_rng(0)
+    for _ in range(200):
+        data.ctrl[:] = rng.normal(0, 1, 4)
+        mujoco.mj_step(model, data)
+    assert np.all(data.warning.number == 0), data.warning.number
+    assert np.all(np.isfinite(data.qpos)) and np.all(np.isfinite(data.qvel))
+
+
+def test_every_element_is_named():
+    model = mjcf.compile_model(Task())
+    O = mujoco.mjtObj
+    groups = {"body": (O.mjOBJ_BODY, model.nbody), "joint": (O.mjOBJ_JOINT, model.njnt),
+              "geom": (O.mjOBJ_GEOM, model.ngeom), "site": (O.mjOBJ_SITE, model.nsite),
+              "actuator": (O.mjOBJ_ACTUATOR, model.nu), "sensor": (O.mjOBJ_SENSOR, model.nsensor),
+              "pair": (O.mjOBJ_PAIR, model.npair)}
+    for what, (objtype, n) in groups.items():
+        names = _names(model, objtype, n)
+        if what == "body":
+            names = names[1:]  # the world body
+        assert n > 0 and all(names), f"unnamed {what}: {names}"
+    assert _names(model, O.mjOBJ_JOINT, model.njnt) == list(mjcf.JOINT_NAMES)
+    assert _names(model, O.mjOBJ_ACTUATOR, model.nu) == list(mjcf.ACTUATOR_NAMES)
+    for name in ("disk", "finger1", "finger2"):
+        model.body(name)
+    for name in ("disk", "finger1_tip", "finger2_tip"):
+        model.geom(name)
+
+
+def test_checked_in_xml_is_generated():
+    assert mjcf.XML_PATH.read_text() == mjcf.model_xml(Task()), "run `python -m models.mjcf`"
+    assert mjcf.SCENE_PATH.read_text() == mjcf.scene_xml(), "run `python -m models.mjcf`"
+    scene = mujoco.MjModel.from_xml_path(str(mjcf.SCENE_PATH))
+    assert scene.nbody == mjcf.compile_model(Task()).nbody
+    text = mjcf.XML_PATH.read_text()
+    assert "<!--" in text and "solref" in text and "GENERATED" in text
+
+
+@pytest.mark.parametrize("task", [Task(), OTHER_TASK], ids=["default", "other"])
+def test_physical_constants_come_from_the_task(task):
+    model = mjcf.compile_model(task)
+    assert model.body("disk").inertia[2] == pytest.approx(task.disk_inertia_kgm2, rel=1e-12)
+    assert model.body("finger1").mass[0] == pytest.approx(task.finger_mass_kg[0], rel=1e-12)
+    assert model.body("finger2").mass[0] == pytest.approx(task.finger_mass_kg[1], rel=1e-12)
+    assert model.geom("disk").size[0] == pytest.approx(task.disk_radius_m, rel=1e-12)
+    for g in ("finger1_tip", "finger2_tip"):
+        assert model.geom(g).size[0] == pytest.approx(task.tip_radius_m, rel=1e-12)
+    for p in range(model.npair):
+        assert model.pair_friction[p][:2] == pytest.approx([task.friction_coefficient] * 2, rel=1e-12)
+        assert model.pair_dim[p] == 3
+    assert np.allclose(model.opt.gravity, 0)
+    assert model.opt.timestep == mjcf.TIMESTEP_S
+    # qpos0 is the grasp: slide qpos = world xy of the tip centres
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    assert data.body("finger1").xpos[:2] == pytest.approx([task.contact_radius_m, 0], abs=1e-12)
+    assert data.body("finger2").xpos[:2] == pytest.approx([-task.contact_radius_m, 0], abs=1e-12)
+    data.qpos[1:3] = [0.3, -0.7]
+    mujoco.mj_forward(model, data)
+    assert data.body("finger1").xpos[:2] == pytest.approx([0.3, -0.7], abs=1e-12)
+
+
+def test_tip_radius_zero_is_refused():
+    with pytest.raises(ValueError, match="sphere"):
+        mjcf.compile_model(Task(tip_radius_m=0.0))
+
+
+# --- dynamics agreement -------------------------------------------------------------------------------
+def _polar_acc_to_cartesian(x, xd, i):
+    r, th, rd, thd = x[2 + 4 * i: 6 + 4 * i]
+    rdd, thdd = xd[4 + 4 * i], xd[5 + 4 * i]
+    c, s = math.cos(th), math.sin(th)
+    a_r, a_t = rdd - r * thd**2, r * thdd + 2 * rd * thd
+    return np.array([a_r * c - a_t * s, a_r * s + a_t * c])
+
+
+def _set_polar(model, data, x):
+    data.qpos[0], data.qvel[0] = x[0], x[1]
+    for i in range(2):
+        r, th, rd, thd = x[2 + 4 * i: 6 + 4 * i]
+        c, s = math.cos(th), math.sin(th)
+        data.qpos[1 + 2 * i: 3 + 2 * i] = [r * c, r * s]
+        data.qvel[1 + 2 * i: 3 + 2 * i] = [rd * c - r * thd * s, rd * s + r * thd * c]
+
+
+@pytest.mark.parametrize("task", [Task(), OTHER_TASK], ids=["default", "other"])
+def test_free_fingers_agree_with_planner_dynamics(task):
+    model, rng = mjcf.compile_model(task), np.random.default_rng(1)
+    data = mujoco.MjData(model)
+    for _ in range(20):
+        x = np.array([rng.uniform(-1, 1), rng.uniform(-1, 1),
+                      task.contact_radius_m + rng.uniform(0.01, 0.5), rng.uniform(-0.3, 0.3),
+                      rng.normal(), rng.normal(),
+                      task.contact_radius_m + rng.uniform(0.01, 0.5), math.pi + rng.uniform(-0.3, 0.3),
+                      rng.normal(), rng.normal()])
+        u = rng.normal(0, 2, 4)
+        _set_polar(model, data, x)
+        data.ctrl[:] = u
+        mujoco.mj_forward(model, data)
+        assert data.ncon == 0
+        xd = np.asarray(finger_disk_rhs(task, x, u, np.zeros(4))).ravel()
+        assert data.qacc[0] == pytest.approx(xd[1], abs=FREE_ATOL)
+        for i in range(2):
+            assert data.qacc[1 + 2 * i: 3 + 2 * i] == pytest.approx(_polar_acc_to_cartesian(x, xd, i), abs=FREE_ATOL)
+
+
+@pytest.mark.parametrize("finger", [1, 2])
+def test_sticking_contact_agrees_with_planner_dynamics(finger):
+    """With MuJoCo's own contact force as F, the planner's eqs. 17-18 give MuJoCo's accelerations."""
+    task = OTHER_TASK
+    model, rng = mjcf.compile_model(task), np.random.default_rng(2)
+    data = mujoco.MjData(model)
+    lay = mjcf.contact_sensor_layout()
+    sl = slice(model.sensor(f"finger{finger}_contact").adr[0],
+               model.sensor(f"finger{finger}_contact").adr[0] + model.sensor(f"finger{finger}_contact").dim[0])
+    i = finger - 1
+    for _ in range(20):
+        phi_dot = rng.uniform(-0.5, 0.5)
+        x = np.zeros(10)
+        x[0], x[1] = rng.uniform(-1, 1), phi_dot
+        for j in range(2):
+            x[2 + 4 * j] = task.contact_radius_m + 0.3
+            x[3 + 4 * j] = j * math.pi + rng.uniform(-0.3, 0.3)
+        x[2 + 4 * i] = task.contact_radius_m - rng.uniform(1e-7, 1e-6)  # pressed in
+        x[5 + 4 * i] = task.disk_radius_m * phi_dot / x[2 + 4 * i]  # sticking: r θ̇ = R φ̇
+        th = x[3 + 4 * i]
+        u = rng.normal(0, 1, 4)
+        u[2 * i: 2 * i + 2] += -2.0 * np.array([math.cos(th), math.sin(th)])  # push onto the disk
+        _set_polar(model, data, x)
+        data.ctrl[:] = u
+        mujoco.mj_forward(model, data)
+        block = data.sensordata[sl]
+        assert block[lay["found"]][0] == 1 and block[lay["dist"]][0] < 0
+        n, t1 = block[lay["normal"]], block[lay["tangent"]]
+        f = block[lay["force"]]
+        Fw = f[0] * n + f[1] * t1 + f[2] * np.cross(n, t1)  # force of the finger on the disk, world
+        F = np.zeros(4)
+        F[2 * i: 2 * i + 2] = Fw[:2]
+        assert -(F[2 * i] * math.cos(th) + F[2 * i + 1] * math.sin(th)) > 0  # it pushes
+        xd = np.asarray(finger_disk_rhs(task, x, u, F)).ravel()
+        scale = np.abs(u).max() + 1.0
+        assert data.qacc[0] == pytest.approx(xd[1], rel=CONTACT_RTOL, abs=CONTACT_RTOL * scale / task.disk_inertia_kgm2)
+        a = _polar_acc_to_cartesian(x, xd, i) * task.finger_mass_kg[i]
+        assert data.qacc[1 + 2 * i: 3 + 2 * i] * task.finger_mass_kg[i] == pytest.approx(a, abs=CONTACT_RTOL * scale)

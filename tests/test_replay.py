@@ -1,0 +1,175 @@
+"""Open-loop MuJoCo replay: control sampling, determinism, finite outputs, thresholds, bad plan files."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+
+import numpy as np
+import pytest
+
+from models.task import Task
+from planner.result import GraspPlan, PlanFileError, Status, save_plan, to_json_dict
+from validate import metrics
+from validate.replay import ReplayInputError, control_averages, replay
+from validate.simulate import simulate
+
+
+# --- a small synthetic plan (no planner needed) -------------------------------------------------------
+def _toy_plan(task: Task = Task(), u_interpolation: str = "linear") -> GraspPlan:
+    """Both fingers resting on a disk at rest, finger 2 pressing with the minimum normal force: the
+    physics is trivial, but the file is a complete, valid plan (two switches)."""
+    T = task.duration_s
+    sw = np.array([T / 3, 2 * T / 3])
+    t = np.array([0, T / 6, sw[0], sw[0], T / 2, sw[1], sw[1], 5 * T / 6, T])
+    phase = np.array([0, 0, 0, 1, 1, 1, 2, 2, 2])
+    x = np.zeros((len(t), 10))
+    x[:, 2] = x[:, 6] = task.contact_radius_m
+    x[:, 7] = math.pi
+    fn = task.min_normal_force_N
+    F = np.zeros((len(t), 4))
+    F[phase != 1, 2] = fn           # finger 2 at θ = π pushes toward +x
+    F[phase == 1, 0] = -fn          # finger 1 at θ = 0 pushes toward −x
+    u = F.copy()                    # at rest: u balances the contact reaction
+    return GraspPlan(status=Status.SOLVED, message="toy", task=task, switch_times=sw, t=t, phase=phase, x=x,
+                     u=u, contact_force=F, cost=0.0, solver={"name": "toy"}, u_interpolation=u_interpolation,
+                     max_violation=0.0)
+
+
+def test_control_averages_are_exact_cell_means():
+    plan = _toy_plan()
+    t = np.array([0.0, 1.0])
+    ramp = dataclasses.replace(plan, t=np.array([0.0, 2.0]), phase=np.array([0, 0]),
+                               u=np.array([[0.0, 0, 0, 0], [2.0, 0, 0, 0]]), x=plan.x[:2],
+                               contact_force=plan.contact_force[:2])
+    assert control_averages(ramp, t, 0.5)[:, 0] == pytest.approx([0.25, 1.25])  # midpoint values
+    zoh = dataclasses.replace(ramp, u_interpolation="zoh")
+    assert control_averages(zoh, t, 0.5)[:, 0] == pytest.approx([0.0, 0.0])
+    # across a switch knot the new row applies from the switch on
+    sw = dataclasses.replace(ramp, t=np.array([0.0, 1.0, 1.0, 2.0]), phase=np.array([0, 0, 1, 1]),
+                             u=np.array([[1.0, 0, 0, 0], [1.0, 0, 0, 0], [3.0, 0, 0, 0], [3.0, 0, 0, 0]]),
+                             x=plan.x[:4], contact_force=plan.contact_force[:4])
+    assert control_averages(sw, np.array([0.75]), 0.5)[:, 0] == pytest.approx([2.0])
+    assert control_averages(sw, np.array([2.0]), 0.5)[:, 0] == pytest.approx([3.0])  # held after the end
+
+
+def test_toy_replay_is_finite_and_holds_the_grasp():
+    plan = _toy_plan(Task(duration_s=1.0))
+    rep = replay(plan)
+    n = round(plan.task.duration_s / rep.timestep_s) + 1
+    for f in dataclasses.fields(rep):
+        v = getattr(rep, f.name)
+        if isinstance(v, np.ndarray):
+            assert v.shape[0] == n, f.name
+            assert np.all(np.isfinite(v.astype(float))), f.name
+    assert rep.t[0] == 0 and rep.t[-1] == pytest.approx(plan.task.duration_s)
+    assert rep.in_contact[0, 1] and not rep.in_contact[0, 0]  # finger 2 starts loaded, finger 1 leaves
+    assert rep.contact_events[0].finger == 1 and rep.contact_events[0].kind == "break"
+    assert rep.contact_events[0].time_s == 0.0
+    assert np.abs(rep.x_sim[:, 0]).max() < 1e-9  # nothing turns the disk
+    assert rep.penetration_m.max() < 1e-6
+    # the loaded finger's contact force on the disk matches the plan while it stays loaded
+    k = (rep.mode == 0) & (rep.t + rep.timestep_s <= plan.switch_times[0])  # steps not straddling the switch
+    assert rep.contact_force_sim[k, 2] == pytest.approx(rep.contact_force_plan[k, 2], abs=1e-6)
+
+
+# --- bad input ------------------------------------------------------------------------------------------
+def _write(path, d):
+    path.write_text(json.dumps(d))
+    return path
+
+
+def _bad_variants(d):
+    missing = dict(d)
+    del missing["x"]
+    shape = dict(d, u=[row[:3] for row in d["u"]])
+    nan = dict(d, x=[[float("nan")] + row[1:] for row in d["x"]])
+    fmt = dict(d, format="graspgait.plan/99")
+    return {"missing key": missing, "wrong shape": shape, "NaN": nan, "unknown format": fmt}
+
+
+@pytest.mark.parametrize("kind", ["missing key", "wrong shape", "NaN", "unknown format"])
+def test_bad_plan_file_raises_and_writes_nothing(tmp_path, kind):
+    d = to_json_dict(_toy_plan())
+    path = tmp_path / "plan.json"
+    path.write_text(json.dumps(_bad_variants(d)[kind]))  # json.dumps writes NaN as the NaN token
+    out = tmp_path / "out"
+    with pytest.raises(PlanFileError):
+        simulate(path, out)
+    assert not out.exists()
+
+
+def test_tip_radius_zero_raises_replay_input_error(tmp_path):
+    plan = _toy_plan(Task(tip_radius_m=0.0))
+    path = tmp_path / "plan.json"
+    save_plan(plan, path)
+    out = tmp_path / "out"
+    with pytest.raises(ReplayInputError, match="tip radius|tip_radius"):
+        simulate(path, out)
+    assert not out.exists()
+    with pytest.raises(ReplayInputError):
+        replay(plan)
+
+
+def test_existing_out_dir_untouched_on_bad_plan(tmp_path):
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "keep.txt").write_text("x")
+    path = tmp_path / "plan.json"
+    path.write_text("{not json")
+    with pytest.raises(PlanFileError):
+        simulate(path, out)
+    assert [p.name for p in out.iterdir()] == ["keep.txt"]
+
+
+# --- the default plan, end to end --------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def default_plan_path(tmp_path_factory):
+    from planner.grasp import plan_grasp_gait
+
+    plan = plan_grasp_gait(Task())
+    assert plan.ok, plan.message
+    path = tmp_path_factory.mktemp("plan") / "plan.json"
+    save_plan(plan, path)
+    return path
+
+
+@pytest.fixture(scope="module")
+def default_report(default_plan_path, tmp_path_factory):
+    out = tmp_path_factory.mktemp("sim")
+    report, rep, plan = simulate(default_plan_path, out)
+    return report, rep, plan, out
+
+
+@pytest.mark.slow
+def test_replay_is_deterministic(default_plan_path, default_report, tmp_path):
+    report, _, _, out = default_report
+    report2, _, _ = simulate(default_plan_path, tmp_path / "again")
+    assert (tmp_path / "again" / "report.json").read_text() == (out / "report.json").read_text()
+    assert metrics.report_text(report) == metrics.report_text(report2)
+
+
+@pytest.mark.slow
+def test_report_format_and_finite(default_report):
+    report, rep, plan, out = default_report
+    assert json.loads((out / "report.json").read_text()) == json.loads(metrics.report_text(report))
+    assert report["format"] == "graspgait.report/1" and report["duration_s"] == plan.task.duration_s
+    for name, v in report["metrics"].items():
+        assert name.startswith("n_") or name.endswith(("_deg", "_mm", "_ms", "_N", "_ratio", "_per_s")), name
+        assert v is None or (isinstance(v, (int, float)) and math.isfinite(v)), name
+    assert set(report["passed"]) == set(report["thresholds"]) == set(metrics.THRESHOLDS)
+    assert report["ok"] == all(report["passed"].values())
+    assert len(report["switch_events"]) == 2 * plan.task.n_switches + 2
+    for f in dataclasses.fields(rep):
+        v = getattr(rep, f.name)
+        if isinstance(v, np.ndarray):
+            assert np.all(np.isfinite(v.astype(float))), f.name
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", list(metrics.THRESHOLDS))
+def test_default_plan_meets_threshold(default_report, name):
+    report = default_report[0]
+    value, limit = report["metrics"][name], metrics.THRESHOLDS[name]
+    assert value is not None and value <= limit, f"{name} = {value} > {limit}"

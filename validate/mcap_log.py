@@ -1,0 +1,668 @@
+"""sim.mcap: the replay as an MCAP file that Foxglove shows without configuration and Rerun can open.
+
+Encoding: Protobuf throughout. The scene uses Foxglove's well-known schemas (foxglove.SceneUpdate,
+foxglove.FrameTransforms, foxglove.PointCloud, foxglove.Log from foxglove_schemas_protobuf); the
+numeric series use small graspgait.* Protobuf messages of named double fields, which Foxglove's Plot
+panel plots by field path (e.g. `/sim/state.phi_deg`). Rerun 0.41's MCAP importer decodes
+FrameTransforms (→ Transform3D with named frames), PointCloud (→ Points3D) and Log (→ TextLog) from the
+Protobuf encoding but not SceneUpdate, so the scene is written twice: as SceneUpdate primitives for
+Foxglove and as coloured point clouds (fingers, disk rim and rotation mark, workspace edges) that both
+tools draw.
+
+Topics (t = simulated time since the start of the run; log_time = publish_time = t in ns):
+
+    /plan/state, /sim/state     graspgait.State          LOG_RATE_HZ    φ, θ, r and rates (SI) + degrees + phase
+    /tracking_error             graspgait.TrackingError  LOG_RATE_HZ    sim − plan per state, finger position error
+    /plan/contact, /sim/contact graspgait.Contact        LOG_RATE_HZ    F1x..F2y, normal, |tangential|, μ·normal, ...
+    /input                      graspgait.Input          LOG_RATE_HZ    feedforward forces u1x..u2y
+    /tf                         foxglove.FrameTransforms SCENE_RATE_HZ  world→disk (simulated φ), world→disk_plan
+    /scene/dynamic              foxglove.SceneUpdate     SCENE_RATE_HZ  fingers (sim, plan ghost), force arrows
+    /points/fingers             foxglove.PointCloud      SCENE_RATE_HZ  the four finger tips as points
+    /scene/static               foxglove.SceneUpdate     once at t = 0  disk + rotation mark, planned mark, workspace cones
+    /points/disk, /points/disk_plan, /points/workspace   once at t = 0  the same as points
+    /events                     foxglove.Log             at each event  contact make/break, phase changes, verdict
+
+The numeric topics carry one message per logged sample: every k-th replay sample with
+k = round(1 / (rate_hz · timestep_s)) (10 for the 1 ms replay at 100 Hz), starting with the first.
+Speed: numeric messages are encoded with numpy in one pass (fixed-layout double fields) instead of
+building a Protobuf object per message; the scene messages reuse one mutable Protobuf template per
+topic; the file is assembled by `_write_mcap_bytes`, which builds the Message records and message
+indexes in bulk with numpy and writes every other record (header, schemas, channels, chunks, chunk
+indexes, statistics, summary offsets, footer) with the `mcap` library's record classes. That is ~10×
+faster than `mcap.writer.Writer.add_message` per message. The output is a standard indexed, chunked,
+zstd-compressed MCAP (checked by `rerun mcap check` and read back with `mcap.reader` in the tests),
+and byte-identical for identical inputs (no wall-clock time is written anywhere).
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import math
+import os
+import struct
+import tempfile
+import zlib
+from pathlib import Path
+
+import numpy as np
+from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
+from mcap.data_stream import RecordBuilder
+from mcap.opcode import Opcode
+from mcap.records import (Channel, Chunk, ChunkIndex, DataEnd, Footer, Header, Metadata, MetadataIndex, Schema,
+                          Statistics, SummaryOffset)
+from mcap_protobuf.schema import build_file_descriptor_set
+
+from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
+from foxglove_schemas_protobuf.LinePrimitive_pb2 import LinePrimitive
+from foxglove_schemas_protobuf.Log_pb2 import Log
+from foxglove_schemas_protobuf.PackedElementField_pb2 import PackedElementField
+from foxglove_schemas_protobuf.PointCloud_pb2 import PointCloud
+from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
+
+from planner.result import GraspPlan, STATE_NAMES
+from validate.types import Replay
+
+LOG_RATE_HZ = 100.0  # numeric topics: one message per replay sample at this rate (every 10th at 1 ms)
+SCENE_RATE_HZ = 25.0  # /tf, /scene/dynamic, /points/fingers (and the Rerun scene): smooth enough for a disk turning ≤ 10°/s
+FORCE_SCALE_M_PER_N = 0.15  # drawn length of a contact-force arrow per newton
+MIN_TIP_DRAW_DIAMETER_M = 0.06  # finger tips are drawn at least this big (the real tip is 2 cm)
+
+WORLD_FRAME, DISK_FRAME, DISK_PLAN_FRAME = "world", "disk", "disk_plan"
+
+# --- numeric message layouts (name, unit) -----------------------------------------------------------
+STATE_FIELDS = tuple(STATE_NAMES) + ("phi_deg", "theta1_deg", "theta2_minus_pi_deg", "phi_dot_deg_s",
+                                     "theta1_dot_deg_s", "theta2_dot_deg_s", "phase")
+ERROR_FIELDS = tuple(STATE_NAMES) + ("phi_deg", "theta1_deg", "theta2_deg", "finger1_position_mm",
+                                     "finger2_position_mm")
+CONTACT_FIELDS = ("F1x", "F1y", "F2x", "F2y") + tuple(
+    f"finger{i}_{q}" for i in (1, 2)
+    for q in ("normal_N", "tangential_N", "tangential_abs_N", "mu_normal_N", "in_contact", "penetration_mm"))
+INPUT_FIELDS = ("u1x", "u1y", "u2x", "u2y")
+
+NUMERIC_SCHEMAS = {"graspgait.State": STATE_FIELDS, "graspgait.TrackingError": ERROR_FIELDS,
+                   "graspgait.Contact": CONTACT_FIELDS, "graspgait.Input": INPUT_FIELDS}
+NUMERIC_TOPICS = {"/plan/state": "graspgait.State", "/sim/state": "graspgait.State",
+                  "/tracking_error": "graspgait.TrackingError", "/plan/contact": "graspgait.Contact",
+                  "/sim/contact": "graspgait.Contact", "/input": "graspgait.Input"}
+SCENE_TOPICS = {"/tf": "foxglove.FrameTransforms", "/scene/dynamic": "foxglove.SceneUpdate",
+                "/points/fingers": "foxglove.PointCloud"}
+STATIC_TOPICS = {"/scene/static": "foxglove.SceneUpdate", "/points/disk": "foxglove.PointCloud",
+                 "/points/disk_plan": "foxglove.PointCloud", "/points/workspace": "foxglove.PointCloud"}
+EVENT_TOPICS = {"/events": "foxglove.Log"}
+TOPICS = {**NUMERIC_TOPICS, **SCENE_TOPICS, **STATIC_TOPICS, **EVENT_TOPICS}
+
+def _numeric_file_descriptor() -> descriptor_pb2.FileDescriptorProto:
+    fdp = descriptor_pb2.FileDescriptorProto(name="graspgait/telemetry.proto", package="graspgait",
+                                             syntax="proto3")
+    for full, fields in NUMERIC_SCHEMAS.items():
+        msg = fdp.message_type.add(name=full.split(".", 1)[1])
+        for number, name in enumerate(fields, start=1):
+            msg.field.add(name=name, number=number, type=descriptor_pb2.FieldDescriptorProto.TYPE_DOUBLE,
+                          label=descriptor_pb2.FieldDescriptorProto.LABEL_OPTIONAL)
+    return fdp
+
+
+_NUMERIC_FDP = _numeric_file_descriptor()
+_POOL = descriptor_pool.DescriptorPool()
+_POOL.Add(_NUMERIC_FDP)
+
+
+def numeric_message_class(schema_name: str):
+    """The Protobuf class of one graspgait.* numeric schema (for readers and tests)."""
+    return message_factory.GetMessageClass(_POOL.FindMessageTypeByName(schema_name))
+
+
+def _numeric_schema_data() -> bytes:
+    fds = descriptor_pb2.FileDescriptorSet()
+    fds.file.add().CopyFrom(_NUMERIC_FDP)
+    return fds.SerializeToString()
+
+
+def _varint(v: int) -> bytes:
+    out = bytearray()
+    while True:
+        b = v & 0x7F
+        v >>= 7
+        if v:
+            out.append(b | 0x80)
+        else:
+            out.append(b)
+            return bytes(out)
+
+
+def encode_doubles(values: np.ndarray) -> list[bytes]:
+    """Protobuf wire bytes of n messages whose fields 1..m are doubles: values (n, m) → n payloads.
+
+    Every field is written (also zeros), which every Protobuf decoder accepts; built in one numpy pass.
+    """
+    values = np.ascontiguousarray(values, dtype="<f8")
+    n, m = values.shape
+    tags = [_varint((j + 1) << 3 | 1) for j in range(m)]
+    width = sum(len(t) for t in tags) + 8 * m
+    buf = np.empty((n, width), np.uint8)
+    raw = values.view(np.uint8).reshape(n, m, 8)
+    off = 0
+    for j, tag in enumerate(tags):
+        buf[:, off:off + len(tag)] = np.frombuffer(tag, np.uint8)
+        off += len(tag)
+        buf[:, off:off + 8] = raw[:, j]
+        off += 8
+    flat = buf.tobytes()
+    return [flat[i * width:(i + 1) * width] for i in range(n)]
+
+
+# --- shared derived quantities ----------------------------------------------------------------------
+def decimation_step(timestep_s: float, rate_hz: float) -> int:
+    """Replay samples per logged sample: k = round(1 / (rate_hz · timestep_s)), at least 1."""
+    return max(1, int(round(1.0 / (rate_hz * timestep_s))))
+
+
+def logged_indices(replay: Replay, rate_hz: float = LOG_RATE_HZ) -> np.ndarray:
+    """Indices of the replay samples logged at `rate_hz`: every k-th sample from the first."""
+    return np.arange(0, replay.t.size, decimation_step(replay.timestep_s, rate_hz))
+
+
+def time_ns(t: np.ndarray) -> np.ndarray:
+    """Simulated time, s → integer ns (rounded), clipped at 0."""
+    return np.maximum(np.rint(np.asarray(t, float) * 1e9), 0).astype(np.int64)
+
+
+def contact_components(force: np.ndarray, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Normal and tangential parts of the force each finger exerts on the disk.
+
+    Args:
+        force: (n, 4) F1x, F1y, F2x, F2y, N, world frame.
+        theta: (n, 2) angle of each finger tip about the disk axis, rad.
+
+    Returns:
+        normal (n, 2): pushing component along −e_r (towards the axis), N — positive when pushing;
+        tangential (n, 2): component along e_θ (counter-clockwise), N.
+    """
+    fx, fy = force[:, 0::2], force[:, 1::2]
+    c, s = np.cos(theta), np.sin(theta)
+    return -(fx * c + fy * s), -fx * s + fy * c
+
+
+def _state_table(x: np.ndarray, phase: np.ndarray) -> np.ndarray:
+    deg = np.degrees
+    return np.column_stack([x, deg(x[:, 0]), deg(x[:, 3]), deg(x[:, 7] - math.pi), deg(x[:, 1]), deg(x[:, 5]),
+                            deg(x[:, 9]), phase])
+
+
+def _contact_table(force: np.ndarray, theta: np.ndarray, in_contact: np.ndarray, pen_m: np.ndarray,
+                   mu: float) -> np.ndarray:
+    normal, tang = contact_components(force, theta)
+    cols = [force]
+    for i in (0, 1):
+        cols += [normal[:, i:i + 1], tang[:, i:i + 1], np.abs(tang[:, i:i + 1]), mu * normal[:, i:i + 1],
+                 in_contact[:, i:i + 1].astype(float), 1e3 * pen_m[:, i:i + 1]]
+    return np.hstack(cols)
+
+
+def numeric_tables(plan: GraspPlan, replay: Replay, idx: np.ndarray) -> dict[str, np.ndarray]:
+    """The value table (n_logged, n_fields) written on each numeric topic, in field order."""
+    task = plan.task
+    xs, xp = replay.x_sim[idx], replay.x_plan[idx]
+    mode = np.asarray(replay.mode)[idx]
+    planned_contact = np.stack([np.array([task.contact_finger(int(p)) == j + 1 for p in mode], bool)
+                                for j in (0, 1)], 1) if mode.size else np.zeros((0, 2), bool)
+    err = xs - xp
+    fe_mm = 1e3 * np.linalg.norm(replay.finger_pos_sim[idx] - replay.finger_pos_plan[idx], axis=-1)
+    mu = task.friction_coefficient
+    return {
+        "/plan/state": _state_table(xp, mode),
+        "/sim/state": _state_table(xs, mode),
+        "/tracking_error": np.column_stack([err, np.degrees(err[:, [0, 3, 7]]), fe_mm]),
+        "/plan/contact": _contact_table(replay.contact_force_plan[idx], xp[:, [3, 7]], planned_contact,
+                                        np.zeros((idx.size, 2)), mu),
+        "/sim/contact": _contact_table(replay.contact_force_sim[idx], xs[:, [3, 7]], replay.in_contact[idx],
+                                       replay.penetration_m[idx], mu),
+        "/input": np.asarray(replay.u, float)[idx],
+    }
+
+
+# --- scene ----------------------------------------------------------------------------------------
+_C_DISK = (0.62, 0.64, 0.68, 1.0)
+_C_MARK = (0.85, 0.1, 0.1, 1.0)
+_C_GHOST_MARK = (0.85, 0.1, 0.1, 0.35)
+_C_FINGER = ((0.95, 0.55, 0.05, 1.0), (0.45, 0.2, 0.8, 1.0))
+_C_WORKSPACE = ((0.95, 0.55, 0.05, 0.18), (0.45, 0.2, 0.8, 0.18))
+_GHOST_ALPHA = 0.35
+
+
+def _set_color(c, rgba) -> None:
+    c.r, c.g, c.b, c.a = rgba
+
+
+def _set_yaw(q, yaw: float) -> None:
+    q.x, q.y, q.z, q.w = 0.0, 0.0, math.sin(yaw / 2), math.cos(yaw / 2)
+
+
+def _set_ts(ts, ns: int) -> None:
+    ts.seconds, ts.nanos = divmod(int(ns), 1_000_000_000)
+
+
+def _tip_diameter(plan: GraspPlan) -> float:
+    return max(2 * plan.task.tip_radius_m, MIN_TIP_DRAW_DIAMETER_M)
+
+
+def _static_scene(plan: GraspPlan) -> SceneUpdate:
+    task = plan.task
+    R, a = task.disk_radius_m, task.workspace_half_angle_rad
+    su = SceneUpdate()
+    disk = su.entities.add(id="disk", frame_id=DISK_FRAME, frame_locked=True)
+    cyl = disk.cylinders.add()
+    cyl.pose.position.z = -0.03
+    cyl.pose.orientation.w = 1.0
+    cyl.size.x = cyl.size.y = 2 * R
+    cyl.size.z = 0.06
+    cyl.bottom_scale = cyl.top_scale = 1.0
+    _set_color(cyl.color, _C_DISK)
+    mark = disk.lines.add(type=LinePrimitive.LINE_LIST, thickness=0.03, scale_invariant=False)
+    mark.pose.orientation.w = 1.0
+    for px, py in ((0.0, 0.0), (R, 0.0)):
+        p = mark.points.add()
+        p.x, p.y, p.z = px, py, 0.002
+    _set_color(mark.color, _C_MARK)
+    ghost = su.entities.add(id="disk_plan_mark", frame_id=DISK_PLAN_FRAME, frame_locked=True)
+    gm = ghost.lines.add(type=LinePrimitive.LINE_LIST, thickness=0.03, scale_invariant=False)
+    gm.pose.orientation.w = 1.0
+    for px, py in ((0.0, 0.0), (R, 0.0)):
+        p = gm.points.add()
+        p.x, p.y, p.z = px, py, 0.004
+    _set_color(gm.color, _C_GHOST_MARK)
+    ws = su.entities.add(id="workspace_cones", frame_id=WORLD_FRAME, frame_locked=True)
+    r_out = 1.35 * R
+    for i, centre in enumerate((0.0, math.pi)):
+        tri = ws.triangles.add()
+        tri.pose.orientation.w = 1.0
+        ang = np.linspace(centre - a, centre + a, 13)
+        for a0, a1 in zip(ang[:-1], ang[1:]):
+            for px, py in ((0.0, 0.0), (r_out * math.cos(a0), r_out * math.sin(a0)),
+                           (r_out * math.cos(a1), r_out * math.sin(a1))):
+                p = tri.points.add()
+                p.x, p.y, p.z = px, py, 0.001
+        _set_color(tri.color, _C_WORKSPACE[i])
+        edge = ws.lines.add(type=LinePrimitive.LINE_LIST, thickness=2.0, scale_invariant=True)
+        edge.pose.orientation.w = 1.0
+        for e in (centre - a, centre + a):
+            for rr_ in (0.0, r_out):
+                p = edge.points.add()
+                p.x, p.y, p.z = rr_ * math.cos(e), rr_ * math.sin(e), 0.001
+        _set_color(edge.color, _C_WORKSPACE[i][:3] + (0.9,))
+        txt = ws.texts.add(billboard=True, font_size=14.0, scale_invariant=True,
+                           text=f"finger {i + 1} workspace (±{math.degrees(a):.0f}°)")
+        txt.pose.position.x, txt.pose.position.y = (r_out + 0.1) * math.cos(centre), 0.0
+        txt.pose.orientation.w = 1.0
+        _set_color(txt.color, (0.2, 0.2, 0.2, 1.0))
+    return su
+
+
+def _point_cloud(frame: str, xyz: np.ndarray, rgba: np.ndarray, ns: int = 0) -> PointCloud:
+    """A foxglove.PointCloud of float32 x, y, z and uint8 red, green, blue, alpha (16-byte stride)."""
+    pc = PointCloud(frame_id=frame, point_stride=16)
+    _set_ts(pc.timestamp, ns)
+    pc.pose.position.SetInParent()  # an explicit zero translation: Rerun's importer needs it present
+    pc.pose.orientation.w = 1.0
+    for j, name in enumerate("xyz"):
+        pc.fields.add(name=name, offset=4 * j, type=PackedElementField.FLOAT32)
+    for j, name in enumerate(("red", "green", "blue", "alpha")):
+        pc.fields.add(name=name, offset=12 + j, type=PackedElementField.UINT8)
+    pc.data = _pack_points(xyz, rgba)
+    return pc
+
+
+def _pack_points(xyz: np.ndarray, rgba: np.ndarray) -> bytes:
+    n = xyz.shape[0]
+    rec = np.empty(n, dtype=[("p", "<f4", 3), ("c", "u1", 4)])
+    rec["p"] = xyz
+    rec["c"] = np.clip(np.rint(np.asarray(rgba) * 255), 0, 255)
+    return rec.tobytes()
+
+
+def _static_clouds(plan: GraspPlan) -> dict[str, PointCloud]:
+    task = plan.task
+    R, a = task.disk_radius_m, task.workspace_half_angle_rad
+    ang = np.linspace(0, 2 * math.pi, 96, endpoint=False)
+    rim = np.column_stack([R * np.cos(ang), R * np.sin(ang), np.zeros_like(ang)])
+    rr_ = np.linspace(0.0, R, 21)
+    mark = np.column_stack([rr_, np.zeros_like(rr_), np.full_like(rr_, 0.002)])
+    disk_xyz = np.vstack([rim, mark])
+    disk_rgba = np.vstack([np.tile(_C_DISK, (rim.shape[0], 1)), np.tile(_C_MARK, (mark.shape[0], 1))])
+    ws_pts, ws_rgba = [], []
+    r_out = np.linspace(0.0, 1.35 * R, 28)
+    for i, centre in enumerate((0.0, math.pi)):
+        for e in (centre - a, centre + a):
+            ws_pts.append(np.column_stack([r_out * math.cos(e), r_out * math.sin(e), np.zeros_like(r_out)]))
+            ws_rgba.append(np.tile(_C_WORKSPACE[i][:3] + (0.9,), (r_out.size, 1)))
+    return {"/points/disk": _point_cloud(DISK_FRAME, disk_xyz, disk_rgba),
+            "/points/disk_plan": _point_cloud(DISK_PLAN_FRAME, mark, np.tile(_C_GHOST_MARK, (mark.shape[0], 1))),
+            "/points/workspace": _point_cloud(WORLD_FRAME, np.vstack(ws_pts), np.vstack(ws_rgba))}
+
+
+def _scene_payloads(plan: GraspPlan, replay: Replay, idx: np.ndarray, t_ns: np.ndarray) -> dict[str, list[bytes]]:
+    """Serialised /tf, /scene/dynamic and /points/fingers messages at the samples `idx`."""
+    task = plan.task
+    R = task.disk_radius_m
+    phi_s, phi_p = replay.x_sim[idx, 0], replay.x_plan[idx, 0]
+    pos_s, pos_p = replay.finger_pos_sim[idx], replay.finger_pos_plan[idx]
+    f_s = replay.contact_force_sim[idx].reshape(-1, 2, 2)
+    f_p = replay.contact_force_plan[idx].reshape(-1, 2, 2)
+    th_s, th_p = replay.x_sim[idx][:, [3, 7]], replay.x_plan[idx][:, [3, 7]]
+    d = _tip_diameter(plan)
+
+    # /tf template
+    tf = FrameTransforms()
+    tr_s = tf.transforms.add(parent_frame_id=WORLD_FRAME, child_frame_id=DISK_FRAME)
+    tr_p = tf.transforms.add(parent_frame_id=WORLD_FRAME, child_frame_id=DISK_PLAN_FRAME)
+    for tr in (tr_s, tr_p):
+        tr.translation.SetInParent()
+        tr.rotation.SetInParent()
+    # /scene/dynamic template: 4 spheres (2 sim, 2 ghost), 4 arrows (sim, plan × 2 fingers)
+    su = SceneUpdate()
+    ent_s = su.entities.add(id="fingers_sim", frame_id=WORLD_FRAME)
+    ent_p = su.entities.add(id="fingers_plan", frame_id=WORLD_FRAME)
+    ent_f = su.entities.add(id="contact_forces", frame_id=WORLD_FRAME)
+    spheres = []
+    for ent, alpha in ((ent_s, 1.0), (ent_p, _GHOST_ALPHA)):
+        for i in (0, 1):
+            sp = ent.spheres.add()
+            sp.size.x = sp.size.y = sp.size.z = d
+            sp.pose.orientation.w = 1.0
+            _set_color(sp.color, _C_FINGER[i][:3] + (alpha,))
+            spheres.append(sp)
+    arrows = []
+    for alpha in (1.0, _GHOST_ALPHA):
+        for i in (0, 1):
+            ar = ent_f.arrows.add(shaft_diameter=0.025, head_diameter=0.06)
+            _set_color(ar.color, (0.1, 0.6, 0.2, alpha))
+            arrows.append(ar)
+    ents = (ent_s, ent_p, ent_f)
+    # force arrows end at the contact point (on the rim) and point along the force
+    n = idx.size
+    all_pos = np.concatenate([pos_s, pos_p], 1)  # (n, 4, 2)
+    all_f = np.concatenate([f_s, f_p], 1)
+    all_th = np.concatenate([th_s, th_p], 1)
+    contact_pt = R * np.stack([np.cos(all_th), np.sin(all_th)], -1)
+    mag = np.linalg.norm(all_f, axis=-1)
+    length = mag * FORCE_SCALE_M_PER_N
+    head = np.minimum(0.3 * length, 0.08)
+    tail = contact_pt - all_f * FORCE_SCALE_M_PER_N
+    yaw = np.arctan2(all_f[..., 1], all_f[..., 0])
+    qz, qw = np.sin(yaw / 2), np.cos(yaw / 2)
+    shown = mag > 1e-6
+    qz_s, qw_s = np.sin(phi_s / 2), np.cos(phi_s / 2)  # yaw quaternion of the disk frames
+    qz_p, qw_p = np.sin(phi_p / 2), np.cos(phi_p / 2)
+    base_alpha = [1.0, 1.0, _GHOST_ALPHA, _GHOST_ALPHA]
+
+    tf_out, su_out, pc_out = [], [], []
+    rgba = np.array([_C_FINGER[0], _C_FINGER[1], _C_FINGER[0][:3] + (_GHOST_ALPHA,),
+                     _C_FINGER[1][:3] + (_GHOST_ALPHA,)])
+    pc = _point_cloud(WORLD_FRAME, np.zeros((4, 3)), rgba)
+    xyz = np.zeros((n, 4, 3))
+    xyz[:, :, :2] = all_pos
+    rec = np.empty((n, 4), dtype=[("p", "<f4", 3), ("c", "u1", 4)])
+    rec["p"] = xyz
+    rec["c"] = np.clip(np.rint(rgba * 255), 0, 255)
+    pc_data = rec.tobytes()
+    width = 4 * 16
+    for k in range(n):
+        ns = int(t_ns[k])
+        sec, nsec = divmod(ns, 1_000_000_000)
+        for tr, qz_, qw_ in ((tr_s, qz_s[k], qw_s[k]), (tr_p, qz_p[k], qw_p[k])):
+            tr.timestamp.seconds, tr.timestamp.nanos = sec, nsec
+            tr.rotation.z, tr.rotation.w = qz_, qw_
+        tf_out.append(tf.SerializeToString())
+        for ent in ents:
+            ent.timestamp.seconds, ent.timestamp.nanos = sec, nsec
+        for j in range(4):
+            p = spheres[j].pose.position
+            p.x, p.y = all_pos[k, j, 0], all_pos[k, j, 1]
+            ar = arrows[j]
+            if shown[k, j]:
+                ar.pose.position.x, ar.pose.position.y, ar.pose.position.z = tail[k, j, 0], tail[k, j, 1], 0.05
+                ar.pose.orientation.z, ar.pose.orientation.w = qz[k, j], qw[k, j]
+                ar.shaft_length, ar.head_length = length[k, j] - head[k, j], head[k, j]
+                ar.color.a = base_alpha[j]
+            else:
+                ar.shaft_length = ar.head_length = 0.0
+                ar.color.a = 0.0
+        su_out.append(su.SerializeToString())
+        pc.timestamp.seconds, pc.timestamp.nanos = sec, nsec
+        pc.data = pc_data[k * width:(k + 1) * width]
+        pc_out.append(pc.SerializeToString())
+    return {"/tf": tf_out, "/scene/dynamic": su_out, "/points/fingers": pc_out}
+
+
+def _event_logs(plan: GraspPlan, replay: Replay, report: dict | None) -> list[tuple[int, Log]]:
+    task = plan.task
+    T = task.duration_s
+    out: list[tuple[float, int, str, int]] = []  # (time_s, order, text, level)
+    for i, mode in enumerate(task.modes):
+        t0 = 0.0 if i == 0 else float(plan.switch_times[i - 1])
+        what = "start" if i == 0 else f"planned switch t{i} = {t0:.3f} s"
+        out.append((t0, 0, f"phase {i}: mode {mode}, finger {task.contact_finger(i)} holds the disk ({what})",
+                    Log.INFO))
+    for ev in replay.contact_events:
+        out.append((float(ev.time_s), 1, f"contact {ev.kind}: finger {ev.finger} at {ev.time_s:.4f} s (observed)",
+                    Log.INFO))
+    if report:
+        for sev in report.get("switch_events", []) or []:
+            obs = sev.get("observed_time_s")
+            err = sev.get("error_ms")
+            t_ev = float(obs) if obs is not None else float(sev.get("planned_time_s", 0.0))
+            txt = (f"switch {sev.get('kind')} finger {sev.get('finger')}: planned {sev.get('planned_time_s', 0.0):.4f} s, "
+                   + (f"observed {obs:.4f} s ({err:+.1f} ms)" if obs is not None and err is not None else "not observed"))
+            out.append((t_ev, 2, txt, Log.INFO if obs is not None else Log.WARNING))
+        failed = [k for k, v in (report.get("passed") or {}).items() if not v]
+        verdict = "replay OK: all metrics within thresholds" if report.get("ok") else \
+            f"replay FAILED: {', '.join(failed) or 'see report.json'}"
+        out.append((T, 3, verdict, Log.INFO if report.get("ok") else Log.ERROR))
+    out.sort(key=lambda e: (e[0], e[1]))
+    logs = []
+    for t_s, _, text, level in out:
+        ns = int(round(min(max(t_s, 0.0), T) * 1e9))
+        lg = Log(level=level, message=text, name="graspgait", file="", line=0)
+        _set_ts(lg.timestamp, ns)
+        logs.append((ns, lg))
+    return logs
+
+
+def _atomic_bytes(path: Path, data: bytes) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600; give the file the usual permissions
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+_MCAP_MAGIC = bytes((137, 77, 67, 65, 80, 48, 13, 10))
+_MSG_HEADER = np.dtype([("op", "u1"), ("len", "<u8"), ("channel", "<u2"), ("seq", "<u4"), ("log", "<u8"),
+                        ("pub", "<u8")])  # packed: 31 bytes, the fixed part of an MCAP Message record
+CHUNK_TARGET_BYTES = 1 << 20  # uncompressed records per chunk
+
+
+def _write_mcap_bytes(schemas: dict[str, bytes], topics: dict[str, str], metadata: dict[str, str], *,
+                      channel: np.ndarray, log_time: np.ndarray, sequence: np.ndarray,
+                      payloads: list[bytes]) -> bytes:
+    """A complete indexed MCAP file (chunked, zstd, message indexes, summary with CRC) as bytes.
+
+    Message records and message indexes are built with numpy in bulk; every other record is written
+    by the `mcap` library's own record classes, so the layout is the library's. Channels are numbered
+    1.. in the order of `topics`; messages must come sorted by log_time.
+    """
+    import zstandard
+
+    rb = RecordBuilder()
+    out = io.BytesIO()
+    out.write(_MCAP_MAGIC)
+
+    def flush() -> None:
+        out.write(rb.end())
+
+    Header(profile="", library="graspgait").write(rb)
+    schema_ids = {name: i for i, name in enumerate(schemas, start=1)}
+    schema_recs = [Schema(id=schema_ids[n], name=n, encoding="protobuf", data=d) for n, d in schemas.items()]
+    channel_recs = [Channel(id=i, topic=tp, message_encoding="protobuf", schema_id=schema_ids[sn], metadata={})
+                    for i, (tp, sn) in enumerate(topics.items(), start=1)]
+    for r in schema_recs + channel_recs:
+        r.write(rb)
+    flush()
+    md_offset = out.tell()
+    Metadata(name="graspgait", metadata=metadata).write(rb)
+    md_len = rb.count
+    flush()
+
+    n = len(payloads)
+    lens = np.array(list(map(len, payloads)), np.int64)
+    hdr = np.empty(n, _MSG_HEADER)
+    hdr["op"] = Opcode.MESSAGE
+    hdr["len"] = 22 + lens
+    hdr["channel"], hdr["seq"], hdr["log"], hdr["pub"] = channel, sequence, log_time, log_time
+    hb = hdr.tobytes()
+    w = _MSG_HEADER.itemsize
+    rec_len = w + lens
+    # chunk boundaries by cumulative size
+    csum = np.cumsum(rec_len)
+    bounds = [0]
+    while bounds[-1] < n:
+        base = csum[bounds[-1] - 1] if bounds[-1] else 0
+        nxt = int(np.searchsorted(csum, base + CHUNK_TARGET_BYTES, side="right"))
+        bounds.append(min(n, max(nxt, bounds[-1] + 1)))
+    chunk_indexes = []
+    cctx = zstandard.ZstdCompressor(level=1)
+    for a, b in zip(bounds[:-1], bounds[1:]):
+        parts: list = [None] * (2 * (b - a))
+        parts[0::2] = [hb[i * w:(i + 1) * w] for i in range(a, b)]
+        parts[1::2] = payloads[a:b]
+        records = b"".join(parts)
+        offs = np.concatenate([[0], np.cumsum(rec_len[a:b])[:-1]])
+        comp = cctx.compress(records)
+        t0, t1 = int(log_time[a:b].min()), int(log_time[a:b].max())
+        chunk = Chunk(compression="zstd", data=comp, message_start_time=t0, message_end_time=t1,
+                      uncompressed_crc=zlib.crc32(records), uncompressed_size=len(records))
+        chunk_start = out.tell()
+        chunk.write(rb)
+        chunk_len = rb.count
+        flush()
+        mi_start = out.tell()
+        mi_offsets = {}
+        ch = channel[a:b]
+        for cid in np.unique(ch).tolist():
+            sel = np.flatnonzero(ch == cid)
+            pairs = np.empty((sel.size, 2), "<u8")
+            pairs[:, 0], pairs[:, 1] = log_time[a:b][sel], offs[sel]
+            body = struct.pack("<HI", cid, 16 * sel.size) + pairs.tobytes()
+            mi_offsets[int(cid)] = out.tell()
+            out.write(struct.pack("<BQ", Opcode.MESSAGE_INDEX, len(body)) + body)
+        chunk_indexes.append(ChunkIndex(message_start_time=t0, message_end_time=t1, chunk_start_offset=chunk_start,
+                                        chunk_length=chunk_len, message_index_offsets=mi_offsets,
+                                        message_index_length=out.tell() - mi_start, compression="zstd",
+                                        compressed_size=len(comp), uncompressed_size=len(records)))
+    DataEnd(data_section_crc=0).write(rb)
+    flush()
+
+    summary_start = out.tell()
+    sb = RecordBuilder()
+    offsets = []
+
+    def group(opcode: int, recs) -> None:
+        start = sb.count
+        for r in recs:
+            r.write(sb)
+        offsets.append(SummaryOffset(group_opcode=opcode, group_start=summary_start + start,
+                                     group_length=sb.count - start))
+
+    counts = np.bincount(channel, minlength=len(topics) + 1)
+    stats = Statistics(message_count=n, schema_count=len(schema_recs), channel_count=len(channel_recs),
+                       attachment_count=0, metadata_count=1, chunk_count=len(chunk_indexes),
+                       message_start_time=int(log_time.min()) if n else 0,
+                       message_end_time=int(log_time.max()) if n else 0,
+                       channel_message_counts={i: int(counts[i]) for i in range(1, len(topics) + 1)})
+    group(Opcode.SCHEMA, schema_recs)
+    group(Opcode.CHANNEL, channel_recs)
+    group(Opcode.STATISTICS, [stats])
+    group(Opcode.CHUNK_INDEX, chunk_indexes)
+    group(Opcode.METADATA_INDEX, [MetadataIndex(offset=md_offset, length=md_len, name="graspgait")])
+    summary_offset_start = summary_start + sb.count
+    for o in offsets:
+        o.write(sb)
+    summary = sb.end()
+    crc = zlib.crc32(summary)
+    crc = zlib.crc32(struct.pack("<BQQQ", Opcode.FOOTER, 20, summary_start, summary_offset_start), crc)
+    out.write(summary)
+    Footer(summary_start=summary_start, summary_offset_start=summary_offset_start, summary_crc=crc).write(rb)
+    flush()
+    out.write(_MCAP_MAGIC)
+    return out.getvalue()
+
+
+def write_mcap(plan: GraspPlan, replay: Replay, path: str | os.PathLike, *, rate_hz: float = LOG_RATE_HZ,
+               scene_rate_hz: float = SCENE_RATE_HZ, report: dict | None = None) -> None:
+    """Write the replay of `plan` to the MCAP file `path` (atomically; see the module doc for topics).
+
+    Args:
+        plan: the plan that was replayed.
+        replay: the replay's time series.
+        path: output .mcap.
+        rate_hz: rate of the numeric topics (one message per replay sample at this rate).
+        scene_rate_hz: rate of /tf, /scene/dynamic and /points/fingers.
+        report: report.json dict; when given, its switch events and verdict go to /events.
+    """
+    path = Path(path)
+    idx_num = logged_indices(replay, rate_hz)
+    idx_sc = logged_indices(replay, scene_rate_hz)
+    t_num = time_ns(replay.t[idx_num])
+    t_sc = time_ns(replay.t[idx_sc])
+
+    payloads: dict[str, tuple[np.ndarray, list[bytes]]] = {}
+    static_su = _static_scene(plan)
+    payloads["/scene/static"] = (np.zeros(1, np.int64), [static_su.SerializeToString()])
+    for topic, pc in _static_clouds(plan).items():
+        payloads[topic] = (np.zeros(1, np.int64), [pc.SerializeToString()])
+    for topic, data in _scene_payloads(plan, replay, idx_sc, t_sc).items():
+        payloads[topic] = (t_sc, data)
+    for topic, table in numeric_tables(plan, replay, idx_num).items():
+        payloads[topic] = (t_num, encode_doubles(table))
+    logs = _event_logs(plan, replay, report)
+    payloads["/events"] = (np.array([ns for ns, _ in logs], np.int64), [lg.SerializeToString() for _, lg in logs])
+
+    schemas: dict[str, bytes] = {}
+    numeric_data = _numeric_schema_data()
+    fox = {"foxglove.FrameTransforms": FrameTransforms, "foxglove.SceneUpdate": SceneUpdate,
+           "foxglove.PointCloud": PointCloud, "foxglove.Log": Log}
+    for name in sorted(set(TOPICS.values())):
+        schemas[name] = numeric_data if name in NUMERIC_SCHEMAS else \
+            build_file_descriptor_set(fox[name]).SerializeToString()
+    task = plan.task
+    metadata = {
+        "time": "log_time = publish_time = simulated time since the start of the run, ns",
+        "numeric_rate_hz": f"{1.0 / (decimation_step(replay.timestep_s, rate_hz) * replay.timestep_s):g}",
+        "scene_rate_hz": f"{1.0 / (decimation_step(replay.timestep_s, scene_rate_hz) * replay.timestep_s):g}",
+        "replay_timestep_s": f"{replay.timestep_s:g}",
+        "modes": ",".join(task.modes),
+        "switch_times_s": ",".join(f"{v:.6f}" for v in plan.switch_times),
+        "task": json.dumps(task.to_dict(), sort_keys=True),
+    }
+    # merge every topic into one time-ordered stream (stable: topic order breaks ties)
+    order_topics = list(TOPICS)
+    all_t = np.concatenate([payloads[tp][0] for tp in order_topics])
+    all_rank = np.concatenate([np.full(payloads[tp][0].size, r) for r, tp in enumerate(order_topics)])
+    all_seq = np.concatenate([np.arange(payloads[tp][0].size) for tp in order_topics])
+    datas: list[bytes] = []
+    for tp in order_topics:
+        datas += payloads[tp][1]
+    order = np.lexsort((all_rank, all_t))
+    data = _write_mcap_bytes(schemas, {tp: TOPICS[tp] for tp in order_topics}, metadata,
+                             channel=all_rank[order] + 1, log_time=all_t[order], sequence=all_seq[order],
+                             payloads=[datas[i] for i in order.tolist()])
+    _atomic_bytes(path, data)

@@ -1,0 +1,238 @@
+"""Metrics of one open-loop replay against its plan, and report.json (SPEC §4).
+
+Every metric name ends in its unit (`_deg`, `_mm`, `_mm_per_s`, `_deg_per_s`, `_ms`, `_N`, `_ratio` for
+a dimensionless ratio) or starts with `n_` for a count. All are computed vectorised from the `Replay`.
+
+Contact events. The planned events are derived from the mode sequence:
+- at t = 0 both fingers touch (the paper's initial condition, r1 = r2 = R + ρ) and the system passes
+  at once into phase 0, so the free finger of phase 0 (finger 1) has a planned **break at t = 0**;
+- at each switch time the finger that becomes free breaks and the other makes;
+- both fingers must be on the disk at the end, so the free finger of the last phase has a planned
+  **make at t = duration_s**. The replay ends at duration_s, so this landing is observed only if it
+  happened by then: a finger not in contact at the end is a missing event (its gap is reported as
+  `final_gap_finger{i}_mm`), a finger that landed early is matched with a (negative) timing error.
+Matching is one-to-one per finger and kind, nearest first, within EVENT_MATCH_WINDOW_S: a late or
+early event is matched and shows as a timing error; an observed event left over is spurious
+(chatter shows here); a planned event left over is missing. Nothing is debounced.
+
+Slip: during each contact interval (a maximal run of samples in contact) the slip velocity is the tip
+centre's tangential velocity minus the disk surface's, v_s = r·θ̇ − R·φ̇ (a translating sphere sticks
+when they are equal, SPEC §4); the interval's slip is the farthest the contact point wandered from
+where it landed, max_t |∫ v_s dt| over the interval (oscillation cannot hide it, jitter does not add up).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from typing import Any
+
+import numpy as np
+
+from planner.result import GraspPlan, atomic_write_text
+from validate.types import ContactEvent, Replay
+
+REPORT_FORMAT = "graspgait.report/1"
+
+THRESHOLDS: dict[str, float] = {
+    "final_angle_error_deg": 0.05,
+    "max_angle_error_deg": 0.1,
+    "finger_position_error_rms_mm": 1.0,
+    "finger_position_error_max_mm": 3.0,
+    "max_penetration_mm": 0.05,
+    "max_slip_mm": 0.1,
+    "n_spurious_contact_events": 0,
+    "n_missing_contact_events": 0,
+    "liftoff_timing_error_max_ms": 10.0,
+    "landing_timing_error_max_ms": 50.0,
+    "switch_timing_error_ms": 50.0,
+}
+"""Pass limits (inclusive): a metric passes when its value is <= the limit (README states them)."""
+
+EVENT_MATCH_WINDOW_S = 0.2
+"""An observed event further than this from every planned event of its finger and kind is spurious.
+Wide enough that a late lift-off or landing shows as a timing error, narrow against phases >= 0.2 s."""
+
+FRICTION_USAGE_MIN_NORMAL_FRACTION = 0.1
+"""|F_t|/F_n is evaluated where F_n >= this fraction of the task's min_normal_force_N (the ratio of two
+vanishing forces at a make or break says nothing)."""
+FRICTION_USAGE_MIN_NORMAL_N = 1e-3  # floor of that bound when the task allows zero normal force
+
+
+# --- planned events ---------------------------------------------------------------------------------
+def planned_events(plan: GraspPlan) -> list[ContactEvent]:
+    """The contact events the plan implies, in time order (see module docstring)."""
+    task = plan.task
+    n_phase = task.n_switches + 1
+    free = [3 - task.contact_finger(j) for j in range(n_phase)]
+    events = [ContactEvent(0.0, free[0], "break")]
+    for j, ts in enumerate(plan.switch_times, start=1):
+        events.append(ContactEvent(float(ts), free[j], "break"))
+        events.append(ContactEvent(float(ts), task.contact_finger(j), "make"))
+    events.append(ContactEvent(float(task.duration_s), free[-1], "make"))
+    return sorted(events, key=lambda e: (e.time_s, e.finger))
+
+
+def match_events(planned: list[ContactEvent], observed: tuple[ContactEvent, ...] | list[ContactEvent],
+                 window_s: float = EVENT_MATCH_WINDOW_S) -> tuple[list[tuple[int, int | None]], list[int]]:
+    """One-to-one nearest matching per (finger, kind) within window_s.
+
+    Returns:
+        (pairs, spurious): pairs[i] = (planned index, observed index or None); spurious observed indices.
+    """
+    cand = []
+    for i, p in enumerate(planned):
+        for j, o in enumerate(observed):
+            if o.finger == p.finger and o.kind == p.kind and abs(o.time_s - p.time_s) <= window_s:
+                cand.append((abs(o.time_s - p.time_s), i, j))
+    cand.sort()
+    got_p: dict[int, int] = {}
+    used_o: set[int] = set()
+    for _, i, j in cand:
+        if i not in got_p and j not in used_o:
+            got_p[i] = j
+            used_o.add(j)
+    pairs = [(i, got_p.get(i)) for i in range(len(planned))]
+    spurious = [j for j in range(len(observed)) if j not in used_o]
+    return pairs, spurious
+
+
+# --- contact intervals, slip, friction --------------------------------------------------------------
+def contact_intervals(in_contact: np.ndarray) -> list[tuple[int, int, int]]:
+    """(finger 1|2, first sample, last sample) of each maximal run of samples in contact."""
+    out = []
+    for i in range(in_contact.shape[1]):
+        c = np.concatenate([[False], in_contact[:, i], [False]]).astype(np.int8)
+        starts = np.flatnonzero(np.diff(c) == 1)
+        ends = np.flatnonzero(np.diff(c) == -1) - 1
+        out += [(i + 1, int(a), int(b)) for a, b in zip(starts, ends)]
+    return sorted(out, key=lambda x: (x[1], x[0]))
+
+
+def _slip_velocity(plan: GraspPlan, x: np.ndarray, finger: int) -> np.ndarray:
+    i = finger - 1
+    return x[:, 2 + 4 * i] * x[:, 5 + 4 * i] - plan.task.disk_radius_m * x[:, 1]
+
+
+def _max_or_zero(a: np.ndarray) -> float:
+    return float(np.max(a)) if a.size else 0.0
+
+
+def _num(v: float | None) -> float | None:
+    return None if v is None or not math.isfinite(v) else float(v)
+
+
+# --- the report ---------------------------------------------------------------------------------------
+def compute_report(plan: GraspPlan, replay: Replay, plan_name: str = "plan.json") -> dict[str, Any]:
+    """report.json of SPEC §4 for one replay: metrics, planned vs observed events, thresholds, verdict."""
+    task = plan.task
+    t, xs, xp = replay.t, replay.x_sim, replay.x_plan
+    dt = replay.timestep_s
+    m: dict[str, Any] = {}
+
+    # object angle
+    ang = np.degrees(np.abs(xs[:, 0] - xp[:, 0]))
+    m["final_angle_error_deg"] = float(ang[-1])
+    m["max_angle_error_deg"] = float(ang.max())
+    m["max_angle_rate_error_deg_per_s"] = float(np.degrees(np.abs(xs[:, 1] - xp[:, 1])).max())
+    m["final_angle_deg"] = float(np.degrees(xs[-1, 0]))
+
+    # finger tips (centres), world frame
+    pe = np.linalg.norm(replay.finger_pos_sim - replay.finger_pos_plan, axis=2) * 1e3  # (n, 2) mm
+    m["finger_position_error_rms_mm"] = float(np.sqrt(np.mean(pe**2)))
+    m["finger_position_error_max_mm"] = float(pe.max())
+
+    def cart_vel(x):
+        out = np.empty((len(x), 2, 2))
+        for i in range(2):
+            r, th, rd, thd = (x[:, 2 + 4 * i + j] for j in range(4))
+            c, s = np.cos(th), np.sin(th)
+            out[:, i, 0], out[:, i, 1] = rd * c - r * thd * s, rd * s + r * thd * c
+        return out
+
+    ve = np.linalg.norm(cart_vel(xs) - cart_vel(xp), axis=2) * 1e3
+    m["finger_velocity_error_rms_mm_per_s"] = float(np.sqrt(np.mean(ve**2)))
+    m["finger_velocity_error_max_mm_per_s"] = float(ve.max())
+
+    # contact events
+    planned = planned_events(plan)
+    observed = list(replay.contact_events)
+    pairs, spurious = match_events(planned, observed)
+    switch_events = []
+    lift, land = [], []
+    for i, j in pairs:
+        p = planned[i]
+        o = observed[j] if j is not None else None
+        err = None if o is None else (o.time_s - p.time_s) * 1e3
+        switch_events.append({"planned_time_s": p.time_s, "observed_time_s": None if o is None else o.time_s,
+                              "finger": p.finger, "kind": p.kind, "error_ms": err})
+        if err is not None:
+            (lift if p.kind == "break" else land).append(abs(err))
+    n_missing = sum(1 for _, j in pairs if j is None)
+    all_err = lift + land
+    m["switch_timing_error_ms"] = max(all_err) if all_err else None
+    m["liftoff_timing_error_max_ms"] = max(lift) if lift else None
+    m["landing_timing_error_max_ms"] = max(land) if land else None
+    m["n_planned_contact_events"] = len(planned)
+    m["n_contact_events"] = len(observed)
+    m["n_spurious_contact_events"] = len(spurious)
+    m["n_missing_contact_events"] = n_missing
+
+    # penetration, final gaps
+    m["max_penetration_mm"] = float(replay.penetration_m.max() * 1e3)
+    for i in range(2):
+        gap = (xs[-1, 2 + 4 * i] - task.contact_radius_m) * 1e3
+        m[f"final_gap_finger{i + 1}_mm"] = float(gap)
+
+    # slip per contact interval, friction usage, contact force error
+    intervals = []
+    for finger, a, b in contact_intervals(replay.in_contact):
+        vs = _slip_velocity(plan, xs[a: b + 1], finger)
+        cum = np.concatenate([[0.0], np.cumsum(0.5 * (vs[1:] + vs[:-1]) * np.diff(t[a: b + 1]))])
+        intervals.append({"finger": finger, "start_s": float(t[a]), "end_s": float(t[b]),
+                          "slip_mm": float(np.abs(cum).max() * 1e3)})
+    m["max_slip_mm"] = max((c["slip_mm"] for c in intervals), default=0.0)
+    m["n_contact_intervals"] = len(intervals)
+
+    fmin = max(FRICTION_USAGE_MIN_NORMAL_FRACTION * task.min_normal_force_N, FRICTION_USAGE_MIN_NORMAL_N)
+    usage, fn_min = [], []
+    for i in range(2):
+        th = xs[:, 3 + 4 * i]
+        Fx, Fy = replay.contact_force_sim[:, 2 * i], replay.contact_force_sim[:, 2 * i + 1]
+        fn = -(Fx * np.cos(th) + Fy * np.sin(th))
+        ft = -Fx * np.sin(th) + Fy * np.cos(th)
+        ok = replay.in_contact[:, i] & (fn >= fmin)
+        usage.append(np.abs(ft[ok]) / fn[ok])
+        fn_min.append(fn[replay.in_contact[:, i]])
+    m["max_friction_usage_ratio"] = _max_or_zero(np.concatenate(usage))
+    fe = np.linalg.norm((replay.contact_force_sim - replay.contact_force_plan).reshape(len(t), 2, 2), axis=2)
+    m["contact_force_error_rms_N"] = float(np.sqrt(np.mean(fe**2)))
+    m["contact_force_error_max_N"] = float(fe.max())
+    m["timestep_ms"] = float(dt * 1e3)
+    m["n_steps"] = int(len(t) - 1)
+
+    m = {k: (_num(v) if isinstance(v, float) else v) for k, v in m.items()}
+    passed = {k: (m.get(k) is not None and m[k] <= lim) for k, lim in THRESHOLDS.items()}
+    return {
+        "format": REPORT_FORMAT,
+        "plan": str(plan_name),
+        "duration_s": float(task.duration_s),
+        "metrics": m,
+        "switch_events": switch_events,
+        "contact_events": [{"time_s": e.time_s, "finger": e.finger, "kind": e.kind} for e in observed],
+        "contact_intervals": intervals,
+        "thresholds": dict(THRESHOLDS),
+        "passed": passed,
+        "ok": all(passed.values()),
+    }
+
+
+def report_text(report: dict[str, Any]) -> str:
+    """The deterministic JSON text of a report (sorted keys, no wall-clock values)."""
+    return json.dumps(report, indent=1, sort_keys=True, allow_nan=False) + "\n"
+
+
+def write_report(report: dict[str, Any], path: str | os.PathLike) -> None:
+    """Write report.json atomically."""
+    atomic_write_text(path, report_text(report))
