@@ -42,11 +42,30 @@ def _rk4_step(f: ca.Function) -> ca.Function:
     return ca.Function("rk4", [x, u0, um, u1, h], [x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)])
 
 
+def plastic_landing(task, x: np.ndarray, finger: int) -> np.ndarray:
+    """State just after `finger` lands on the disk as a rigid, sticking (plastic) contact.
+
+    The landing impulse stops the finger's radial motion and makes its rim speed equal the disk's,
+    conserving the angular momentum of finger and disk about the axis: with θ̇⁺ = (R/(R+ρ))·φ̇⁺,
+    m·r·θ̇⁺·r + I·φ̇⁺ = m·r²·θ̇ + I·φ̇ (the tangential impulse acts at the rim on the disk and at the tip
+    on the finger, both perpendicular to the same radius). A plan that lands with matched velocities
+    passes through unchanged up to its discretisation error.
+    """
+    x = x.copy()
+    i = finger - 1
+    m, I = task.finger_mass_kg[i], task.disk_inertia_kgm2
+    r, thd, phid = x[2 + 4 * i], x[5 + 4 * i], x[1]
+    k = task.disk_radius_m / task.contact_radius_m
+    phid_new = (m * r * r * thd + I * phid) / (m * r * r * k + I)
+    x[1], x[5 + 4 * i], x[4 + 4 * i] = phid_new, k * phid_new, 0.0
+    return x
+
+
 def reintegrate(plan: GraspPlan, step_s: float = REINTEGRATION_STEP_S) -> tuple[np.ndarray, np.ndarray]:
     """Integrate the plan's own u(t) (per its u_interpolation) through the rigid-contact model with RK4.
 
-    Each phase is integrated from its switch to the next in equal steps of at most `step_s`; the state
-    carries over the switches unchanged (the model assumes the landing finger sticks on arrival).
+    Each phase is integrated from its switch to the next in equal steps of at most `step_s`; at each
+    switch the landing finger sticks through a plastic impact (`plastic_landing`).
 
     Returns:
         (t (n,), x (n, 10)): times, s, and states along the re-integration.
@@ -57,6 +76,8 @@ def reintegrate(plan: GraspPlan, step_s: float = REINTEGRATION_STEP_S) -> tuple[
     bounds = np.concatenate([[0.0], plan.switch_times, [task.duration_s]])
     zoh = plan.u_interpolation == "zoh"
     for j in range(task.n_switches + 1):
+        if j > 0:
+            x = plastic_landing(task, x, task.contact_finger(j))
         m = plan.phase == j
         tk, uk = plan.t[m], plan.u[m]
         step = _rk4_step(_rigid_rhs(task, task.contact_finger(j)))

@@ -61,6 +61,14 @@ class PlannerOptions:
     solver: str = "ipopt"
     constraints: str = "realistic"
     solver_options: tuple = ()  # (key, value) pairs passed to the NLP solver
+    # Realistic set only. A loaded soft contact stores penetration that kicks a finger off as it lifts,
+    # and an open-loop free flight turns that kick into a late landing; unloading the normal force over
+    # the last `unload_fraction` of a contact phase to this value removes part of it. Measured on the
+    # default task in MuJoCo (0.25 ms step): at 0.5 N the landings are 20 ms late and a late finger
+    # bounces once; at 0.1 N every event is as planned, landings within 17 ms; at 0.05 N and below the
+    # lightly loaded finger is knocked off the turning disk when the other one touches.
+    liftoff_normal_force_N: float = 0.1
+    unload_fraction: float = 0.1
 
 
 def _rotation_split(task: Task) -> np.ndarray:
@@ -174,9 +182,16 @@ def build_problem(task: Task, options: PlannerOptions = PlannerOptions()) -> Pro
         for i, axis in ((1, 0.0), (2, math.pi)):  # workspace cones, eq. 20
             ph.bound(f"theta{i}", axis - alpha, axis + alpha)
         if realistic:
-            def cone(p, c=c):
+            lifts = j < task.n_switches  # the contact finger lifts off at this phase's end
+            f_lift = min(options.liftoff_normal_force_N, fmin)
+            w = options.unload_fraction
+
+            def cone(p, c=c, lifts=lifts):
                 fn_, ft = normal_tangential(p[f"theta{c}"], p[f"F{c}x"], p[f"F{c}y"])
-                return ca.vertcat(fmin - fn_, ft - mu * fn_, -ft - mu * fn_)
+                lower = fmin
+                if lifts and f_lift < fmin:  # unload toward lift-off
+                    lower = f_lift + (fmin - f_lift) * ca.fmin(1, (1 - p.tau) / w)
+                return ca.vertcat(lower - fn_, ft - mu * fn_, -ft - mu * fn_)
             ph.subject_to_path("contact_force_cone", cone, kind="<=")
             # clear of the disk mid-phase; the bound and its slope vanish at the switches, where the
             # finger leaves or lands with zero radial speed

@@ -38,6 +38,12 @@ import numpy as np
 from planner.result import Status, sample_knots
 
 
+# Hermite–Simpson elements are exported (and their state bounds checked) at this many equal
+# sub-intervals: piecewise-linear u through them reproduces the quadratic inputs well enough that
+# re-integrating the exported u(t) lands within a few thousandths of a degree of the plan.
+HS_EXPORT_REFINE = 8
+
+
 class Transcription(enum.Enum):
     TRAPEZOID = "trapezoid"  # the paper's piecewise-linear finite elements (eqs. 7–10)
     HERMITE_SIMPSON = "hermite-simpson"
@@ -87,6 +93,7 @@ class _Constraint:
     fn: PointFn
     kind: str  # "==" (g = 0) or "<=" (h <= 0)
     interior: bool = False  # only at points strictly inside the phase
+    when: Callable[[np.ndarray], np.ndarray] | None = None  # mask over the points' phase fractions
 
 
 class Phase:
@@ -103,14 +110,15 @@ class Phase:
         self.state_bounds: dict[str, tuple] = {}
         self.guess: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray]] | None = None
 
-    def subject_to_path(self, name: str, fn: PointFn, kind: str = "==", interior: bool = False) -> "Phase":
+    def subject_to_path(self, name: str, fn: PointFn, kind: str = "==", interior: bool = False,
+                        when: Callable[[np.ndarray], np.ndarray] | None = None) -> "Phase":
         """Impose fn(point) == 0 or <= 0 at every collocation point of the phase.
 
         With interior=True the phase's first and last points are left out: use it for a bound that
         meets a boundary condition at the switches (it would duplicate it there and make the active
-        constraints linearly dependent).
+        constraints linearly dependent). `when(tau) -> bool array` restricts it to some points.
         """
-        self.path.append(_Constraint(name, fn, _check_kind(kind), interior))
+        self.path.append(_Constraint(name, fn, _check_kind(kind), interior, when))
         return self
 
     def subject_to_start(self, name: str, fn: PointFn, kind: str = "==") -> "Phase":
@@ -128,7 +136,7 @@ class Phase:
 
         For a state, lower/upper may also be functions of the phase fraction tau (array -> array); state
         bounds become variable bounds at the collocation points (cheap for the solver) and, for
-        Hermite–Simpson, inequality constraints on each element's cubic at its quarter points.
+        Hermite–Simpson, constant bounds also bound each element's cubic (through its Bézier points).
         """
         kind, _ = self.problem._names.get(name, (None, None))
         if kind is None:
@@ -332,7 +340,6 @@ class NLP:
                 self._add_con(f"{ph.name}.collocation_mid", ca.vec(Xm - (Xk + Xk1) / 2 - h_s / 8 * (Gk - Gk1)), 0, 0)
                 self._add_con(f"{ph.name}.collocation", ca.vec(Xk1 - Xk - h_s / 6 * (Gk + 4 * Gm + Gk1)), 0, 0)
                 Lk, Lmid, Lk1 = Lm[:, knot], Lm[:, mid], Lm[:, nxt]
-                quarter = self._hs_quarter_points(X, U, Z, G, knot, mid, nxt, h_s, n)
                 cost = cost + ca.sum2(h_s / 6 * (Lk + 4 * Lmid + Lk1))
             else:
                 self._add_con(f"{ph.name}.defect", ca.vec(X[:, 1:] - X[:, :-1] - h_s / 2 * (G[:, 1:] + G[:, :-1])), 0, 0)
@@ -340,15 +347,17 @@ class NLP:
             # path constraints at every point
             pt_sym = Point(xs, us, zs, f(xs, us, zs), tau_s, dur_s, problem._names)
             if hs and ph.state_bounds:
-                Xq, _, _, tq = quarter
+                # A cubic lies within the convex hull of its Bézier control points, so a constant bound
+                # that holds at them holds along the whole element (the exported sub-points included),
+                # where two knots on a bound would otherwise let the cubic bulge past it.
+                P1 = X[:, knot] + h_s / 3 * G[:, knot]
+                P2 = X[:, nxt] - h_s / 3 * G[:, nxt]
                 for name, (lo, hi) in ph.state_bounds.items():
                     i = problem._names[name][1]
                     for side, b, sign in (("lower", lo, -1.0), ("upper", hi, 1.0)):
-                        bv = np.broadcast_to(np.asarray(b(tq) if callable(b) else b, float), tq.shape)
-                        keep = np.isfinite(bv)
-                        if keep.any():
-                            idx = list(np.flatnonzero(keep))
-                            self._add_kind(f"{ph.name}.{name}_{side}@quarter", sign * (Xq[i, idx] - ca.DM(bv[keep]).T), "<=")
+                        if not callable(b) and np.isfinite(b):
+                            self._add_kind(f"{ph.name}.{name}_{side}@bezier",
+                                           sign * (ca.horzcat(P1[i, :], P2[i, :]) - b), "<=")
             prev_names = {c.name for c in problem.phases[j - 1].path} if j > 0 and problem.linked else set()
             for c in ph.path:
                 expr = ca.vec(c.fn(pt_sym))
@@ -358,18 +367,12 @@ class NLP:
                     lo, hi = 1, npts - 1
                 elif c.name in prev_names and not (ca.depends_on(expr, us) or ca.depends_on(expr, zs)):
                     lo = 1  # a state-only constraint already holds at the previous phase's last point
-                vals = cf.map(hi - lo)(X[:, lo:hi], U[:, lo:hi], Z[:, lo:hi], ca.DM(tau[lo:hi]).T,
-                                       ca.repmat(dur, 1, hi - lo))
+                idx = [k for k in range(lo, hi) if c.when is None or bool(c.when(tau[k:k + 1])[0])]
+                if not idx:
+                    continue
+                vals = cf.map(len(idx))(X[:, idx], U[:, idx], Z[:, idx], ca.DM(tau[idx]).T,
+                                        ca.repmat(dur, 1, len(idx)))
                 self._add_kind(f"{ph.name}.{c.name}", ca.vec(vals), c.kind)
-                state_only = not (ca.depends_on(expr, us) or ca.depends_on(expr, zs))
-                if hs and c.kind == "<=" and state_only:
-                    # State bounds also hold at the quarter points of each element, where the exported plan
-                    # samples the element's cubic states (see `result`): a cubic between two points on a
-                    # bound bulges past it. Equalities there would over-determine the element, and inputs
-                    # are quadratic, which barely leave a bound they meet at three points.
-                    Xq, Uq, Zq, tq = quarter
-                    vq = cf.map(Xq.shape[1])(Xq, Uq, Zq, ca.DM(tq).T, ca.repmat(dur, 1, Xq.shape[1]))
-                    self._add_kind(f"{ph.name}.{c.name}@quarter", ca.vec(vq), c.kind)
             for cons, k in ((ph.start, 0), (ph.end, npts - 1)):
                 for c in cons:
                     cf = ca.Function("c", [xs, us, zs, tau_s, dur_s], [ca.vec(c.fn(pt_sym))])
@@ -399,20 +402,6 @@ class NLP:
         self.build_time_s = time.perf_counter() - t0
 
     # --- construction helpers -----------------------------------------------------------------------
-    @staticmethod
-    def _hs_quarter_points(X, U, Z, G, knot, mid, nxt, h_s, n):
-        """Symbolic states (cubic Hermite) and inputs (quadratic) at σ = ¼, ¾ of every element."""
-        xs_, us_, zs_, ts_ = [], [], [], []
-        for sig in (0.25, 0.75):
-            h00, h10, h01, h11 = 2 * sig**3 - 3 * sig**2 + 1, sig**3 - 2 * sig**2 + sig, -2 * sig**3 + 3 * sig**2, \
-                sig**3 - sig**2
-            l0, lm, l1 = 2 * (sig - 0.5) * (sig - 1), -4 * sig * (sig - 1), 2 * sig * (sig - 0.5)
-            xs_.append(h00 * X[:, knot] + h10 * h_s * G[:, knot] + h01 * X[:, nxt] + h11 * h_s * G[:, nxt])
-            us_.append(l0 * U[:, knot] + lm * U[:, mid] + l1 * U[:, nxt])
-            zs_.append(l0 * Z[:, knot] + lm * Z[:, mid] + l1 * Z[:, nxt])
-            ts_.append((np.arange(n) + sig) / n)
-        return ca.horzcat(*xs_), ca.horzcat(*us_), ca.horzcat(*zs_), np.concatenate(ts_)
-
     def _add_var(self, sym, lb, ub, x0):
         self._w.append(ca.vec(sym))
         n = sym.numel()
@@ -556,7 +545,7 @@ class NLP:
         p = self.problem
         nx, nu = p.nx, p.nu
         hs = self.transcription is Transcription.HERMITE_SIMPSON
-        refine = (4 if hs else 1) if refine is None else refine
+        refine = (HS_EXPORT_REFINE if hs else 1) if refine is None else refine
         bt = np.concatenate([[p.t_initial], T, [p.t_final]])
         ts, ss, ph_idx, rows = [], [], [], []
         for j, (pts, val) in enumerate(zip(self.points, outs[1:])):

@@ -30,6 +30,10 @@ class Status(enum.Enum):
     FAILED = "failed"
 
 
+_UMASK = os.umask(0)
+os.umask(_UMASK)
+
+
 class PlanFileError(ValueError):
     """A plan.json that is not a valid graspgait plan (one line says what is wrong)."""
 
@@ -42,6 +46,7 @@ def atomic_write_text(path: str | os.PathLike, text: str) -> None:
     try:
         with os.fdopen(fd, "w") as f:
             f.write(text)
+        os.chmod(tmp, 0o666 & ~_UMASK)  # mkstemp makes 0600; give the file the usual permissions
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):

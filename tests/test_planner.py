@@ -127,12 +127,17 @@ def test_default_plan_constraints_at_every_knot(default_plan):
         th = x[m, 3 + 4 * (c - 1)]
         Fx, Fy = F[m, 2 * (c - 1)], F[m, 2 * (c - 1) + 1]
         Fn, Ft = -(Fx * np.cos(th) + Fy * np.sin(th)), -Fx * np.sin(th) + Fy * np.cos(th)
-        assert np.all(Fn >= task.min_normal_force_N - KNOT_CONSTRAINT_TOL)
+        tau = (p.t[m] - bounds[j]) / (bounds[j + 1] - bounds[j])
+        opts = PlannerOptions()
+        # min_normal_force_N holds except where the force is unloaded toward a lift-off, and even there
+        # the finger still pushes with at least liftoff_normal_force_N
+        unloading = (tau > 1 - opts.unload_fraction) & (j < task.n_switches)
+        assert np.all(Fn[~unloading] >= task.min_normal_force_N - KNOT_CONSTRAINT_TOL)
+        assert np.all(Fn >= opts.liftoff_normal_force_N - KNOT_CONSTRAINT_TOL)
         assert np.all(np.abs(Ft) <= task.friction_coefficient * Fn + KNOT_CONSTRAINT_TOL)
         assert np.all(np.abs(F[m, 2 * (f - 1):2 * f]) <= KNOT_CONSTRAINT_TOL), "free finger exerts no force"
         np.testing.assert_allclose(x[m, 2 + 4 * (c - 1)], Rc, atol=KNOT_CONSTRAINT_TOL)
         np.testing.assert_allclose(Rc * x[m, 5 + 4 * (c - 1)], R * x[m, 1], atol=KNOT_CONSTRAINT_TOL)
-        tau = (p.t[m] - bounds[j]) / (bounds[j + 1] - bounds[j])
         clear = Rc + task.clearance_m * (4 * tau * (1 - tau)) ** 2
         assert np.all(x[m, 2 + 4 * (f - 1)] >= clear - KNOT_CONSTRAINT_TOL)
         # the free finger is really clear mid-phase (not just touching)

@@ -42,6 +42,7 @@ Progress = Callable[[str], None] | None
 
 STATE_SPEC = mujoco.mjtState.mjSTATE_FULLPHYSICS  # what rollout starts from (time, qpos, qvel, act, ...)
 SEED_ITERATIONS = 4  # secant steps to find the initial penetration (force is affine in depth: 2 suffice)
+SETTLE_S = 0.1  # s simulated past the plan's end, holding the final grasp, so its last landing is seen
 
 
 class ReplayInputError(ValueError):
@@ -199,6 +200,14 @@ def _seed_penetration(model, data, plan: GraspPlan, x0: np.ndarray, u0: np.ndarr
     return x0
 
 
+def hold_controls(plan: GraspPlan) -> np.ndarray:
+    """(4,) N, controls after the plan ends: each finger pushes min_normal_force_N toward the disk axis
+    from its planned final angle, the grasp a controller would hold (no torque on the disk)."""
+    th = plan.x[-1, [3, 7]]
+    f = plan.task.min_normal_force_N
+    return np.array([-f * np.cos(th[0]), -f * np.sin(th[0]), -f * np.cos(th[1]), -f * np.sin(th[1])])
+
+
 def planned_mode(plan: GraspPlan, t: np.ndarray) -> np.ndarray:
     """(n,) planned phase index at each time (the new phase from a switch time on)."""
     k = np.clip(np.searchsorted(plan.t, t, side="right") - 1, 0, len(plan.t) - 1)
@@ -239,6 +248,8 @@ def replay(plan: GraspPlan, *, model: mujoco.MjModel | None = None, progress: Pr
     t = np.arange(n_steps + 1) * dt  # samples t_0 .. t_N = duration; N+1 steps give N+1 sensor rows
 
     ctrl = control_averages(plan, t, dt)
+    n_settle = int(round(SETTLE_S / dt))
+    ctrl_run = np.vstack([ctrl, np.repeat(hold_controls(plan)[None, :], n_settle, axis=0)])
     x0 = np.asarray(plan.x[0], float)
     x0 = _seed_penetration(model, data, plan, x0, ctrl[0])
     _set_plan_state(model, data, x0)
@@ -247,9 +258,11 @@ def replay(plan: GraspPlan, *, model: mujoco.MjModel | None = None, progress: Pr
 
     say(f"replaying {n_steps} steps of {dt * 1e3:g} ms in MuJoCo {mujoco.__version__}")
     wall0 = time.perf_counter()
-    _, sens = mj_rollout.rollout(model, data, state0[None, :], ctrl[None, :, :], nstep=n_steps + 1)
+    _, sens_run = mj_rollout.rollout(model, data, state0[None, :], ctrl_run[None, :, :],
+                                     nstep=n_steps + 1 + n_settle)
     wall = time.perf_counter() - wall0
-    sens = sens[0]
+    sens_run = sens_run[0]
+    sens = sens_run[: n_steps + 1]
     if not np.all(np.isfinite(sens)) or np.any(data.warning.number > 0):
         bad = [mujoco.mjtWarning(k).name for k in np.flatnonzero(data.warning.number)]
         raise ReplayDivergedError(f"MuJoCo replay diverged (non-finite state or warnings {bad})")
@@ -279,7 +292,14 @@ def replay(plan: GraspPlan, *, model: mujoco.MjModel | None = None, progress: Pr
         penetration[:, i] = np.where(in_contact[:, i], -dist, 0.0)
 
     initial = np.asarray([plan.x[0, 2 + 4 * i] <= task.contact_radius_m + 1e-9 for i in range(2)])
-    events = contact_events(t, in_contact, initial)
+    # events from the whole run, the settling window included (the plan's last landing is due at its
+    # very end); every time series stops at the plan's duration
+    t_run = np.arange(n_steps + 1 + n_settle) * dt
+    in_contact_run = np.zeros((len(t_run), 2), bool)
+    for i in range(2):
+        c = sens_run[:, _sensor(model, f"finger{i + 1}_contact")]
+        in_contact_run[:, i] = (c[:, lay["found"]][:, 0] > 0) & (c[:, lay["dist"]][:, 0] < 0)
+    events = contact_events(t_run, in_contact_run, initial)
     say(f"replay done: {n_steps / max(wall, 1e-9):.3g} steps/s, {len(events)} contact events")
     return Replay(
         t=t, x_sim=x_sim, x_plan=x_plan, finger_pos_sim=pos, finger_pos_plan=pos_plan, u=ctrl,
