@@ -141,9 +141,9 @@ def do_simulate(plan_path: Path, out_dir: Path, spawn: bool = False) -> int:
 
     _say("logging: sim.mcap, session.rrd, figure5.png ...")
     paths = write_logs(plan, replay, report, out_dir, spawn=spawn)
-    from validate.metrics import report_text
+    from validate.metrics import summary_table
 
-    print(report_text(report))
+    print(summary_table(report))
     print(f"report: {out_dir / 'report.json'}")
     for line in open_instructions(paths):
         print(line)

@@ -264,7 +264,9 @@ def test_open_instructions_and_spawn(out, monkeypatch):
     lines = open_instructions(out)
     text = "\n".join(lines)
     assert f"rerun {out['rrd']}" in text and "Foxglove" in text and f"rerun {out['mcap']}" in text
-    assert "python -m mujoco.viewer --mjcf models/scene.xml" in text
+    from models.mjcf import SCENE_PATH
+
+    assert f"python -m mujoco.viewer --mjcf {SCENE_PATH}" in text and SCENE_PATH.is_file()
     monkeypatch.delenv("DISPLAY", raising=False)
     monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
     if sys.platform.startswith("linux"):

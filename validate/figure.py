@@ -7,13 +7,13 @@ sit at s_i = i/(N+1) whatever the planned switch times are.
 
 from __future__ import annotations
 
+import io
 import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
-from planner.result import GraspPlan
+from planner.result import GraspPlan, atomic_write_bytes
 from validate.types import Replay
 
 
@@ -95,13 +95,6 @@ def write_figure5(plan: GraspPlan, replay: Replay, path: str | os.PathLike) -> N
                  fontsize=10)
     fig.tight_layout()
 
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            fig.savefig(f, format="png")
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png")
+    atomic_write_bytes(path, buf.getvalue())

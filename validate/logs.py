@@ -44,7 +44,7 @@ def write_logs(plan: GraspPlan, replay: Replay, report: dict | None, out_dir: st
     return paths
 
 
-def open_instructions(paths: dict[str, Path], scene_xml: str | os.PathLike = "models/scene.xml") -> list[str]:
+def open_instructions(paths: dict[str, Path], scene_xml: str | os.PathLike | None = None) -> list[str]:
     """How to look at each file written by `write_logs`, one line each."""
     lines = []
     if "rrd" in paths:
@@ -56,5 +56,9 @@ def open_instructions(paths: dict[str, Path], scene_xml: str | os.PathLike = "mo
                      f"(or: rerun mcap convert --timeline-type duration {paths['mcap']} -o sim_from_mcap.rrd)")
     if "figure" in paths:
         lines.append(f"Figure 5 (plan solid, MuJoCo dashed): {paths['figure']}")
+    if scene_xml is None:
+        from models.mjcf import SCENE_PATH
+
+        scene_xml = SCENE_PATH
     lines.append(f"MuJoCo model: python -m mujoco.viewer --mjcf {scene_xml}")
     return lines

@@ -233,6 +233,26 @@ def report_text(report: dict[str, Any]) -> str:
     return json.dumps(report, indent=1, sort_keys=True, allow_nan=False) + "\n"
 
 
+def summary_table(report: dict[str, Any]) -> str:
+    """A short table a person reads at a glance: each thresholded metric, its limit, pass/fail, and the
+    planned vs observed switch events."""
+    rows = [f"{'metric':<32} {'value':>10} {'limit':>8}  result"]
+    for name, limit in report["thresholds"].items():
+        v = report["metrics"].get(name)
+        val = "missing" if v is None else f"{v:.4g}"
+        rows.append(f"{name:<32} {val:>10} {limit:>8g}  {'pass' if report['passed'][name] else 'FAIL'}")
+    rows.append("")
+    rows.append(f"{'event':<16} {'planned s':>10} {'observed s':>11} {'error ms':>9}")
+    for e in report["switch_events"]:
+        obs = "missing" if e["observed_time_s"] is None else f"{e['observed_time_s']:.4f}"
+        err = "" if e["error_ms"] is None else f"{e['error_ms']:+.1f}"
+        rows.append(f"finger {e['finger']} {e['kind']:<7} {e['planned_time_s']:>10.4f} {obs:>11} {err:>9}")
+    rows.append("")
+    rows.append("replay " + ("PASSED every threshold" if report["ok"] else
+                             "FAILED: " + ", ".join(k for k, ok in report["passed"].items() if not ok)))
+    return "\n".join(rows)
+
+
 def write_report(report: dict[str, Any], path: str | os.PathLike) -> None:
     """Write report.json atomically."""
     atomic_write_text(path, report_text(report))
