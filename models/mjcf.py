@@ -29,20 +29,23 @@ import mujoco
 from models.task import Task
 
 # --- simulator settings (not physics of the task) ----------------------------------------------------
-TIMESTEP_S = 0.00025
+TIMESTEP_S = 0.0001
 """Integration step. It must resolve the contact time constant (MuJoCo wants timeconst >= 2 steps), and
-the contact's stored penetration, which pushes a lifting finger off at ~depth/timeconst, shrinks with
-the time constant: measured on the default plan, 1 ms / 2 ms leaves the next landing 41 ms late, 0.5 ms /
-1 ms 29 ms, 0.25 ms / 0.5 ms 20 ms, for 4x the steps (still ~50x faster than real time). Events are
-timed to 0.25 ms."""
+a stiffer contact releases a lifting finger more cleanly: measured on the default plan (damping ratio 2),
+the latest landing is 20 ms late at a 0.25 ms step and 9 ms at 0.1 ms; with the default contact
+(1 ms / 2 ms) it was 41 ms. 100 000 steps for the 10 s task still replay in well under a second.
+Events are timed to 0.1 ms."""
 
 CONTACT_TIMECONST_S = 2 * TIMESTEP_S
 """solref[0] of the finger-disk pairs, the stiffest MuJoCo integrates stably (2 steps). The default
 0.02 s makes the contact a soft spring: an open-loop replay drifts ~0.25 deg and a finger that lifts
 off a loaded contact is pushed off late and too fast by the stored penetration."""
 
-CONTACT_DAMPRATIO = 1.0
-"""solref[1]: critical damping, so the contact settles without bouncing (no chatter at a landing)."""
+CONTACT_DAMPRATIO = 2.0
+"""solref[1]: over-damped. A critically damped spring-damper contact still rebounds with restitution
+about e^-2 = 0.14 (the force reaches zero before the penetration does), and a finger landing a few
+milliseconds late at a few mm/s bounced off once; at 2 the rebound is too slow to separate (measured:
+no spurious events on the default task and 5 of 6 varied tasks, against 1 of 6 at 1)."""
 
 CONTACT_SOLIMP = (0.9, 0.95, 0.001, 0.5, 2.0)
 """solimp (dmin, dmax, width_m, midpoint, power), MuJoCo's default impedance, on purpose. MuJoCo's contact
@@ -131,8 +134,9 @@ _TEMPLATE = """\
         <!-- condim 3: normal + 2 tangential friction. Torsional/rolling friction (condim 4/6) would act
              about the radial normal or resist rolling; the tips only translate and the disk only turns
              about z, so neither can arise. friction = mu of the Task (tangential; spin/roll unused).
-             solref = (time constant {timeconst} s, damping ratio {dampratio}): stiff, critically damped contact
-             (the default 0.02 s lets the replay drift ~0.25 deg and delays lift-off).
+             solref = (time constant {timeconst} s, damping ratio {dampratio}): stiff, over-damped contact
+             (the default 0.02 s lets the replay drift ~0.25 deg and delays lift-off; critical damping
+             still rebounds a landing finger with restitution ~0.14).
              solimp = MuJoCo's default impedance (dmin {dmin}): a stiffer one (d -> 1) lets a tip sliding round
              the rim lift off, because the contact ignores the centripetal acceleration (see models/mjcf.py). -->
         <pair condim="3" friction="{mu} {mu} 0 0 0" solref="{timeconst} {dampratio}" solimp="{solimp}"/>

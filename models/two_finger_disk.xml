@@ -5,14 +5,14 @@
 <mujoco model="two_finger_disk">
   <compiler angle="radian" autolimits="true"/>
 
-  <!-- timestep 0.00025 s resolves the 0.0005 s contact time constant (>= 2 steps); a stiffer contact leaves
+  <!-- timestep 0.0001 s resolves the 0.0002 s contact time constant (>= 2 steps); a stiffer contact leaves
        less stored penetration to push a lifting finger off late and too fast.
        gravity 0: the motion is planar and horizontal; gravity would act only along the hinge axis.
        implicitfast: stable with stiff contacts, cost of Euler for this model.
        elliptic cone: |F_t| <= mu F_n exactly as in the planner's friction constraint.
        impratio 10: friction stiffer than the normal direction, suppresses tangential creep (slip).
        tolerance 1e-10: tight Newton convergence so replays are reproducible to round-off. -->
-  <option timestep="0.00025" gravity="0 0 0" integrator="implicitfast" cone="elliptic" impratio="10"
+  <option timestep="0.0001" gravity="0 0 0" integrator="implicitfast" cone="elliptic" impratio="10"
           iterations="100" tolerance="1e-10"/>
 
   <default>
@@ -33,11 +33,12 @@
         <!-- condim 3: normal + 2 tangential friction. Torsional/rolling friction (condim 4/6) would act
              about the radial normal or resist rolling; the tips only translate and the disk only turns
              about z, so neither can arise. friction = mu of the Task (tangential; spin/roll unused).
-             solref = (time constant 0.0005 s, damping ratio 1): stiff, critically damped contact
-             (the default 0.02 s lets the replay drift ~0.25 deg and delays lift-off).
+             solref = (time constant 0.0002 s, damping ratio 2): stiff, over-damped contact
+             (the default 0.02 s lets the replay drift ~0.25 deg and delays lift-off; critical damping
+             still rebounds a landing finger with restitution ~0.14).
              solimp = MuJoCo's default impedance (dmin 0.9): a stiffer one (d -> 1) lets a tip sliding round
              the rim lift off, because the contact ignores the centripetal acceleration (see models/mjcf.py). -->
-        <pair condim="3" friction="1 1 0 0 0" solref="0.0005 1" solimp="0.9 0.95 0.001 0.5 2"/>
+        <pair condim="3" friction="1 1 0 0 0" solref="0.0002 2" solimp="0.9 0.95 0.001 0.5 2"/>
       </default>
     </default>
   </default>

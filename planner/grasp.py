@@ -61,14 +61,19 @@ class PlannerOptions:
     solver: str = "ipopt"
     constraints: str = "realistic"
     solver_options: tuple = ()  # (key, value) pairs passed to the NLP solver
-    # Realistic set only. A loaded soft contact stores penetration that kicks a finger off as it lifts,
-    # and an open-loop free flight turns that kick into a late landing; unloading the normal force over
-    # the last `unload_fraction` of a contact phase to this value removes part of it. Measured on the
-    # default task in MuJoCo (0.25 ms step): at 0.5 N the landings are 20 ms late and a late finger
-    # bounces once; at 0.1 N every event is as planned, landings within 17 ms; at 0.05 N and below the
-    # lightly loaded finger is knocked off the turning disk when the other one touches.
-    liftoff_normal_force_N: float = 0.1
+    # Realistic set only: the margins a soft-contact simulator needs (measured in MuJoCo, see README).
+    # A loaded contact stores strain that kicks a lifting finger off, and an open-loop free flight turns
+    # the kick into a late landing: the normal force is unloaded over the last `unload_fraction` of a
+    # contact phase to `liftoff_normal_force_N` (default task: latest landing 15.5 ms late at 0.5 N,
+    # 9.2 ms at 0.05 N).
+    liftoff_normal_force_N: float = 0.05
     unload_fraction: float = 0.1
+    # MuJoCo's contact keeps a tip that turns with the disk only while F_n exceeds about 5·m·r·θ̇² (its
+    # contact acceleration omits the curvature term): the plan keeps F_n ≥ this factor × m·r·θ̇².
+    contact_hold_factor: float = 8.0
+    # Fraction of μ the plan may use: at the edge of its cone a soft friction contact creeps, and the tip
+    # slides off the rim (seen as chatter in fast tasks).
+    friction_margin: float = 0.8
 
 
 def _rotation_split(task: Task) -> np.ndarray:
@@ -156,7 +161,7 @@ def build_problem(task: Task, options: PlannerOptions = PlannerOptions()) -> Pro
         raise ValueError(f"unknown constraint set {options.constraints!r}; use one of {CONSTRAINT_SETS}")
     realistic = options.constraints == "realistic"
     R, Rc, alpha = task.disk_radius_m, task.contact_radius_m, task.workspace_half_angle_rad
-    mu, fmin, clear = task.friction_coefficient, task.min_normal_force_N, task.clearance_m
+    mu, fmin, clear = task.friction_coefficient * options.friction_margin, task.min_normal_force_N, task.clearance_m
 
     def dynamics(x, u, z):
         return finger_disk_rhs(task, x, u, z)
@@ -191,7 +196,8 @@ def build_problem(task: Task, options: PlannerOptions = PlannerOptions()) -> Pro
                 lower = fmin
                 if lifts and f_lift < fmin:  # unload toward lift-off
                     lower = f_lift + (fmin - f_lift) * ca.fmin(1, (1 - p.tau) / w)
-                return ca.vertcat(lower - fn_, ft - mu * fn_, -ft - mu * fn_)
+                hold = options.contact_hold_factor * task.finger_mass_kg[c - 1] * p[f"r{c}"] * p[f"theta{c}_dot"] ** 2
+                return ca.vertcat(lower - fn_, ft - mu * fn_, -ft - mu * fn_, hold - fn_)
             ph.subject_to_path("contact_force_cone", cone, kind="<=")
             # clear of the disk mid-phase; the bound and its slope vanish at the switches, where the
             # finger leaves or lands with zero radial speed
