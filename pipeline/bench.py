@@ -42,15 +42,22 @@ def bench_plan(transcription: str, elements: int, runs: int = 5, task: Task = Ta
 
 
 def bench_replay(runs: int = 5) -> tuple[dict, dict]:
-    """Replay throughput beside bare mj_step throughput, logging cost, and `graspgait run` stages."""
+    """Replay throughput beside bare mj_step throughput, logging cost, and `graspgait run` stages.
+
+    replay_s is the MuJoCo replay with its metrics (`replay` + `compute_report`); logging_s is writing
+    sim.mcap and session.rrd; figure_s (matplotlib) is reported apart; the bare baseline is a Python loop
+    of mj_step over the same trajectory on the same model.
+    """
     from planner.grasp import plan_grasp_gait
     from planner.result import save_plan
+    from validate.figure import write_figure5
     from validate.logs import write_logs
     from validate.metrics import compute_report
+    from models.mjcf import compile_model
     from validate.replay import mj_step_rate, replay
 
     stages = {"plan": [], "simulate": [], "log": [], "total": []}
-    rates, bare, replay_s, log_s = [], [], [], []
+    rates, bare, replay_s, log_s, fig_s = [], [], [], [], []
     with tempfile.TemporaryDirectory() as d:
         for _ in range(runs):
             t0 = time.perf_counter()
@@ -60,20 +67,24 @@ def bench_replay(runs: int = 5) -> tuple[dict, dict]:
             rep = replay(plan)
             report = compute_report(plan, rep)
             t2 = time.perf_counter()
-            write_logs(plan, rep, report, Path(d))
+            write_logs(plan, rep, report, Path(d), figure=False)  # the two log files: sim.mcap, session.rrd
             t3 = time.perf_counter()
+            write_figure5(plan, rep, Path(d) / "figure5.png")
+            t4 = time.perf_counter()
             stages["plan"].append(t1 - t0)
             stages["simulate"].append(t2 - t1)
-            stages["log"].append(t3 - t2)
-            stages["total"].append(t3 - t0)
+            stages["log"].append(t4 - t2)
+            stages["total"].append(t4 - t0)
+            fig_s.append(t4 - t3)
             n = len(rep.t) - 1
             replay_s.append(t2 - t1)
             rates.append(n / (t2 - t1))
             log_s.append(t3 - t2)
-            bare.append(mj_step_rate(None, n))
+            bare.append(mj_step_rate(compile_model(plan.task), n, plan=plan))
     med = statistics.median
     return ({"replay_steps_per_s": med(rates), "mj_step_steps_per_s": med(bare), "logging_s": med(log_s),
-             "replay_s": med(replay_s), "runs": runs},
+             "replay_s": med(replay_s), "logging_to_replay_ratio": med(log_s) / med(replay_s),
+             "figure_s": med(fig_s), "runs": runs},
             {k: med(v) for k, v in stages.items()})
 
 
@@ -101,8 +112,8 @@ def format_table(res: dict) -> str:
     lines.append("")
     lines.append(f"replay: {rp['replay_steps_per_s']:,.0f} steps/s with metrics vs bare mj_step "
                  f"{rp['mj_step_steps_per_s']:,.0f} steps/s (ratio {rp['replay_steps_per_s'] / rp['mj_step_steps_per_s']:.2f}); "
-                 f"replay {rp['replay_s']:.3f} s, logging {rp['logging_s']:.3f} s "
-                 f"({rp['logging_s'] / rp['replay_s']:.2f}× replay)")
+                 f"replay {rp['replay_s']:.3f} s, logging sim.mcap + session.rrd {rp['logging_s']:.3f} s "
+                 f"({rp['logging_s'] / rp['replay_s']:.2f}× replay), figure5.png {rp['figure_s']:.3f} s")
     st = res["run_stages_s"]
     lines.append("run stages (median s): " + ", ".join(f"{k} {v:.3f}" for k, v in st.items()))
     return "\n".join(lines)
