@@ -105,6 +105,8 @@ def do_plan(a, out_path: Path):
         _say("paper constraint set: bilateral contact, no friction limit, point fingers (r = R)")
     _say(f"planning: alpha = {a.alpha:g}°, rotation {a.rotation:g}°, {a.switches} switches, "
          f"{options.transcription} × {options.elements} elements/phase, {options.solver} ...")
+    if options.solver == "auglag":
+        _say("augmented Lagrangian with Newton steps: about a minute on the default task ...")
     if a.switches == "auto":
         plan, tried = plan_fewest_switches(task, options, progress=lambda m: _say(f"  tried {m}"))
         if plan is None:

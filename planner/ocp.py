@@ -506,10 +506,26 @@ class NLP:
         elif solver == "auglag":
             from planner.auglag import AugLagSolver
 
-            S = AugLagSolver({"x": self.w, "f": self.f, "g": self.g}, options)
+            # Paper §2: inequalities become equalities through slack variables, g_i(w) − s_i = 0 with
+            # lbg_i <= s_i <= ubg_i (bounds kept by projection), so every augmented-Lagrangian term is
+            # a smooth quadratic. A moderate first penalty keeps the first subproblems from trading
+            # feasibility for cost and drifting to a worse local solution (measured: rho0 = 1e2 reaches
+            # IPOPT's switch times, the default rule's 50 a solution with t1 off by 1.2 s).
+            ineq = self.lbg != self.ubg
+            eq_rows, in_rows = np.flatnonzero(~ineq).tolist(), np.flatnonzero(ineq).tolist()
+            slack = ca.SX.sym("s", len(in_rows))
+            g_all = ca.Function("g_all", [self.w], [self.g])
+            s0 = np.clip(np.asarray(g_all(w0)).ravel()[in_rows], self.lbg[in_rows], self.ubg[in_rows])
+            g2 = ca.vertcat(self.g[eq_rows] - self.lbg[eq_rows], self.g[in_rows] - slack)
+            al_opts = {"rho0": 1e2, "max_newton": 200, "max_newton_total": 3000}
+            al_opts.update(options or {})
+            S = AugLagSolver({"x": ca.vertcat(self.w, slack), "f": self.f, "g": g2}, al_opts)
             t_setup = time.perf_counter() - t0
-            r = S.solve(w0, self.lbw, self.ubw, self.lbg, self.ubg)
-            w, g, f, solve_s = r.x, r.g, r.f, r.solve_time_s
+            r = S.solve(np.concatenate([w0, s0]), np.concatenate([self.lbw, self.lbg[in_rows]]),
+                        np.concatenate([self.ubw, self.ubg[in_rows]]), np.zeros(g2.numel()), np.zeros(g2.numel()))
+            n = self.w.numel()
+            w, f, solve_s = r.x[:n], r.f, r.solve_time_s
+            g = np.asarray(g_all(w)).ravel()
             status = {"solved": Status.SOLVED, "max_iterations": Status.MAX_ITERATIONS}.get(r.status, Status.FAILED)
             message = f"augmented Lagrangian: {r.message}"
             iters = r.outer_iterations
