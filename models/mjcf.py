@@ -70,6 +70,8 @@ SOLVER_ITERATIONS = 100
 SOLVER_TOLERANCE = 1e-10
 """Newton solver: converges in a few iterations here; the tight tolerance keeps replays reproducible."""
 
+VISUAL_SPOKE_HALF_WIDTH_PER_RADIUS = 0.015  # the rotation mark's half-width, per disk radius
+VISUAL_HALO_RADIUS_PER_DISK_RADIUS = 0.04  # translucent halo drawn round each tip, per disk radius
 DISK_MASS_KG = 1.0
 """The disk's mass is irrelevant (the hinge holds its centre) but MuJoCo needs it positive."""
 
@@ -121,7 +123,7 @@ _TEMPLATE = """\
       <!-- No geom collides on its own: the only contacts are the explicit finger-disk pairs below. -->
       <geom contype="0" conaffinity="0"/>
       <default class="disk">
-        <geom type="cylinder" rgba="0.75 0.75 0.8 1"/>
+        <geom type="cylinder" rgba="0.55 0.55 0.6 1"/>
       </default>
       <default class="finger">
         <geom type="sphere" size="{tip_radius}"/>
@@ -154,6 +156,10 @@ _TEMPLATE = """\
       <!-- Contact surface: a thin cylinder of radius R, thicker than the tip so the tip meets its side. -->
       <geom name="disk" class="disk" size="{disk_radius} {disk_half_height}"/>
       <site name="disk_rim_marker" pos="{disk_radius} 0 0" size="{marker_size}" rgba="1 0.3 0.1 1"/>
+      <!-- Visual only (class default: no collisions; the explicit inertial above fixes the mass): a spoke
+           from the axis to the rim at phi = 0, so the disk's rotation can be seen. -->
+      <geom name="disk_spoke" type="box" pos="{spoke_x} 0 {disk_half_height}" size="{spoke_x} {spoke_w} {spoke_w}"
+            rgba="0.15 0.15 0.2 1"/>
     </body>
 
     <!-- Finger i: the slides' ref equals the body position, so slide qpos = world x, y of the tip centre
@@ -164,6 +170,8 @@ _TEMPLATE = """\
       <!-- Point mass m1 of the Task (inertia of a solid sphere; unused, the tip only translates). -->
       <inertial pos="0 0 0" mass="{m1}" diaginertia="{i1} {i1} {i1}"/>
       <geom name="finger1_tip" class="finger" rgba="0.2 0.5 0.9 1"/>
+      <!-- Visual only: a translucent halo so the {tip_radius} m tip can be seen at the scene's scale. -->
+      <geom name="finger1_halo" type="sphere" size="{halo_radius}" rgba="0.2 0.5 0.9 0.35"/>
       <site name="finger1_tip_site" size="{marker_size}"/>
     </body>
     <body name="finger2" pos="-{r0} 0 0" childclass="two_finger_disk">
@@ -172,6 +180,8 @@ _TEMPLATE = """\
       <!-- Point mass m2 of the Task. -->
       <inertial pos="0 0 0" mass="{m2}" diaginertia="{i2} {i2} {i2}"/>
       <geom name="finger2_tip" class="finger" rgba="0.9 0.4 0.2 1"/>
+      <!-- Visual only: a translucent halo so the {tip_radius} m tip can be seen at the scene's scale. -->
+      <geom name="finger2_halo" type="sphere" size="{halo_radius}" rgba="0.9 0.4 0.2 0.35"/>
       <site name="finger2_tip_site" size="{marker_size}"/>
     </body>
   </worldbody>
@@ -226,7 +236,7 @@ _SCENE = """\
   <statistic center="0 0 0" extent="1.5"/>
 
   <visual>
-    <headlight diffuse="0.6 0.6 0.6" ambient="0.3 0.3 0.3" specular="0 0 0"/>
+    <headlight diffuse="0.4 0.4 0.4" ambient="0.25 0.25 0.25" specular="0 0 0"/>
     <global azimuth="90" elevation="-70"/>
   </visual>
 
@@ -237,7 +247,7 @@ _SCENE = """\
   </asset>
 
   <worldbody>
-    <light name="top" pos="0 0 4" dir="0 0 -1" directional="true"/>
+    <light name="top" pos="0 0 4" dir="0 0 -1" directional="true" diffuse="0.5 0.5 0.5" specular="0.1 0.1 0.1"/>
     <!-- The floor is visual only (contype/conaffinity 0), below the disk; the motion is horizontal. -->
     <geom name="floor" type="plane" size="0 0 0.05" pos="0 0 -0.1" material="grid" contype="0" conaffinity="0"/>
     <camera name="top_down" pos="0 0 4" xyaxes="1 0 0 0 1 0"/>
@@ -272,6 +282,8 @@ def model_xml(task: Task = Task()) -> str:
         disk_mass=_f(DISK_MASS_KG), disk_inertia=_f(task.disk_inertia_kgm2),
         disk_ixx=_f(task.disk_inertia_kgm2 / 2), disk_radius=_f(R),
         disk_half_height=_f(DISK_HALF_HEIGHT_PER_TIP_RADIUS * rho), marker_size=_f(rho / 2),
+        spoke_x=_f(R / 2), spoke_w=_f(VISUAL_SPOKE_HALF_WIDTH_PER_RADIUS * R),
+        halo_radius=_f(VISUAL_HALO_RADIUS_PER_DISK_RADIUS * R),
         r0=_f(task.contact_radius_m), m1=_f(m1), m2=_f(m2),
         i1=_f(0.4 * m1 * rho**2), i2=_f(0.4 * m2 * rho**2),
         contact_data=" ".join(CONTACT_SENSOR_DATA), gap_cutoff=_f(GAP_SENSOR_CUTOFF_PER_DISK_RADIUS * R),

@@ -7,7 +7,7 @@
   <statistic center="0 0 0" extent="1.5"/>
 
   <visual>
-    <headlight diffuse="0.6 0.6 0.6" ambient="0.3 0.3 0.3" specular="0 0 0"/>
+    <headlight diffuse="0.4 0.4 0.4" ambient="0.25 0.25 0.25" specular="0 0 0"/>
     <global azimuth="90" elevation="-70"/>
   </visual>
 
@@ -18,7 +18,7 @@
   </asset>
 
   <worldbody>
-    <light name="top" pos="0 0 4" dir="0 0 -1" directional="true"/>
+    <light name="top" pos="0 0 4" dir="0 0 -1" directional="true" diffuse="0.5 0.5 0.5" specular="0.1 0.1 0.1"/>
     <!-- The floor is visual only (contype/conaffinity 0), below the disk; the motion is horizontal. -->
     <geom name="floor" type="plane" size="0 0 0.05" pos="0 0 -0.1" material="grid" contype="0" conaffinity="0"/>
     <camera name="top_down" pos="0 0 4" xyaxes="1 0 0 0 1 0"/>

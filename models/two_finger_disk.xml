@@ -20,7 +20,7 @@
       <!-- No geom collides on its own: the only contacts are the explicit finger-disk pairs below. -->
       <geom contype="0" conaffinity="0"/>
       <default class="disk">
-        <geom type="cylinder" rgba="0.75 0.75 0.8 1"/>
+        <geom type="cylinder" rgba="0.55 0.55 0.6 1"/>
       </default>
       <default class="finger">
         <geom type="sphere" size="0.01"/>
@@ -53,6 +53,10 @@
       <!-- Contact surface: a thin cylinder of radius R, thicker than the tip so the tip meets its side. -->
       <geom name="disk" class="disk" size="1 0.02"/>
       <site name="disk_rim_marker" pos="1 0 0" size="0.005" rgba="1 0.3 0.1 1"/>
+      <!-- Visual only (class default: no collisions; the explicit inertial above fixes the mass): a spoke
+           from the axis to the rim at phi = 0, so the disk's rotation can be seen. -->
+      <geom name="disk_spoke" type="box" pos="0.5 0 0.02" size="0.5 0.015 0.015"
+            rgba="0.15 0.15 0.2 1"/>
     </body>
 
     <!-- Finger i: the slides' ref equals the body position, so slide qpos = world x, y of the tip centre
@@ -63,6 +67,8 @@
       <!-- Point mass m1 of the Task (inertia of a solid sphere; unused, the tip only translates). -->
       <inertial pos="0 0 0" mass="1" diaginertia="4e-05 4e-05 4e-05"/>
       <geom name="finger1_tip" class="finger" rgba="0.2 0.5 0.9 1"/>
+      <!-- Visual only: a translucent halo so the 0.01 m tip can be seen at the scene's scale. -->
+      <geom name="finger1_halo" type="sphere" size="0.04" rgba="0.2 0.5 0.9 0.35"/>
       <site name="finger1_tip_site" size="0.005"/>
     </body>
     <body name="finger2" pos="-1.01 0 0" childclass="two_finger_disk">
@@ -71,6 +77,8 @@
       <!-- Point mass m2 of the Task. -->
       <inertial pos="0 0 0" mass="1" diaginertia="4e-05 4e-05 4e-05"/>
       <geom name="finger2_tip" class="finger" rgba="0.9 0.4 0.2 1"/>
+      <!-- Visual only: a translucent halo so the 0.01 m tip can be seen at the scene's scale. -->
+      <geom name="finger2_halo" type="sphere" size="0.04" rgba="0.9 0.4 0.2 0.35"/>
       <site name="finger2_tip_site" size="0.005"/>
     </body>
   </worldbody>
