@@ -71,3 +71,18 @@ def test_console_script_help_documents_options():
     out = subprocess.run(cmd + ["plan", "--help"], capture_output=True, text=True, check=True).stdout
     for opt in ("--alpha", "--switches", "--solver", "--transcription", "--elements", "--constraints", "--out"):
         assert opt in out
+
+
+@pytest.mark.parametrize("content, fragment", [
+    ("not json", "is not JSON"),
+    ('{"format": "graspgait.plan/99"}', "unknown plan format"),
+    ('{"format": "graspgait.plan/1", "task": {}}', "lacks required keys"),
+])
+def test_simulate_bad_plan_exits_2_and_writes_nothing(tmp_path, capsys, content, fragment):
+    bad = tmp_path / "bad.json"
+    bad.write_text(content)
+    out = tmp_path / "out"
+    assert main(["simulate", str(bad), "--out", str(out)]) == EXIT_BAD_INPUT
+    lines = _err_lines(capsys)
+    assert len(lines) == 1 and fragment in lines[0]
+    assert not out.exists()
