@@ -7,30 +7,17 @@ import math
 import casadi as ca
 import numpy as np
 
-from planner.dynamics import finger_disk_rhs
+from planner.dynamics import finger_disk_rhs, sticking_contact_force
 from planner.result import GraspPlan, sample_knots
 
 REINTEGRATION_STEP_S = 1e-3  # s, RK4 step; its own error (~dt⁴) is far below the plan's accuracy
 
 
 def _rigid_rhs(task, contact_finger: int) -> ca.Function:
-    """ẋ = f(x, u) with finger `contact_finger` stuck to the disk and the other free (F = 0).
-
-    The contact force is whatever keeps r̈ = 0 and (R+ρ)θ̈ = Rφ̈: both are affine in F, so it is the
-    solution of a 2×2 linear system.
-    """
-    x, u, Fc = ca.SX.sym("x", 10), ca.SX.sym("u", 4), ca.SX.sym("Fc", 2)
-    i = contact_finger - 1
-    F = ca.SX.zeros(4)
-    F[2 * i], F[2 * i + 1] = Fc[0], Fc[1]
-    xd = finger_disk_rhs(task, x, u, F)
-    g = ca.vertcat(xd[4 + 4 * i], task.contact_radius_m * xd[5 + 4 * i] - task.disk_radius_m * xd[1])
-    A = ca.jacobian(g, Fc)
-    b = ca.substitute(g, Fc, ca.SX.zeros(2))
-    F_sol = ca.SX.zeros(4)
-    sol = -ca.solve(A, b)
-    F_sol[2 * i], F_sol[2 * i + 1] = sol[0], sol[1]
-    return ca.Function("rigid", [x, u], [finger_disk_rhs(task, x, u, F_sol)])
+    """ẋ = f(x, u) with finger `contact_finger` stuck to the disk and the other free (F = 0)."""
+    x, u = ca.SX.sym("x", 10), ca.SX.sym("u", 4)
+    F = sticking_contact_force(task, x, u, contact_finger)
+    return ca.Function("rigid", [x, u], [finger_disk_rhs(task, x, u, F)])
 
 
 def _rk4_step(f: ca.Function) -> ca.Function:

@@ -61,6 +61,25 @@ def normal_tangential(theta, Fx, Fy):
     return -(Fx * c + Fy * s), -Fx * s + Fy * c
 
 
+def sticking_contact_force(task: Task, x, u, finger: int):
+    """Symbolic contact forces (4,) [F1x, F1y, F2x, F2y] when `finger` sticks to the disk and the other
+    is free: the force that keeps r̈ = 0 and (R+ρ)·θ̈ = R·φ̈. Both conditions are affine in the force,
+    so it is the solution of a 2×2 linear system (solved symbolically).
+
+    Args:
+        x: (10,) state, u: (4,) N (CasADi SX or numbers); finger: 1 or 2.
+    """
+    i = finger - 1
+    Fc = ca.SX.sym("Fc", 2)
+    F = ca.vertcat(*[Fc[k - 2 * i] if 2 * i <= k < 2 * i + 2 else 0 for k in range(4)])
+    xd = finger_disk_rhs(task, x, u, F)
+    g = ca.vertcat(xd[4 + 4 * i], task.contact_radius_m * xd[5 + 4 * i] - task.disk_radius_m * xd[1])
+    A = ca.jacobian(g, Fc)
+    b = ca.substitute(g, Fc, ca.DM.zeros(2))
+    sol = -ca.solve(A, b)
+    return ca.vertcat(*[sol[k - 2 * i] if 2 * i <= k < 2 * i + 2 else 0 for k in range(4)])
+
+
 def rigid_contact_force(task: Task, x: np.ndarray, u: np.ndarray, finger: int) -> np.ndarray:
     """Contact force (N, world frame) a sticking finger exerts on the disk, from the rigid-contact model.
 

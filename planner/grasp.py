@@ -1,10 +1,11 @@
 """The two-finger grasp gait of paper §4 (eqs. 17–25) built on the general planner.
 
 Phase j is mode D1 (finger 2 holds the disk, finger 1 is free) for even j and D2 for odd j. In every
-phase the dynamics are eqs. 17–18 with the contact forces F as algebraic variables; the free finger's
-force is zero (eq. 25). The contact finger sticks: r = R + ρ and (R + ρ)·θ̇ = R·φ̇ are imposed where the
-finger lands (phase start) and held by their second derivatives at every collocation point, which both
-transcriptions integrate exactly, so the contact never drifts and no constraint is imposed twice.
+phase the dynamics are eqs. 17–18 with the contact forces F as the phase's algebraic outputs: the
+contact finger's force is the one that holds r̈ = 0 and (R + ρ)·θ̈ = R·φ̈ (sticking), the free finger's
+is zero (eq. 25). r = R + ρ and (R + ρ)·θ̇ = R·φ̇ are imposed where the finger lands (phase start); both
+transcriptions integrate the zero second derivatives exactly, so the contact never drifts and no
+constraint is imposed twice.
 
 Constraint sets:
     realistic (default, SPEC §3): normal force ≥ f_min, friction cone |F_t| ≤ μ F_n, the free finger at
@@ -24,7 +25,7 @@ import casadi as ca
 import numpy as np
 
 from models.task import Task
-from planner.dynamics import finger_disk_rhs, normal_tangential
+from planner.dynamics import finger_disk_rhs, normal_tangential, sticking_contact_force
 from planner.ocp import NLP, OCPResult, Problem, Transcription
 from planner.result import CONTACT_FORCE_NAMES, INPUT_NAMES, STATE_NAMES, GraspPlan, Status
 
@@ -163,7 +164,7 @@ def build_problem(task: Task, options: PlannerOptions = PlannerOptions()) -> Pro
     R, Rc, alpha = task.disk_radius_m, task.contact_radius_m, task.workspace_half_angle_rad
     mu, fmin, clear = task.friction_coefficient * options.friction_margin, task.min_normal_force_N, task.clearance_m
 
-    def dynamics(x, u, z):
+    def dynamics(x, u, z):  # eqs. 17–18 with the contact force z the sticking contact determines
         return finger_disk_rhs(task, x, u, z)
 
     def energy(x, u, z):  # eq. 21
@@ -176,10 +177,10 @@ def build_problem(task: Task, options: PlannerOptions = PlannerOptions()) -> Pro
         c = task.contact_finger(j)
         fr = 3 - c
         ph = ocp.add_phase(mode, dynamics, energy, elements=options.elements)
-        ph.bound(f"F{fr}x", 0.0, 0.0).bound(f"F{fr}y", 0.0, 0.0)  # eq. 25: the free finger exerts no force
-        # sticking contact held at acceleration level (its position/velocity levels are set where it lands)
-        ph.subject_to_path("contact_radial_accel", lambda p, c=c: p.dot(f"r{c}_dot"))
-        ph.subject_to_path("sticking_accel", lambda p, c=c: Rc * p.dot(f"theta{c}_dot") - R * p.dot("phi_dot"))
+        # The contact force is the one that keeps the contact finger sticking, r̈ = 0 and (R+ρ)θ̈ = Rφ̈
+        # (its position and velocity levels are imposed where it lands); the free finger exerts none
+        # (eq. 25). Derived rather than free, the forces cost the NLP no variables or equality rows.
+        ph.set_outputs(lambda x, u, c=c: sticking_contact_force(task, x, u, c))
         if j > 0:  # the landing finger arrives at the rim with matched velocity: no impact (paper §4.1)
             ph.subject_to_start("landing_radius", lambda p, c=c: p[f"r{c}"] - Rc)
             ph.subject_to_start("landing_radial_speed", lambda p, c=c: p[f"r{c}_dot"])

@@ -109,6 +109,14 @@ class Phase:
         self.bounds: dict[str, tuple[float, float]] = {}
         self.state_bounds: dict[str, tuple] = {}
         self.guess: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray]] | None = None
+        self.outputs: Callable | None = None
+
+    def set_outputs(self, fn: Callable) -> "Phase":
+        """Make the algebraic variables derived quantities z = fn(x, u) in this phase instead of free
+        decision variables (e.g. contact forces that a holonomic contact determines): the NLP is then
+        smaller, and z is still exported and usable in constraints."""
+        self.outputs = fn
+        return self
 
     def subject_to_path(self, name: str, fn: PointFn, kind: str = "==", interior: bool = False,
                         when: Callable[[np.ndarray], np.ndarray] | None = None) -> "Phase":
@@ -322,14 +330,23 @@ class NLP:
             tau = np.linspace(0.0, 1.0, npts)
             X = ca.SX.sym(f"X{j}", nx, npts)
             U = ca.SX.sym(f"U{j}", nu, npts)
-            Z = ca.SX.sym(f"Z{j}", nz, npts)
+            zfun = None
+            if ph.outputs is not None and any(problem._names[b][0] == "z" for b in ph.bounds):
+                raise ProblemError(f"phase {ph.name!r}: its algebraic variables are outputs; bound them "
+                                   f"with path constraints instead")
+            if ph.outputs is not None:
+                zfun = ca.Function("z", [xs, us], [ph.outputs(xs, us)])
+                Z = zfun.map(npts)(X, U)
+            else:
+                Z = ca.SX.sym(f"Z{j}", nz, npts)
             xg, ug, zg = self._phase_guess(ph, tau)
             lbu, ubu, lbz, ubz = self._phase_bounds(ph)
             lbx, ubx = self._state_bounds(ph, j, tau)
             for k in range(npts):  # variables interleaved per point keep the KKT matrix banded
                 self._add_var(X[:, k], lbx[k], ubx[k], xg[k])
                 self._add_var(U[:, k], lbu, ubu, ug[k])
-                self._add_var(Z[:, k], lbz, ubz, zg[k])
+                if zfun is None:
+                    self._add_var(Z[:, k], lbz, ubz, zg[k])
             Fm = f.map(npts)(X, U, Z)
             G = dtds * Fm  # dx/ds
             Lm = dtds * Lf.map(npts)(X, U, Z)
@@ -345,7 +362,8 @@ class NLP:
                 self._add_con(f"{ph.name}.defect", ca.vec(X[:, 1:] - X[:, :-1] - h_s / 2 * (G[:, 1:] + G[:, :-1])), 0, 0)
                 cost = cost + ca.sum2(h_s / 2 * (Lm[:, 1:] + Lm[:, :-1]))
             # path constraints at every point
-            pt_sym = Point(xs, us, zs, f(xs, us, zs), tau_s, dur_s, problem._names)
+            z_pt = zs if zfun is None else zfun(xs, us)
+            pt_sym = Point(xs, us, z_pt, f(xs, us, z_pt), tau_s, dur_s, problem._names)
             if hs and ph.state_bounds:
                 # A cubic lies within the convex hull of its Bézier control points, so a constant bound
                 # that holds at them holds along the whole element (the exported sub-points included),
