@@ -526,16 +526,17 @@ class NLP:
 
             # Paper §2: inequalities become equalities through slack variables, g_i(w) − s_i = 0 with
             # lbg_i <= s_i <= ubg_i (bounds kept by projection), so every augmented-Lagrangian term is
-            # a smooth quadratic. A moderate first penalty keeps the first subproblems from trading
-            # feasibility for cost and drifting to a worse local solution (measured: rho0 = 1e2 reaches
-            # IPOPT's switch times, the default rule's 50 a solution with t1 off by 1.2 s).
+            # a smooth quadratic. A firm first penalty keeps the first subproblems from trading
+            # feasibility for cost and drifting to a worse local solution (measured on the grasp gait:
+            # rho0 = 1e3 ends 0.005 s from IPOPT's switch times, 1e2 0.011 s, the default rule's 50 at a
+            # solution with t1 off by 1.2 s).
             ineq = self.lbg != self.ubg
             eq_rows, in_rows = np.flatnonzero(~ineq).tolist(), np.flatnonzero(ineq).tolist()
             slack = ca.SX.sym("s", len(in_rows))
             g_all = ca.Function("g_all", [self.w], [self.g])
             s0 = np.clip(np.asarray(g_all(w0)).ravel()[in_rows], self.lbg[in_rows], self.ubg[in_rows])
             g2 = ca.vertcat(self.g[eq_rows] - self.lbg[eq_rows], self.g[in_rows] - slack)
-            al_opts = {"rho0": 1e2, "max_newton": 200, "max_newton_total": 3000}
+            al_opts = {"rho0": 1e3, "max_newton": 200, "max_newton_total": 3000}
             al_opts.update(options or {})
             S = AugLagSolver({"x": ca.vertcat(self.w, slack), "f": self.f, "g": g2}, al_opts)
             t_setup = time.perf_counter() - t0
