@@ -84,70 +84,53 @@ def _rotation_split(task: Task) -> np.ndarray:
 
 
 def _guess(task: Task):
-    """A kinematically consistent initial guess: phase functions of tau and switch times."""
+    """A kinematically consistent initial guess: per-phase functions of tau, and the switch times.
+
+    The disk turns rest-to-rest in each phase by its share (`_rotation_split`); the contact finger's
+    angle follows it (sticking), centred in its cone after the first phase; the free finger moves, with
+    a clearance bump, from where it lifted off to where it will land.
+    """
     P = task.n_switches + 1
-    R, Rc, rho_ratio = task.disk_radius_m, task.contact_radius_m, task.disk_radius_m / task.contact_radius_m
+    Rc, k = task.contact_radius_m, task.disk_radius_m / task.contact_radius_m
     dphi = _rotation_split(task)
     phi_at = np.concatenate([[0.0], np.cumsum(dphi)])
-    T = task.duration_s / P
-    # contact angles (offset from each finger's cone axis) at the start/end of each of its contact phases
-    theta_c = {1: [], 2: []}
+    T = task.duration_s / P  # s, each phase's guessed length
     axis = {1: 0.0, 2: math.pi}
-    start_off = {1: 0.0, 2: 0.0}
-    land = {}  # finger -> landing offset for its next contact phase
+    # offsets from each finger's cone axis at the start and end of every phase
+    track = {1: [None] * P, 2: [None] * P}
     for j in range(P):
         c = task.contact_finger(j)
-        d = dphi[j] * rho_ratio
-        a0 = 0.0 if j == 0 else -d / 2
-        theta_c[c].append((j, a0, a0 + d))
-        land.setdefault(c, a0)
-    del start_off
-
-    def finger_track(i: int):
-        """(phase j) -> (theta0, theta1, contact?) offsets from the axis for finger i."""
-        segs = {}
-        contacts = {j: (a0, a1) for j, a0, a1 in theta_c[i]}
+        start = 0.0 if j == 0 else -k * dphi[j] / 2
+        track[c][j] = (start, start + k * dphi[j], True)
+    for i in (1, 2):
         prev_end = 0.0
         for j in range(P):
-            if j in contacts:
-                segs[j] = (contacts[j][0], contacts[j][1], True)
-                prev_end = contacts[j][1]
-            else:
-                nxt = contacts.get(j + 1, (0.0, 0.0))[0] if j + 1 < P else 0.0
-                segs[j] = (prev_end, nxt, False)
-                prev_end = nxt
-        return segs
-
-    tracks = {1: finger_track(1), 2: finger_track(2)}
+            if track[i][j] is None:  # free: fly from the lift-off angle to the next landing angle
+                nxt = track[i][j + 1][0] if j + 1 < P else prev_end
+                track[i][j] = (prev_end, nxt, False)
+            prev_end = track[i][j][1]
 
     def phase_guess(j: int):
         def fn(tau: np.ndarray):
-            n = tau.size
-            x = np.zeros((n, 10))
-            smooth = 3 * tau**2 - 2 * tau**3  # rest-to-rest
-            dsm = (6 * tau - 6 * tau**2) / T
-            x[:, 0] = phi_at[j] + dphi[j] * smooth
-            x[:, 1] = dphi[j] * dsm
+            x = np.zeros((tau.size, 10))
+            smooth, rate = 3 * tau**2 - 2 * tau**3, (6 * tau - 6 * tau**2) / T  # rest-to-rest profile
+            x[:, 0], x[:, 1] = phi_at[j] + dphi[j] * smooth, dphi[j] * rate
             for i in (1, 2):
-                th0, th1, on = tracks[i][j]
+                th0, th1, on = track[i][j]
                 b = 2 + 4 * (i - 1)
                 x[:, b + 1] = axis[i] + th0 + (th1 - th0) * smooth
-                x[:, b + 3] = (th1 - th0) * dsm
-                bump = (4 * tau * (1 - tau)) ** 2
-                x[:, b] = Rc + (0 if on else 2 * task.clearance_m + 0.02) * bump
-            u = np.zeros((n, 4))
-            z = np.zeros((n, 4))
+                x[:, b + 3] = (th1 - th0) * rate
+                x[:, b] = Rc + (0 if on else 2 * task.clearance_m + 0.02) * (4 * tau * (1 - tau)) ** 2
+            # the contact finger pushes a little over the least normal force; its u carries that push
             c = task.contact_finger(j)
             th = x[:, 3 + 4 * (c - 1)]
-            fn_ = task.min_normal_force_N + 0.5
-            z[:, 2 * (c - 1)] = -fn_ * np.cos(th)
-            z[:, 2 * (c - 1) + 1] = -fn_ * np.sin(th)
-            u[:, 2 * (c - 1): 2 * c] = z[:, 2 * (c - 1): 2 * c]
-            return x, u, z
+            push = task.min_normal_force_N + 0.5
+            z = np.zeros((tau.size, 4))
+            z[:, 2 * (c - 1)], z[:, 2 * (c - 1) + 1] = -push * np.cos(th), -push * np.sin(th)
+            return x, z.copy(), z
         return fn
 
-    switches = T * np.arange(1, P)
-    return [phase_guess(j) for j in range(P)], switches
+    return [phase_guess(j) for j in range(P)], T * np.arange(1, P)
 
 
 def _interior(tau: np.ndarray, bound: np.ndarray) -> np.ndarray:
