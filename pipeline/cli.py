@@ -106,7 +106,7 @@ def do_plan(a, out_path: Path):
     _say(f"planning: alpha = {a.alpha:g}°, rotation {a.rotation:g}°, {a.switches} switches, "
          f"{options.transcription} × {options.elements} elements/phase, {options.solver} ...")
     if options.solver == "auglag":
-        _say("augmented Lagrangian with Newton steps: about a minute on the default task ...")
+        _say("augmented Lagrangian with Newton steps: about 10 s on the default task ...")
     if a.switches == "auto":
         plan, tried = plan_fewest_switches(task, options, progress=lambda m: _say(f"  tried {m}"))
         if plan is None:

@@ -60,6 +60,11 @@ when ρ is at rho_max and V has stopped decreasing for stall_outer outer iterati
 problem ends here), on non-finite values, or on repeated sub-problem breakdown; "max_iterations" on
 max_outer / max_newton_total / max_time_s. The last iterate is always returned.
 
+ε-active set: ``active_eps`` = 1e-8. A wide ε (1e-3 was tried) leaves variables that sit just off a bound
+(a free finger skimming its clearance bound 0.4 mm above it, say) in the ε-active set, where they only
+take scaled gradient steps: on the grasp-gait NLP the solve then crept for 3 000 Newton steps without
+certifying stationarity; with 1e-8 it converges in under 500.
+
 Default ρ0 (``rho0=None``): ALGENCAN's 10·max(1, |f(w0)|)/max(1, ½‖viol(w0)‖²) clipped to
 [rho0_min, rho0_max] = [1e-2, 1e3] — for the planner's O(1–10) costs and O(1) SI-unit defects this
 starts with a penalty comparable to the cost and lets the ρ-update rule raise it (to ~1e4–1e8 for
@@ -107,7 +112,7 @@ DEFAULT_OPTIONS: dict = {
     "armijo": 1e-4,  # sufficient-decrease constant σ
     "backtrack": 0.5,  # step reduction factor
     "max_backtracks": 50,
-    "active_eps": 1e-3,  # ε of the ε-active bound set (Bertsekas' projected Newton)
+    "active_eps": 1e-8,  # ε of the ε-active bound set (Bertsekas' projected Newton); see module docstring
     "descent_eps": 1e-12,  # required cosine between −∇Φ_F and d_F
     "delta_init": 1e-4,  # Hessian regularisation (IPOPT-like schedule)
     "delta_min": 1e-20,

@@ -527,9 +527,9 @@ class NLP:
             # Paper §2: inequalities become equalities through slack variables, g_i(w) − s_i = 0 with
             # lbg_i <= s_i <= ubg_i (bounds kept by projection), so every augmented-Lagrangian term is
             # a smooth quadratic. A firm first penalty keeps the first subproblems from trading
-            # feasibility for cost and drifting to a worse local solution (measured on the grasp gait:
-            # rho0 = 1e3 ends 0.005 s from IPOPT's switch times, 1e2 0.011 s, the default rule's 50 at a
-            # solution with t1 off by 1.2 s).
+            # feasibility for cost (measured on the grasp gait: rho0 = 1e3 converges in 10 outer / 475
+            # Newton steps, ~10 s; the default rule's 50 to the same plan in 1 700 Newton steps, ~36 s;
+            # without slacks, 830 steps).
             ineq = self.lbg != self.ubg
             eq_rows, in_rows = np.flatnonzero(~ineq).tolist(), np.flatnonzero(ineq).tolist()
             slack = ca.SX.sym("s", len(in_rows))

@@ -246,12 +246,9 @@ def test_task_validation_names_field_value_and_range(field, value):
 
 @pytest.mark.slow
 def test_augmented_lagrangian_reaches_ipopt_solution(default_plan):
-    """The paper's own solver, from the same initial guess, ends at IPOPT's plan (about a minute).
-
-    It does not yet certify stationarity on this NLP within its Newton budget (see README), so its
-    status is not asserted; where it ends is.
-    """
+    """The paper's own solver, from the same initial guess, converges to IPOPT's plan (~10 s)."""
     al = plan_grasp_gait(Task(), PlannerOptions(solver="auglag"))
+    assert al.ok, al.message
     assert np.max(np.abs(al.switch_times - default_plan.switch_times)) <= 0.01  # s, issue acceptance
     assert abs(al.cost - default_plan.cost) <= 0.005 * default_plan.cost  # 0.5 %, issue acceptance
     assert al.max_violation <= NLP_VIOLATION_TOL
