@@ -41,6 +41,25 @@ def bench_plan(transcription: str, elements: int, runs: int = 5, task: Task = Ta
             "iterations": int(statistics.median(iters)), "runs": runs}
 
 
+def bench_solvers(runs: int = 5, task: Task = Task()) -> dict:
+    """IPOPT beside the paper's augmented Lagrangian on the default problem: median solve s, iterations."""
+    from planner.grasp import plan_grasp_gait
+
+    out = {}
+    for solver in ("ipopt", "auglag"):
+        times, stats = [], None
+        for _ in range(runs):
+            plan = plan_grasp_gait(task, PlannerOptions(solver=solver))
+            if not plan.ok:
+                raise RuntimeError(f"bench solve with {solver} failed: {plan.message}")
+            times.append(plan.solver["solve_time_s"])
+            stats = plan.solver
+        out[solver] = {"solve_s_median": statistics.median(times), "iterations": stats["iterations"],
+                       "newton_iterations": stats.get("newton_iterations"), "cost": plan.cost,
+                       "switch_times_s": [float(v) for v in plan.switch_times], "runs": runs}
+    return out
+
+
 def bench_replay(runs: int = 5) -> tuple[dict, dict]:
     """Replay throughput beside bare mj_step throughput, logging cost, and `graspgait run` stages.
 
@@ -97,9 +116,11 @@ def run_bench(runs: int = 5, elements: tuple[int, ...] = (30, 60, 120),
         for n in elements:
             say(f"bench: planning {tr} × {n} elements/phase, {runs} runs ...")
             plan_rows.append(bench_plan(tr, n, runs))
+    say(f"bench: IPOPT and augmented Lagrangian on the default task, {runs} runs each ...")
+    solvers = bench_solvers(runs)
     say(f"bench: replay and run stages, {runs} runs ...")
     replay, stages = bench_replay(runs)
-    return {"plan": plan_rows, "replay": replay, "run_stages_s": stages}
+    return {"plan": plan_rows, "solvers": solvers, "replay": replay, "run_stages_s": stages}
 
 
 def format_table(res: dict) -> str:
@@ -108,6 +129,12 @@ def format_table(res: dict) -> str:
     for r in res["plan"]:
         lines.append(f"{r['transcription']:<16} {r['elements_per_phase']:>8} {r['build_s_median']:>9.3f} "
                      f"{r['solve_s_median']:>9.3f} {r['iterations']:>6} {r['runs']:>5}")
+    lines.append("")
+    for name, r in res["solvers"].items():
+        newton = f", {r['newton_iterations']} Newton steps" if r.get("newton_iterations") else ""
+        lines.append(f"solver {name:<7} default task: solve {r['solve_s_median']:.3f} s, {r['iterations']} iterations"
+                     f"{newton}; switch times {', '.join(f'{v:.4f}' for v in r['switch_times_s'])} s; "
+                     f"cost {r['cost']:.8g}")
     rp = res["replay"]
     lines.append("")
     lines.append(f"replay: {rp['replay_steps_per_s']:,.0f} steps/s with metrics vs bare mj_step "
