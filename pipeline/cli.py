@@ -203,6 +203,10 @@ def main(argv: list[str] | None = None) -> int:
                                EXIT_BAD_INPUT)
             return do_simulate(a.plan, a.out, a.spawn)
         if a.command == "run":
+            if a.constraints == "paper":
+                raise CliError("run: --constraints paper plans the paper's point fingers (r = R), which a MuJoCo "
+                               "sphere cannot represent; reproduce the paper with `graspgait plan --constraints "
+                               "paper`, or simulate the realistic set (the default)", EXIT_BAD_INPUT)
             do_plan(a, a.out / "plan.json")
             return do_simulate(a.out / "plan.json", a.out, a.spawn)
         if a.command == "bench":
