@@ -41,7 +41,6 @@ import json
 import math
 import os
 import struct
-import tempfile
 import zlib
 from pathlib import Path
 
@@ -60,7 +59,7 @@ from foxglove_schemas_protobuf.PackedElementField_pb2 import PackedElementField
 from foxglove_schemas_protobuf.PointCloud_pb2 import PointCloud
 from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
 
-from planner.result import GraspPlan, STATE_NAMES
+from planner.result import GraspPlan, STATE_NAMES, atomic_write_bytes
 from validate.types import Replay
 
 LOG_RATE_HZ = 100.0  # numeric topics: one message per replay sample at this rate (every 10th at 1 ms)
@@ -469,22 +468,6 @@ def _event_logs(plan: GraspPlan, replay: Replay, report: dict | None) -> list[tu
     return logs
 
 
-def _atomic_bytes(path: Path, data: bytes) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600; give the file the usual permissions
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
 _MCAP_MAGIC = bytes((137, 77, 67, 65, 80, 48, 13, 10))
 _MSG_HEADER = np.dtype([("op", "u1"), ("len", "<u8"), ("channel", "<u2"), ("seq", "<u4"), ("log", "<u8"),
                         ("pub", "<u8")])  # packed: 31 bytes, the fixed part of an MCAP Message record
@@ -665,4 +648,4 @@ def write_mcap(plan: GraspPlan, replay: Replay, path: str | os.PathLike, *, rate
     data = _write_mcap_bytes(schemas, {tp: TOPICS[tp] for tp in order_topics}, metadata,
                              channel=all_rank[order] + 1, log_time=all_t[order], sequence=all_seq[order],
                              payloads=[datas[i] for i in order.tolist()])
-    _atomic_bytes(path, data)
+    atomic_write_bytes(path, data)
