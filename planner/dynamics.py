@@ -62,22 +62,25 @@ def normal_tangential(theta, Fx, Fy):
 
 
 def sticking_contact_force(task: Task, x, u, finger: int):
-    """Symbolic contact forces (4,) [F1x, F1y, F2x, F2y] when `finger` sticks to the disk and the other
-    is free: the force that keeps r̈ = 0 and (R+ρ)·θ̈ = R·φ̈. Both conditions are affine in the force,
-    so it is the solution of a 2×2 linear system (solved symbolically).
+    """Contact forces (4,) [F1x, F1y, F2x, F2y] when `finger` sticks to the disk and the other is free.
+
+    In the finger's polar frame, with u_r, u_t its drive and F_r, F_t the force it exerts on the disk,
+    r̈ = 0 gives F_r = u_r + m·r·θ̇², and (R+ρ)·θ̈ = R·φ̈ with I·φ̈ = R·F_t gives
+    F_t = (ρ_c·u_t/(m·r) − 2ρ_c·ṙ·θ̇/r) / (ρ_c/(m·r) + R²/I), ρ_c = R + ρ (eqs. 17–18 solved for F).
 
     Args:
         x: (10,) state, u: (4,) N (CasADi SX or numbers); finger: 1 or 2.
     """
     i = finger - 1
-    Fc = ca.SX.sym("Fc", 2)
-    F = ca.vertcat(*[Fc[k - 2 * i] if 2 * i <= k < 2 * i + 2 else 0 for k in range(4)])
-    xd = finger_disk_rhs(task, x, u, F)
-    g = ca.vertcat(xd[4 + 4 * i], task.contact_radius_m * xd[5 + 4 * i] - task.disk_radius_m * xd[1])
-    A = ca.jacobian(g, Fc)
-    b = ca.substitute(g, Fc, ca.DM.zeros(2))
-    sol = -ca.solve(A, b)
-    return ca.vertcat(*[sol[k - 2 * i] if 2 * i <= k < 2 * i + 2 else 0 for k in range(4)])
+    R, Rc, inertia, m = task.disk_radius_m, task.contact_radius_m, task.disk_inertia_kgm2, task.finger_mass_kg[i]
+    r, th, rd, thd = x[2 + 4 * i], x[3 + 4 * i], x[4 + 4 * i], x[5 + 4 * i]
+    c, s = ca.cos(th), ca.sin(th)
+    ux, uy = u[2 * i], u[2 * i + 1]
+    u_r, u_t = ux * c + uy * s, -ux * s + uy * c
+    F_r = u_r + m * r * thd**2
+    F_t = (Rc * u_t / (m * r) - 2 * Rc * rd * thd / r) / (Rc / (m * r) + R**2 / inertia)
+    Fx, Fy = F_r * c - F_t * s, F_r * s + F_t * c
+    return ca.vertcat(*[(Fx if k == 2 * i else Fy) if 2 * i <= k < 2 * i + 2 else 0 for k in range(4)])
 
 
 def rigid_contact_force(task: Task, x: np.ndarray, u: np.ndarray, finger: int) -> np.ndarray:

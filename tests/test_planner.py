@@ -252,3 +252,19 @@ def test_augmented_lagrangian_reaches_ipopt_solution(default_plan):
     assert np.max(np.abs(al.switch_times - default_plan.switch_times)) <= 0.01  # s, issue acceptance
     assert abs(al.cost - default_plan.cost) <= 0.005 * default_plan.cost  # 0.5 %, issue acceptance
     assert al.max_violation <= NLP_VIOLATION_TOL
+
+
+def test_closed_form_sticking_force_solves_the_contact_conditions():
+    """The closed-form sticking force equals the one solved numerically from r̈ = 0, (R+ρ)θ̈ = Rφ̈."""
+    from planner.dynamics import rigid_contact_force, sticking_contact_force
+
+    task = Task(disk_inertia_kgm2=0.7, finger_mass_kg=(1.3, 0.8))
+    rng = np.random.default_rng(1)
+    for finger in (1, 2):
+        for _ in range(5):
+            x = rng.normal(size=10)
+            x[2], x[6] = 1.01 + abs(x[2]), 1.01 + abs(x[6])
+            u = rng.normal(size=4)
+            closed = np.asarray(ca.DM(sticking_contact_force(task, ca.DM(x), ca.DM(u), finger))).ravel()
+            # round-off of a 2×2 solve on O(1) numbers
+            np.testing.assert_allclose(closed, rigid_contact_force(task, x, u, finger), atol=1e-12)
