@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import sys
 from pathlib import Path
 
@@ -94,8 +95,28 @@ def _say(msg: str) -> None:
     print(msg, file=sys.stderr, flush=True)
 
 
+def _check_out_file(path: Path) -> None:
+    if path.is_dir():
+        raise CliError(f"--out {str(path)!r} is a directory; give a file path such as {str(path / 'plan.json')!r}",
+                       EXIT_BAD_INPUT)
+
+
+def _check_out_dir(path: Path) -> None:
+    """Refuse, before any work, an --out that cannot become a writable directory (nothing is created)."""
+    if path.exists() and not path.is_dir():
+        raise CliError(f"--out {str(path)!r} exists and is not a directory; give a directory for the run's files",
+                       EXIT_BAD_INPUT)
+    base = path.absolute()
+    while not base.exists():
+        base = base.parent
+    if not base.is_dir() or not os.access(base, os.W_OK | os.X_OK):
+        raise CliError(f"--out {str(path)!r} cannot be created: {str(base)!r} is not a writable directory",
+                       EXIT_BAD_INPUT)
+
+
 def do_plan(a, out_path: Path):
     """Plan per the parsed options and write plan.json; returns the plan."""
+    _check_out_file(out_path)
     from planner.grasp import InfeasibleTaskError, plan_fewest_switches, plan_grasp_gait
     from planner.result import save_plan
 
@@ -135,6 +156,7 @@ def do_simulate(plan_path: Path, out_dir: Path, spawn: bool = False) -> int:
     from validate.replay import ReplayInputError
     from validate.simulate import simulate
 
+    _check_out_dir(out_dir)
     try:
         report, replay, plan = simulate(plan_path, out_dir, progress=_say)
     except (PlanFileError, ReplayInputError) as e:
@@ -203,6 +225,7 @@ def main(argv: list[str] | None = None) -> int:
                                EXIT_BAD_INPUT)
             return do_simulate(a.plan, a.out, a.spawn)
         if a.command == "run":
+            _check_out_dir(a.out)
             if a.constraints == "paper":
                 raise CliError("run: --constraints paper plans the paper's point fingers (r = R), which a MuJoCo "
                                "sphere cannot represent; reproduce the paper with `graspgait plan --constraints "
@@ -216,6 +239,10 @@ def main(argv: list[str] | None = None) -> int:
     except CliError as e:
         print(f"error: {e}", file=sys.stderr)
         return e.code
+    except OSError as e:  # an output that cannot be written: say where and why, in one line
+        where = f" {e.filename!r}" if e.filename else ""
+        print(f"error: cannot write{where}: {e.strerror or e} (choose another --out)", file=sys.stderr)
+        return EXIT_BAD_INPUT
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130

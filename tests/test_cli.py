@@ -57,6 +57,7 @@ def test_one_switch_at_25_deg_solves(tmp_path):
     (["plan", "--bogus"], "unrecognized arguments"),
     (["simulate", "does-not-exist.json"], "does not exist"),
     (["run", "--constraints", "paper"], "point fingers"),
+    (["plan", "--out", "."], "is a directory"),
 ])
 def test_bad_options_exit_2_with_one_line(argv, fragment, capsys, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
