@@ -266,7 +266,7 @@ def test_open_instructions_and_spawn(out, monkeypatch):
     assert f"rerun {out['rrd']}" in text and "Foxglove" in text and f"rerun {out['mcap']}" in text
     from models.mjcf import SCENE_PATH
 
-    assert f"python -m mujoco.viewer --mjcf {SCENE_PATH}" in text and SCENE_PATH.is_file()
+    assert f"{sys.executable} -m mujoco.viewer --mjcf {SCENE_PATH}" in text and SCENE_PATH.is_file()
     monkeypatch.delenv("DISPLAY", raising=False)
     monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
     if sys.platform.startswith("linux"):

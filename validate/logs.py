@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import sys
 from pathlib import Path
 
 from planner.result import GraspPlan
@@ -60,5 +61,5 @@ def open_instructions(paths: dict[str, Path], scene_xml: str | os.PathLike | Non
         from models.mjcf import SCENE_PATH
 
         scene_xml = SCENE_PATH
-    lines.append(f"MuJoCo model: python -m mujoco.viewer --mjcf {scene_xml}")
+    lines.append(f"MuJoCo model: {sys.executable} -m mujoco.viewer --mjcf {scene_xml}")
     return lines
