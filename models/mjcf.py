@@ -21,7 +21,6 @@ Conventions the replay relies on:
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 
 import mujoco

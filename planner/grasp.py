@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import time
 from typing import Callable
 
 import casadi as ca
@@ -26,8 +25,8 @@ import numpy as np
 
 from models.task import Task
 from planner.dynamics import finger_disk_rhs, normal_tangential, sticking_contact_force
-from planner.ocp import NLP, OCPResult, Problem, Transcription
-from planner.result import CONTACT_FORCE_NAMES, INPUT_NAMES, STATE_NAMES, GraspPlan, Status
+from planner.ocp import OCPResult, Problem, Transcription
+from planner.result import CONTACT_FORCE_NAMES, INPUT_NAMES, STATE_NAMES, GraspPlan
 
 CONSTRAINT_SETS = ("realistic", "paper")
 DEFAULT_ELEMENTS = 30  # per phase

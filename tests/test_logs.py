@@ -16,7 +16,7 @@ from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
 
 from validate import mcap_log
-from validate.figure import time_to_s, write_figure5
+from validate.figure import time_to_s
 from validate.logs import open_instructions, write_logs
 from validate.rerun_log import spawn_viewer, write_rrd
 from validate.synthetic import synthetic_plan, synthetic_replay, synthetic_report

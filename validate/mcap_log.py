@@ -246,6 +246,16 @@ def _tip_diameter(plan: GraspPlan) -> float:
     return max(2 * plan.task.tip_radius_m, MIN_TIP_DRAW_DIAMETER_M)
 
 
+def _add_spoke(entity, radius_m: float, z_m: float, color) -> None:
+    """A line from the disk axis to its rim along the disk frame's x axis: shows the rotation."""
+    mark = entity.lines.add(type=LinePrimitive.LINE_LIST, thickness=0.03, scale_invariant=False)
+    mark.pose.orientation.w = 1.0
+    for px, py in ((0.0, 0.0), (radius_m, 0.0)):
+        p = mark.points.add()
+        p.x, p.y, p.z = px, py, z_m
+    _set_color(mark.color, color)
+
+
 def _static_scene(plan: GraspPlan) -> SceneUpdate:
     task = plan.task
     R, a = task.disk_radius_m, task.workspace_half_angle_rad
@@ -258,19 +268,9 @@ def _static_scene(plan: GraspPlan) -> SceneUpdate:
     cyl.size.z = 0.06
     cyl.bottom_scale = cyl.top_scale = 1.0
     _set_color(cyl.color, _C_DISK)
-    mark = disk.lines.add(type=LinePrimitive.LINE_LIST, thickness=0.03, scale_invariant=False)
-    mark.pose.orientation.w = 1.0
-    for px, py in ((0.0, 0.0), (R, 0.0)):
-        p = mark.points.add()
-        p.x, p.y, p.z = px, py, 0.002
-    _set_color(mark.color, _C_MARK)
-    ghost = su.entities.add(id="disk_plan_mark", frame_id=DISK_PLAN_FRAME, frame_locked=True)
-    gm = ghost.lines.add(type=LinePrimitive.LINE_LIST, thickness=0.03, scale_invariant=False)
-    gm.pose.orientation.w = 1.0
-    for px, py in ((0.0, 0.0), (R, 0.0)):
-        p = gm.points.add()
-        p.x, p.y, p.z = px, py, 0.004
-    _set_color(gm.color, _C_GHOST_MARK)
+    _add_spoke(disk, R, 0.002, _C_MARK)
+    _add_spoke(su.entities.add(id="disk_plan_mark", frame_id=DISK_PLAN_FRAME, frame_locked=True), R, 0.004,
+               _C_GHOST_MARK)
     ws = su.entities.add(id="workspace_cones", frame_id=WORLD_FRAME, frame_locked=True)
     r_out = 1.35 * R
     for i, centre in enumerate((0.0, math.pi)):
