@@ -1,5 +1,5 @@
 """The physical task (one source of truth) and the MuJoCo model generated from it."""
 
-from models.task import MAX_SWITCHES, Task, TaskError
+from graspgait.models.task import MAX_SWITCHES, Task, TaskError
 
 __all__ = ["MAX_SWITCHES", "Task", "TaskError"]

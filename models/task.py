@@ -13,6 +13,10 @@ import math
 from typing import Any, Mapping
 
 MAX_SWITCHES = 12  # the most switches `--switches auto` and the validator consider
+REACH_RTOL = 1e-9
+"""Relative round-off allowance of the reach test `Task.reaches` (the one place it is decided): a
+rotation within this of a gait's geometric reach counts as reachable (the planner then says whether it
+can be done)."""
 
 
 class TaskError(ValueError):
@@ -87,7 +91,7 @@ class Task:
                and 0 <= self.n_switches <= MAX_SWITCHES, "n_switches", self.n_switches,
                f"an integer 0..{MAX_SWITCHES}")
         reach = self.max_rotation_rad(MAX_SWITCHES)
-        _check(0 < self.rotation_rad <= reach, "rotation_rad", self.rotation_rad,
+        _check(0 < self.rotation_rad and self.reaches(MAX_SWITCHES), "rotation_rad", self.rotation_rad,
                f"0 < rotation_rad <= {reach:.4g} rad (the most {MAX_SWITCHES} switches can turn the disk "
                f"with alpha = {math.degrees(a):.4g}°)")
 
@@ -116,12 +120,17 @@ class Task:
         n = self.n_switches if n_switches is None else n_switches
         return self.workspace_half_angle_rad * (1 + 2 * n) * self.contact_radius_m / self.disk_radius_m
 
+    def reaches(self, n_switches: int | None = None) -> bool:
+        """Whether a gait with `n_switches` (default: the task's) can turn the disk by `rotation_rad`.
+
+        The only reach test in graspgait: validation, the planner's infeasibility message and
+        `--switches auto` all ask it.
+        """
+        return self.rotation_rad <= self.max_rotation_rad(n_switches) * (1 + REACH_RTOL)
+
     def min_switches(self) -> int | None:
         """Fewest switches whose gait can reach `rotation_rad`, or None if none up to MAX_SWITCHES."""
-        for n in range(MAX_SWITCHES + 1):
-            if self.max_rotation_rad(n) >= self.rotation_rad * (1 + 1e-9):
-                return n
-        return None
+        return next((n for n in range(MAX_SWITCHES + 1) if self.reaches(n)), None)
 
     def replace(self, **changes: Any) -> "Task":
         """A copy with some fields changed (validated again)."""

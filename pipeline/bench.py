@@ -12,8 +12,8 @@ import time
 from pathlib import Path
 from typing import Callable
 
-from models.task import Task
-from planner.grasp import PlannerOptions, build_problem
+from graspgait.models.task import Task
+from graspgait.planner.grasp import PlannerOptions, build_problem
 
 TRANSCRIPTIONS = ("hermite-simpson", "trapezoid")
 
@@ -43,7 +43,7 @@ def bench_plan(transcription: str, elements: int, runs: int = 5, task: Task = Ta
 
 def bench_solvers(runs: int = 5, task: Task = Task()) -> dict:
     """IPOPT beside the paper's augmented Lagrangian on the default problem: median solve s, iterations."""
-    from planner.grasp import plan_grasp_gait
+    from graspgait.planner.grasp import plan_grasp_gait
 
     out = {}
     for solver in ("ipopt", "auglag"):
@@ -67,13 +67,13 @@ def bench_replay(runs: int = 5) -> tuple[dict, dict]:
     sim.mcap and session.rrd; figure_s (matplotlib) is reported apart; the bare baseline is a Python loop
     of mj_step over the same trajectory on the same model.
     """
-    from planner.grasp import plan_grasp_gait
-    from planner.result import save_plan
-    from validate.figure import write_figure5
-    from validate.logs import write_logs
-    from validate.metrics import compute_report
-    from models.mjcf import compile_model
-    from validate.replay import mj_step_rate, replay
+    from graspgait.models.mjcf import compile_model
+    from graspgait.planner.grasp import plan_grasp_gait
+    from graspgait.planner.planfile import save_plan
+    from graspgait.validate.figure import write_figure5
+    from graspgait.validate.logs import write_logs
+    from graspgait.validate.metrics import compute_report
+    from graspgait.validate.replay import mj_step_rate, replay
 
     stages = {"plan": [], "simulate": [], "log": [], "total": []}
     rates, bare, replay_s, log_s, fig_s = [], [], [], [], []
@@ -86,7 +86,7 @@ def bench_replay(runs: int = 5) -> tuple[dict, dict]:
             rep = replay(plan)
             report = compute_report(plan, rep)
             t2 = time.perf_counter()
-            write_logs(plan, rep, report, Path(d), figure=False)  # the two log files: sim.mcap, session.rrd
+            write_logs(report, Path(d), figure=False)  # report.json and the two recordings
             t3 = time.perf_counter()
             write_figure5(plan, rep, Path(d) / "figure5.png")
             t4 = time.perf_counter()
@@ -109,7 +109,7 @@ def bench_replay(runs: int = 5) -> tuple[dict, dict]:
 
 def run_bench(runs: int = 5, elements: tuple[int, ...] = (30, 60, 120),
               progress: Callable[[str], None] | None = None) -> dict:
-    """The SPEC §4 benchmark object."""
+    """The benchmark object `graspgait bench --json` prints (docs/formats.md)."""
     say = progress or (lambda _m: None)
     plan_rows = []
     for tr in TRANSCRIPTIONS:

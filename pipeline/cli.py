@@ -16,6 +16,12 @@ from pathlib import Path
 EXIT_OK, EXIT_VALIDATION_FAILED, EXIT_BAD_INPUT, EXIT_NO_PLAN = 0, 1, 2, 3
 
 
+def _version() -> str:
+    from graspgait import __version__
+
+    return __version__
+
+
 class CliError(Exception):
     def __init__(self, message: str, code: int):
         super().__init__(message)
@@ -42,7 +48,7 @@ def _switches(v: str):
 
 
 def _add_plan_options(p: argparse.ArgumentParser) -> None:
-    from planner.grasp import CONSTRAINT_SETS, DEFAULT_ELEMENTS
+    from graspgait.planner.grasp import CONSTRAINT_SETS, DEFAULT_ELEMENTS
 
     g = p.add_argument_group("task (defaults: the paper's example, §4)")
     g.add_argument("--alpha", type=float, default=15.0, metavar="DEG",
@@ -66,12 +72,12 @@ def _add_plan_options(p: argparse.ArgumentParser) -> None:
     s.add_argument("--elements", type=int, default=DEFAULT_ELEMENTS, metavar="N",
                    help=f"finite elements per phase (default {DEFAULT_ELEMENTS})")
     s.add_argument("--constraints", choices=CONSTRAINT_SETS, default="realistic",
-                   help="realistic (default: unilateral contact, friction cone, clearance; SPEC §3) or paper "
+                   help="realistic (default: unilateral contact, friction cone, clearance) or paper "
                         "(the paper's bilateral contact without friction limit, point fingers r = R)")
 
 
 def _task_from_args(a):
-    from models.task import Task, TaskError
+    from graspgait.models.task import Task, TaskError
 
     try:
         return Task(workspace_half_angle_rad=math.radians(a.alpha), rotation_rad=math.radians(a.rotation),
@@ -83,7 +89,7 @@ def _task_from_args(a):
 
 
 def _options_from_args(a):
-    from planner.grasp import PlannerOptions
+    from graspgait.planner.grasp import PlannerOptions
 
     if a.elements < 2:
         raise CliError(f"--elements must be >= 2, got {a.elements}", EXIT_BAD_INPUT)
@@ -114,12 +120,13 @@ def _check_out_dir(path: Path) -> None:
                        EXIT_BAD_INPUT)
 
 
-def do_plan(a, out_path: Path):
-    """Plan per the parsed options and write plan.json; returns the plan."""
-    _check_out_file(out_path)
-    from planner.grasp import InfeasibleTaskError, plan_fewest_switches, plan_grasp_gait
-    from planner.result import save_plan
+def do_plan(a, out_path: Path | None):
+    """Plan per the parsed options; write plan.json to out_path (if given) and print the summary line."""
+    from graspgait.planner.grasp import InfeasibleTaskError, plan
+    from graspgait.planner.planfile import save_plan
 
+    if out_path is not None:
+        _check_out_file(out_path)
     task = _task_from_args(a)
     options = _options_from_args(a)
     if options.constraints == "paper":
@@ -128,54 +135,54 @@ def do_plan(a, out_path: Path):
          f"{options.transcription} × {options.elements} elements/phase, {options.solver} ...")
     if options.solver == "auglag":
         _say("augmented Lagrangian with Newton steps: about 10 s on the default task ...")
-    if a.switches == "auto":
-        plan, tried = plan_fewest_switches(task, options, progress=lambda m: _say(f"  tried {m}"))
-        if plan is None:
-            raise CliError("no switch count up to the limit gives a plan: " + "; ".join(tried), EXIT_NO_PLAN)
-        _say(f"auto: chose {plan.task.n_switches} switches")
-    else:
-        try:
-            plan = plan_grasp_gait(task, options)
-        except InfeasibleTaskError as e:
-            raise CliError(f"infeasible: {e}", EXIT_NO_PLAN)
-    if not plan.ok:
-        raise CliError(f"no plan: {plan.message} (try more --elements, another --transcription, or "
+    try:
+        p = plan(task, options, switches=a.switches, progress=lambda m: _say(f"  tried {m}"))
+    except InfeasibleTaskError as e:
+        raise CliError(f"infeasible: {e}", EXIT_NO_PLAN)
+    if not p.ok:
+        raise CliError(f"no plan: {p.message} (try more --elements, another --transcription, or "
                        f"--switches auto)", EXIT_NO_PLAN)
-    save_plan(plan, out_path)
-    s = plan.solver
-    sw = ", ".join(f"{v:.3f} s" for v in plan.switch_times)
+    if a.switches == "auto":
+        _say(f"auto: chose {p.task.n_switches} switches")
+    if out_path is not None:
+        save_plan(p, out_path)
+    s = p.solver
+    sw = ", ".join(f"{v:.3f} s" for v in p.switch_times) or "none"
     print(f"plan: {s['status']} in {s['solve_time_s']:.3f} s ({s['iterations']} iterations, {s['name']}); "
-          f"modes {'-'.join(plan.modes)}; switch times {sw}; cost {plan.cost:.6g} N²s; "
-          f"max violation {plan.max_violation:.1e} -> {out_path}")
-    return plan
+          f"modes {'-'.join(p.modes)}; switch times {sw}; cost {p.cost:.6g} N²s; "
+          f"max violation {p.max_violation:.1e}" + (f" -> {out_path}" if out_path is not None else ""))
+    return p
 
 
-def do_simulate(plan_path: Path, out_dir: Path, spawn: bool = False) -> int:
-    """Replay plan_path in MuJoCo, write report.json and the logs into out_dir; print the summary."""
-    from planner.result import PlanFileError
-    from validate.replay import ReplayInputError
-    from validate.simulate import simulate
+def do_simulate(plan, out_dir: Path, spawn: bool = False) -> int:
+    """Replay `plan` (a Plan or a plan.json path) in MuJoCo, write report.json and the logs into out_dir,
+    print the summary."""
+    from graspgait.planner.planfile import PlanFileError
+    from graspgait.validate.logs import open_instructions, write_logs
+    from graspgait.validate.metrics import summary_table
+    from graspgait.validate.replay import ReplayInputError
+    from graspgait.validate.simulate import simulate
 
     _check_out_dir(out_dir)
     try:
-        report, replay, plan = simulate(plan_path, out_dir, progress=_say)
+        report = simulate(plan, progress=_say)
     except (PlanFileError, ReplayInputError) as e:
         raise CliError(str(e), EXIT_BAD_INPUT)
-    from validate.logs import open_instructions, write_logs
-
-    _say("logging: sim.mcap, session.rrd, figure5.png ...")
-    paths = write_logs(plan, replay, report, out_dir, spawn=spawn)
-    from validate.metrics import summary_table
-
+    _say("writing report.json, sim.mcap, session.rrd, figure5.png ...")
+    paths = write_logs(report, out_dir)
     print(summary_table(report))
-    print(f"report: {out_dir / 'report.json'}")
+    print(f"report: {paths['report']}")
     for line in open_instructions(paths):
         print(line)
-    return EXIT_OK if report["ok"] else EXIT_VALIDATION_FAILED
+    if spawn:
+        from graspgait.validate.rerun_log import spawn_viewer
+
+        print(spawn_viewer(paths["rrd"]))
+    return EXIT_OK if report.passed else EXIT_VALIDATION_FAILED
 
 
 def do_bench(a) -> int:
-    from pipeline.bench import format_table, run_bench
+    from graspgait.pipeline.bench import format_table, run_bench
 
     res = run_bench(runs=a.runs, elements=tuple(a.elements), progress=None if a.json else _say)
     if a.json:
@@ -188,6 +195,7 @@ def do_bench(a) -> int:
 def build_parser() -> argparse.ArgumentParser:
     top = _Parser(prog="graspgait", description="Plan a two-finger grasp gait (Žefran & Kumar) and prove it "
                                                 "open loop in MuJoCo.")
+    top.add_argument("--version", action="version", version=f"graspgait {_version()}")
     sub = top.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     p = sub.add_parser("plan", help="solve the variational problem and write plan.json")
     _add_plan_options(p)
@@ -202,7 +210,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--out", type=Path, default=Path("out"), metavar="DIR", help="output folder (default out)")
     r.add_argument("--spawn", action="store_true", help="open a Rerun viewer on the recording if possible")
     b = sub.add_parser("bench", help="benchmark planning and replay; --json for machine-readable output")
-    b.add_argument("--json", action="store_true", help="print one JSON object (SPEC §4) instead of a table")
+    b.add_argument("--json", action="store_true", help="print one JSON object (docs/formats.md) instead of a table")
     b.add_argument("--runs", type=int, default=5, help="solves per configuration, >= 5 for a median (default 5)")
     b.add_argument("--elements", type=int, nargs="+", default=[30, 60, 120], metavar="N",
                    help="elements per phase to benchmark (default 30 60 120)")
@@ -230,8 +238,11 @@ def main(argv: list[str] | None = None) -> int:
                 raise CliError("run: --constraints paper plans the paper's point fingers (r = R), which a MuJoCo "
                                "sphere cannot represent; reproduce the paper with `graspgait plan --constraints "
                                "paper`, or simulate the realistic set (the default)", EXIT_BAD_INPUT)
-            do_plan(a, a.out / "plan.json")
-            return do_simulate(a.out / "plan.json", a.out, a.spawn)
+            p = do_plan(a, None)
+            from graspgait.planner.planfile import save_plan
+
+            save_plan(p, a.out / "plan.json")
+            return do_simulate(p, a.out, a.spawn)
         if a.command == "bench":
             if a.runs < 1 or any(n < 2 for n in a.elements):
                 raise CliError("--runs must be >= 1 and --elements >= 2", EXIT_BAD_INPUT)

@@ -8,7 +8,7 @@ transcriptions integrate the zero second derivatives exactly, so the contact nev
 constraint is imposed twice.
 
 Constraint sets:
-    realistic (default, SPEC §3): normal force ≥ f_min, friction cone |F_t| ≤ μ F_n, the free finger at
+    realistic (default): normal force ≥ f_min, friction cone |F_t| ≤ μ F_n, the free finger at
         least clearance·(4τ(1−τ))² above the disk (zero, with zero slope, at the switches), workspace cones.
     paper: the paper's own set: bilateral contact without friction limit, the free finger outside the
         disk (r ≥ R + ρ), workspace cones.
@@ -23,13 +23,21 @@ from typing import Callable
 import casadi as ca
 import numpy as np
 
-from models.task import Task
-from planner.dynamics import finger_disk_rhs, normal_tangential, sticking_contact_force
-from planner.ocp import OCPResult, Problem, Transcription
-from planner.result import CONTACT_FORCE_NAMES, INPUT_NAMES, STATE_NAMES, GraspPlan
+from graspgait.models.state import (CONE_AXIS_RAD, CONTACT_FORCE_NAMES, FINGER, FINGERS, INPUT_NAMES, NX, PHI,
+                                    PHI_DOT, STATE_NAMES, normal_tangential, other, polar_to_world)
+from graspgait.models.task import MAX_SWITCHES, Task
+from graspgait.planner.dynamics import finger_disk_rhs, sticking_contact_force
+from graspgait.planner.ocp import OCPResult, Problem, Transcription
+from graspgait.planner.planfile import Plan
 
 CONSTRAINT_SETS = ("realistic", "paper")
 DEFAULT_ELEMENTS = 30  # per phase
+AUTO_EXTRA_COUNTS = 2  # switches="auto": after the first reachable count fails, try at most this many more
+AUGLAG_OPTIONS = {"rho0": 1e3, "max_newton": 200, "max_newton_total": 3000}
+"""The grasp gait's first penalty and Newton budget for the augmented Lagrangian. A firm first penalty
+keeps the first sub-problems from trading feasibility for cost (measured on the default task: rho0 = 1e3
+converges in 10 outer / 475 Newton steps, ~10 s; ALGENCAN's default rule, 50, reaches the same plan in
+1 700 Newton steps, ~36 s; without slack variables, 830)."""
 MIN_PHASE_FRACTION = 0.02  # each phase lasts at least this fraction of the duration
 
 
@@ -39,9 +47,9 @@ class InfeasibleTaskError(ValueError):
 
 def check_reachable(task: Task) -> None:
     """Raise InfeasibleTaskError if the sticking gait with task.n_switches cannot reach the rotation."""
-    reach = task.max_rotation_rad()
-    if task.rotation_rad <= reach * (1 - 1e-9):
+    if task.reaches():
         return
+    reach = task.max_rotation_rad()
     need = task.min_switches()
     a = math.degrees(task.workspace_half_angle_rad)
     n = task.n_switches
@@ -94,14 +102,13 @@ def _guess(task: Task):
     dphi = _rotation_split(task)
     phi_at = np.concatenate([[0.0], np.cumsum(dphi)])
     T = task.duration_s / P  # s, each phase's guessed length
-    axis = {1: 0.0, 2: math.pi}
     # offsets from each finger's cone axis at the start and end of every phase
     track = {1: [None] * P, 2: [None] * P}
     for j in range(P):
         c = task.contact_finger(j)
         start = 0.0 if j == 0 else -k * dphi[j] / 2
         track[c][j] = (start, start + k * dphi[j], True)
-    for i in (1, 2):
+    for i in FINGERS:
         prev_end = 0.0
         for j in range(P):
             if track[i][j] is None:  # free: fly from the lift-off angle to the next landing angle
@@ -111,25 +118,32 @@ def _guess(task: Task):
 
     def phase_guess(j: int):
         def fn(tau: np.ndarray):
-            x = np.zeros((tau.size, 10))
+            x = np.zeros((tau.size, NX))
             smooth, rate = 3 * tau**2 - 2 * tau**3, (6 * tau - 6 * tau**2) / T  # rest-to-rest profile
-            x[:, 0], x[:, 1] = phi_at[j] + dphi[j] * smooth, dphi[j] * rate
-            for i in (1, 2):
+            x[:, PHI], x[:, PHI_DOT] = phi_at[j] + dphi[j] * smooth, dphi[j] * rate
+            for i in FINGERS:
                 th0, th1, on = track[i][j]
-                b = 2 + 4 * (i - 1)
-                x[:, b + 1] = axis[i] + th0 + (th1 - th0) * smooth
-                x[:, b + 3] = (th1 - th0) * rate
-                x[:, b] = Rc + (0 if on else 2 * task.clearance_m + 0.02) * (4 * tau * (1 - tau)) ** 2
+                f = FINGER[i]
+                x[:, f.theta] = CONE_AXIS_RAD[i] + th0 + (th1 - th0) * smooth
+                x[:, f.theta_dot] = (th1 - th0) * rate
+                x[:, f.r] = Rc + (0 if on else 2 * task.clearance_m + 0.02) * (4 * tau * (1 - tau)) ** 2
             # the contact finger pushes a little over the least normal force; its u carries that push
-            c = task.contact_finger(j)
-            th = x[:, 3 + 4 * (c - 1)]
+            f = FINGER[task.contact_finger(j)]
             push = task.min_normal_force_N + 0.5
-            z = np.zeros((tau.size, 4))
-            z[:, 2 * (c - 1)], z[:, 2 * (c - 1) + 1] = -push * np.cos(th), -push * np.sin(th)
+            z = np.zeros((tau.size, len(CONTACT_FORCE_NAMES)))
+            z[:, f.fx], z[:, f.fy] = polar_to_world(x[:, f.theta], -push, 0.0)
             return x, z.copy(), z
         return fn
 
     return [phase_guess(j) for j in range(P)], T * np.arange(1, P)
+
+
+def initial_state(task: Task) -> np.ndarray:
+    """(10,) the grasp of paper §4 at rest: both tips touching the disk on their cone axes."""
+    x0 = np.zeros(NX)
+    for i in FINGERS:
+        x0[FINGER[i].r], x0[FINGER[i].theta] = task.contact_radius_m, CONE_AXIS_RAD[i]
+    return x0
 
 
 def _interior(tau: np.ndarray, bound: np.ndarray) -> np.ndarray:
@@ -157,7 +171,7 @@ def build_problem(task: Task, options: PlannerOptions = PlannerOptions()) -> Pro
     guesses, switch_guess = _guess(task)
     for j, mode in enumerate(task.modes):
         c = task.contact_finger(j)
-        fr = 3 - c
+        fr = other(c)
         ph = ocp.add_phase(mode, dynamics, energy, elements=options.elements)
         # The contact force is the one that keeps the contact finger sticking, r̈ = 0 and (R+ρ)θ̈ = Rφ̈
         # (its position and velocity levels are imposed where it lands); the free finger exerts none
@@ -167,8 +181,8 @@ def build_problem(task: Task, options: PlannerOptions = PlannerOptions()) -> Pro
             ph.subject_to_start("landing_radius", lambda p, c=c: p[f"r{c}"] - Rc)
             ph.subject_to_start("landing_radial_speed", lambda p, c=c: p[f"r{c}_dot"])
             ph.subject_to_start("landing_sticking", lambda p, c=c: Rc * p[f"theta{c}_dot"] - R * p["phi_dot"])
-        for i, axis in ((1, 0.0), (2, math.pi)):  # workspace cones, eq. 20
-            ph.bound(f"theta{i}", axis - alpha, axis + alpha)
+        for i in FINGERS:  # workspace cones, eq. 20
+            ph.bound(f"theta{i}", CONE_AXIS_RAD[i] - alpha, CONE_AXIS_RAD[i] + alpha)
         if realistic:
             lifts = j < task.n_switches  # the contact finger lifts off at this phase's end
             f_lift = min(options.liftoff_normal_force_N, fmin)
@@ -189,28 +203,26 @@ def build_problem(task: Task, options: PlannerOptions = PlannerOptions()) -> Pro
             ph.bound(f"r{fr}", lambda tau: _interior(tau, np.full_like(tau, Rc)))
         ph.set_guess(guesses[j])
     ocp.link_phases()
-    x0 = np.array([0, 0, Rc, 0, 0, 0, Rc, math.pi, 0, 0], float)
+    x0 = initial_state(task)
     ocp.subject_to_initial(lambda x: x - x0, name="initial_state")
     # At the end the last phase's contact finger already sits on the rim with matched velocity (its
     # landing conditions and the sticking accelerations imply it), so only φ, φ̇ and the free finger's
     # landing remain; constraining the rest again would make the equalities linearly dependent.
-    c_last = task.contact_finger(task.n_switches)
-    f_last = 3 - c_last
-    b = 2 + 4 * (f_last - 1)
-    final_idx = [0, 1, b, b + 2, b + 3]
+    f_last = FINGER[other(task.contact_finger(task.n_switches))]
+    final_idx = [PHI, PHI_DOT, f_last.r, f_last.r_dot, f_last.theta_dot]
     xf = np.array([task.rotation_rad, 0, Rc, 0, 0], float)
     ocp.subject_to_final(lambda x: x[final_idx] - xf, name="final_state")
     ocp.set_switch_guess(switch_guess)
     return ocp
 
 
-def to_plan(task: Task, res: OCPResult, options: PlannerOptions) -> GraspPlan:
-    """Convert a solved (or failed) OCP result into a GraspPlan (knots in time order per phase)."""
+def to_plan(task: Task, res: OCPResult, options: PlannerOptions) -> Plan:
+    """Convert a solved (or failed) OCP result into a Plan (knots in time order per phase)."""
     solver = dict(res.stats)
     solver["constraints"] = options.constraints
-    return GraspPlan(status=res.status, message=res.message, task=task, switch_times=res.switch_times,
-                     t=res.t, phase=res.phase, x=res.x, u=res.u, contact_force=res.z, cost=res.cost,
-                     solver=solver, u_interpolation="linear", max_violation=res.max_violation)
+    return Plan(status=res.status, message=res.message, task=task, switch_times=res.switch_times,
+                t=res.t, phase=res.phase, x=res.x, u=res.u, contact_force=res.z, cost=res.cost,
+                solver=solver, u_interpolation="linear", max_violation=res.max_violation)
 
 
 def planning_task(task: Task, options: PlannerOptions) -> Task:
@@ -218,8 +230,14 @@ def planning_task(task: Task, options: PlannerOptions) -> Task:
     return task.replace(tip_radius_m=0.0) if options.constraints == "paper" else task
 
 
-def plan_grasp_gait(task: Task = Task(), options: PlannerOptions = PlannerOptions()) -> GraspPlan:
-    """Plan the grasp gait for `task`.
+def _solver_options(options: PlannerOptions) -> dict:
+    base = dict(AUGLAG_OPTIONS) if options.solver == "auglag" else {}
+    base.update(dict(options.solver_options))
+    return base
+
+
+def plan_grasp_gait(task: Task = Task(), options: PlannerOptions = PlannerOptions()) -> Plan:
+    """Plan the grasp gait for `task` with exactly task.n_switches switches.
 
     Raises:
         InfeasibleTaskError: the rotation is out of reach with task.n_switches switches.
@@ -230,37 +248,54 @@ def plan_grasp_gait(task: Task = Task(), options: PlannerOptions = PlannerOption
     task = planning_task(task, options)
     check_reachable(task)
     nlp = build_problem(task, options).transcribe(options.transcription)
-    res = nlp.solve(options.solver, dict(options.solver_options) or None)
+    res = nlp.solve(options.solver, _solver_options(options) or None)
     return to_plan(task, res, options)
 
 
-def plan_fewest_switches(task: Task, options: PlannerOptions = PlannerOptions(),
-                         progress: Callable[[str], None] | None = None) -> tuple[GraspPlan | None, list[str]]:
-    """`--switches auto`: the plan with the fewest switches that makes the task feasible.
+def plan(task: Task = Task(), options: PlannerOptions | None = None, *, switches: int | str | None = None,
+         progress: Callable[[str], None] | None = None) -> Plan:
+    """Plan a grasp gait for `task`: the library's planning entry point.
 
-    Switch counts whose gait cannot geometrically reach the rotation are ruled out without solving;
-    from the first reachable count on, each is solved until one succeeds.
+    Args:
+        task: the physical task.
+        options: transcription, grid, solver and margins (default `PlannerOptions()`).
+        switches: None for task.n_switches; an integer count; or "auto" for the fewest switches that
+            give a plan. "auto" rules out counts whose gait cannot reach the rotation without solving,
+            then solves from the first reachable count on, at most AUTO_EXTRA_COUNTS more after it.
+        progress: called with one line per switch count tried ("auto") — library code does not print.
+
+    Raises:
+        InfeasibleTaskError: the rotation is out of reach (with the given count, or with any count).
 
     Returns:
-        (plan or None, one line per switch count tried saying what happened).
+        The plan; check `plan.ok`. On failure it keeps the last iterate and `plan.message` says why.
+        With "auto", `plan.solver["switches_tried"]` lists what each count gave.
     """
-    from models.task import MAX_SWITCHES
-
-    tried: list[str] = []
+    options = options or PlannerOptions()
+    if switches is None:
+        return plan_grasp_gait(task, options)
+    if switches != "auto":
+        if isinstance(switches, bool) or not isinstance(switches, int):
+            raise ValueError(f"switches must be an integer >= 0, 'auto' or None, got {switches!r}")
+        return plan_grasp_gait(task.replace(n_switches=switches), options)
     say = progress or (lambda _m: None)
+    tried: list[str] = []
     planned = planning_task(task, options)
-    for n in range(0, MAX_SWITCHES + 1):
-        t = planned.replace(n_switches=n)
-        reach = t.max_rotation_rad()
-        if reach < t.rotation_rad * (1 - 1e-9):
-            tried.append(f"{n} switches: out of reach (at most {math.degrees(reach):.1f}°)")
-            say(tried[-1])
-            continue
-        plan = plan_grasp_gait(task.replace(n_switches=n), options)
-        if plan.ok:
-            tried.append(f"{n} switches: solved")
-            say(tried[-1])
-            return plan, tried
-        tried.append(f"{n} switches: {plan.message}")
+    first = planned.min_switches()
+    if first is None:
+        raise InfeasibleTaskError(
+            f"no switch count up to {MAX_SWITCHES} can turn the disk {math.degrees(task.rotation_rad):g}° with "
+            f"alpha = {math.degrees(task.workspace_half_angle_rad):g}°; widen alpha or turn less")
+    for n in range(first):
+        tried.append(f"{n} switches: out of reach (at most {math.degrees(planned.max_rotation_rad(n)):.1f}°)")
         say(tried[-1])
-    return None, tried
+    result = None
+    for n in range(first, min(first + AUTO_EXTRA_COUNTS, MAX_SWITCHES) + 1):
+        result = plan_grasp_gait(task.replace(n_switches=n), options)
+        tried.append(f"{n} switches: {'solved' if result.ok else result.message}")
+        say(tried[-1])
+        if result.ok:
+            break
+    solver = dict(result.solver, switches_tried=tried)
+    message = result.message if result.ok else "no switch count gave a plan: " + "; ".join(tried)
+    return dataclasses.replace(result, solver=solver, message=message)

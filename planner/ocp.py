@@ -35,13 +35,22 @@ from typing import Callable, Sequence
 import casadi as ca
 import numpy as np
 
-from planner.result import Status, sample_knots
+from graspgait.planner.interp import hermite_basis, sample_knots
 
 
 # Hermite–Simpson elements are exported (and their state bounds checked) at this many equal
 # sub-intervals: piecewise-linear u through them reproduces the quadratic inputs well enough that
 # re-integrating the exported u(t) lands within a few thousandths of a degree of the plan.
 HS_EXPORT_REFINE = 8
+
+
+class Status(enum.Enum):
+    """How a solve ended. Only SOLVED is a solution to use; the others keep the last iterate."""
+
+    SOLVED = "solved"
+    MAX_ITERATIONS = "max_iterations"
+    INFEASIBLE = "infeasible"
+    FAILED = "failed"
 
 
 class Transcription(enum.Enum):
@@ -522,23 +531,18 @@ class NLP:
                      "t_proc_nlp_hess_l_s": st.get("t_proc_nlp_hess_l", 0.0),
                      "t_proc_nlp_grad_f_s": st.get("t_proc_nlp_grad_f", 0.0)}
         elif solver == "auglag":
-            from planner.auglag import AugLagSolver
+            from graspgait.planner.auglag import AugLagSolver
 
             # Paper §2: inequalities become equalities through slack variables, g_i(w) − s_i = 0 with
             # lbg_i <= s_i <= ubg_i (bounds kept by projection), so every augmented-Lagrangian term is
-            # a smooth quadratic. A firm first penalty keeps the first subproblems from trading
-            # feasibility for cost (measured on the grasp gait: rho0 = 1e3 converges in 10 outer / 475
-            # Newton steps, ~10 s; the default rule's 50 to the same plan in 1 700 Newton steps, ~36 s;
-            # without slacks, 830 steps).
+            # a smooth quadratic.
             ineq = self.lbg != self.ubg
             eq_rows, in_rows = np.flatnonzero(~ineq).tolist(), np.flatnonzero(ineq).tolist()
             slack = ca.SX.sym("s", len(in_rows))
             g_all = ca.Function("g_all", [self.w], [self.g])
             s0 = np.clip(np.asarray(g_all(w0)).ravel()[in_rows], self.lbg[in_rows], self.ubg[in_rows])
             g2 = ca.vertcat(self.g[eq_rows] - self.lbg[eq_rows], self.g[in_rows] - slack)
-            al_opts = {"rho0": 1e3, "max_newton": 200, "max_newton_total": 3000}
-            al_opts.update(options or {})
-            S = AugLagSolver({"x": ca.vertcat(self.w, slack), "f": self.f, "g": g2}, al_opts)
+            S = AugLagSolver({"x": ca.vertcat(self.w, slack), "f": self.f, "g": g2}, dict(options or {}))
             t_setup = time.perf_counter() - t0
             r = S.solve(np.concatenate([w0, s0]), np.concatenate([self.lbw, self.lbg[in_rows]]),
                         np.concatenate([self.ubw, self.ubg[in_rows]]), np.zeros(g2.numel()), np.zeros(g2.numel()))
@@ -609,7 +613,7 @@ class NLP:
         sig = np.arange(refine) / refine  # fraction within an element, excluding its end
         h = 1.0 / n  # element length in τ
         # cubic Hermite for states, quadratic Lagrange for inputs and algebraic variables
-        h00, h10, h01, h11 = 2 * sig**3 - 3 * sig**2 + 1, sig**3 - 2 * sig**2 + sig, -2 * sig**3 + 3 * sig**2, sig**3 - sig**2
+        h00, h10, h01, h11 = hermite_basis(sig)
         l0, lm, l1 = 2 * (sig - 0.5) * (sig - 1), -4 * sig * (sig - 1), 2 * sig * (sig - 0.5)
         xs = (h00[None, :, None] * X[k][:, None] + h10[None, :, None] * h * Xd[k][:, None]
               + h01[None, :, None] * X[k1][:, None] + h11[None, :, None] * h * Xd[k1][:, None])

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import pytest
 
-from models.task import Task
-from planner.grasp import PlannerOptions, plan_grasp_gait
+from graspgait.models.task import Task
+from graspgait.planner.grasp import PlannerOptions, plan_grasp_gait
 
 
 @pytest.fixture(scope="session")

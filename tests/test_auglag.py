@@ -7,7 +7,6 @@ Tolerances (why these numbers):
                     bounds, so 1e-5 is safe and still far tighter than any wrong solution.
   F_RTOL = 1e-6     the brief's objective agreement (relative).
   VIOL_TOL = 1e-8   = the solver's tol_constraint default; our bounds are exact by projection.
-Run ``python tests/test_auglag.py`` for the IPOPT comparison table and the N=1000 scaling run.
 """
 
 from __future__ import annotations
@@ -18,7 +17,7 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from planner.auglag import AugLagResult, AugLagSolver
+from graspgait.planner.auglag import AugLagResult, AugLagSolver
 
 X_TOL = 1e-5
 F_RTOL = 1e-6
@@ -272,40 +271,3 @@ def test_unknown_option_rejected():
     x = ca.SX.sym("x")
     with pytest.raises(ValueError):
         AugLagSolver({"x": x, "f": x**2}, {"tol": 1})
-
-
-# ----------------------------------------------------------------------------- benchmark (not a test)
-def _benchmark():
-    cases = {
-        "eq_qp": eq_qp()[:2],
-        "hs071": hs071(),
-        "rosen_constrained": rosen_constrained(),
-        "dblint N=40 |u|<=10 (g)": double_integrator(40, umax=10.0),
-        "dblint N=40 |u|<=5 (g)": double_integrator(40, umax=5.0),
-        "dblint N=40 |u|<=5 (bounds)": double_integrator(40, umax=5.0, bound_as="x"),
-        "dblint N=60 free T": double_integrator(60, umax=5.0, free_time=True),
-        "cart-pole swing-up N=50 (nonconvex)": cart_pole(50),
-        "cart-pole swing-up N=400 (nonconvex, 2005 vars)": cart_pole(400),
-    }
-    rng = np.random.default_rng(0)
-    big = double_integrator(1000, umax=5.0, free_time=True, weights=1 + rng.random(1000))
-    big[1]["x0"] = big[1]["x0"] + 0.1 * rng.standard_normal(big[1]["x0"].size)
-    big[1]["x0"][-1] = 1.0
-    cases["dblint N=1000 free T, random weights (3004 vars)"] = big
-    print(f"{'problem':52s} {'AL outer/newton':>16s} {'AL s':>7s} {'build s':>7s} {'IPOPT it':>8s} {'IPOPT s':>7s} {'|dx|':>8s} {'df rel':>8s}")
-    for name, (nlp, data) in cases.items():
-        t = time.perf_counter()
-        s = AugLagSolver(nlp)
-        tb = time.perf_counter() - t
-        r = s.solve(**data)
-        ref = ipopt_solve(nlp, **data)
-        dx = np.max(np.abs(r.x - ref["x"]))
-        df = abs(r.f - ref["f"]) / max(1, abs(ref["f"]))
-        print(
-            f"{name:52s} {r.outer_iterations:7d}/{r.newton_iterations:<8d} {r.solve_time_s:7.3f} {tb:7.3f} "
-            f"{ref['iter']:8d} {ref['time']:7.3f} {dx:8.1e} {df:8.1e}  {r.status}"
-        )
-
-
-if __name__ == "__main__":
-    _benchmark()

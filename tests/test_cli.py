@@ -1,4 +1,4 @@
-"""The command line: exit statuses and one-line messages (SPEC §4)."""
+"""The command line: exit statuses and one-line messages."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from pipeline.cli import EXIT_BAD_INPUT, EXIT_NO_PLAN, EXIT_OK, main
+from graspgait.pipeline.cli import EXIT_BAD_INPUT, EXIT_NO_PLAN, EXIT_OK, main
 
 
 def _err_lines(capsys) -> list[str]:

@@ -15,11 +15,12 @@ import pytest
 from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
 
-from validate import mcap_log
-from validate.figure import time_to_s
-from validate.logs import open_instructions, write_logs
-from validate.rerun_log import spawn_viewer, write_rrd
-from validate.synthetic import synthetic_plan, synthetic_replay, synthetic_report
+from graspgait.validate import mcap_log
+from graspgait.validate.figure import time_to_s
+from graspgait.validate.logs import open_instructions, write_logs
+from graspgait.validate.rerun_log import spawn_viewer, write_rrd
+from graspgait.validate.metrics import compute_report
+from synthetic import synthetic_plan, synthetic_replay
 
 
 def _rerun() -> str:
@@ -33,14 +34,13 @@ def _rerun() -> str:
 def data():
     plan = synthetic_plan()
     replay = synthetic_replay(plan)
-    return plan, replay, synthetic_report(plan, replay)
+    return plan, replay, compute_report(plan, replay)
 
 
 @pytest.fixture(scope="module")
 def out(tmp_path_factory, data):
-    plan, replay, report = data
     d = tmp_path_factory.mktemp("logs")
-    return write_logs(plan, replay, report, d)
+    return write_logs(data[2], d)
 
 
 def _read(path: Path):
@@ -54,8 +54,8 @@ def _read(path: Path):
     return msgs, summary
 
 
-def test_writes_three_files(out):
-    assert set(out) == {"mcap", "rrd", "figure"}
+def test_writes_every_file(out):
+    assert set(out) == {"report", "mcap", "rrd", "figure"}
     for p in out.values():
         assert p.exists() and p.stat().st_size > 1000
 
@@ -80,7 +80,7 @@ def test_mcap_topics_schemas_and_counts(out, data):
         assert counts[t] == n_sc, t
     for t in mcap_log.STATIC_TOPICS:
         assert counts[t] == 1, t
-    n_switch = len(data[2]["switch_events"])
+    n_switch = len(data[2].switch_events)
     assert counts["/events"] == len(plan.modes) + len(replay.contact_events) + n_switch + 1
     assert summary.statistics.message_count == len(msgs)
 
@@ -264,7 +264,7 @@ def test_open_instructions_and_spawn(out, monkeypatch):
     lines = open_instructions(out)
     text = "\n".join(lines)
     assert f"rerun {out['rrd']}" in text and "Foxglove" in text and f"rerun {out['mcap']}" in text
-    from models.mjcf import SCENE_PATH
+    from graspgait.models.mjcf import SCENE_PATH
 
     assert f"{sys.executable} -m mujoco.viewer --mjcf {SCENE_PATH}" in text and SCENE_PATH.is_file()
     monkeypatch.delenv("DISPLAY", raising=False)
@@ -276,16 +276,14 @@ def test_open_instructions_and_spawn(out, monkeypatch):
 @pytest.mark.slow
 def test_real_pipeline_logs(tmp_path):
     """Plan the default task, replay it in MuJoCo, and log it: the files pass the rerun checks."""
-    from models.task import Task
-    from planner.grasp import plan_grasp_gait
-    from validate.replay import replay as run_replay
-    from validate.metrics import compute_report
-
+    from graspgait.models.task import Task
+    from graspgait.planner.grasp import plan_grasp_gait
+    from graspgait.validate.replay import replay as run_replay
     plan = plan_grasp_gait(Task())
     rep = run_replay(plan)
     report = compute_report(plan, rep)
-    json.dumps(report)
-    paths = write_logs(plan, rep, report, tmp_path)
+    json.dumps(report.to_dict())
+    paths = write_logs(report, tmp_path)
     for args in (["mcap", "check", str(paths["mcap"])], ["rrd", "verify", str(paths["rrd"])]):
         r = subprocess.run([_rerun(), *args], capture_output=True, text=True, timeout=60)
         assert r.returncode == 0, r.stdout + r.stderr

@@ -8,9 +8,9 @@ import mujoco
 import numpy as np
 import pytest
 
-from models import mjcf
-from models.task import Task
-from planner.dynamics import finger_disk_rhs
+from graspgait.models import mjcf
+from graspgait.models.task import Task
+from graspgait.planner.dynamics import finger_disk_rhs
 
 OTHER_TASK = Task(disk_radius_m=0.5, disk_inertia_kgm2=0.3, finger_mass_kg=(2.0, 3.0), tip_radius_m=0.02,
                   friction_coefficient=0.7)
@@ -61,8 +61,8 @@ def test_every_element_is_named():
 
 
 def test_checked_in_xml_is_generated():
-    assert mjcf.XML_PATH.read_text() == mjcf.model_xml(Task()), "run `python -m models.mjcf`"
-    assert mjcf.SCENE_PATH.read_text() == mjcf.scene_xml(), "run `python -m models.mjcf`"
+    assert mjcf.XML_PATH.read_text() == mjcf.model_xml(Task()), "run `python -m graspgait.models.mjcf`"
+    assert mjcf.SCENE_PATH.read_text() == mjcf.scene_xml(), "run `python -m graspgait.models.mjcf`"
     scene = mujoco.MjModel.from_xml_path(str(mjcf.SCENE_PATH))
     assert scene.nbody == mjcf.compile_model(Task()).nbody
     text = mjcf.XML_PATH.read_text()

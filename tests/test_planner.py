@@ -9,15 +9,17 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from models.task import Task, TaskError
-from planner.check import reintegrate
-from planner.dynamics import finger_disk_rhs
-from planner.grasp import InfeasibleTaskError, PlannerOptions, build_problem, plan_grasp_gait
-from planner.ocp import Problem
-from planner.result import (CONTACT_FORCE_NAMES, Status, INPUT_NAMES, STATE_NAMES, PlanFileError, from_json_dict,
+from graspgait.models.task import Task, TaskError
+from oracles import reintegrate
+from graspgait.planner.dynamics import finger_disk_rhs
+from graspgait.planner.grasp import InfeasibleTaskError, PlannerOptions, build_problem, plan_grasp_gait
+from graspgait.planner.ocp import Problem
+from graspgait.models.state import CONTACT_FORCE_NAMES, INPUT_NAMES, STATE_NAMES
+from graspgait.planner.ocp import Status
+from graspgait.planner.planfile import (PlanFileError, from_json_dict,
                             load_plan, save_plan, to_json_dict)
 
-# SPEC §4: a converged plan meets every constraint at every knot to this, in SI units.
+# plan.json promises: a converged plan meets every constraint at every knot to this, in SI units.
 KNOT_CONSTRAINT_TOL = 1e-6
 # Issue acceptance: max constraint violation of the default NLP solution.
 NLP_VIOLATION_TOL = 1e-8
@@ -256,7 +258,8 @@ def test_augmented_lagrangian_reaches_ipopt_solution(default_plan):
 
 def test_closed_form_sticking_force_solves_the_contact_conditions():
     """The closed-form sticking force equals the one solved numerically from r̈ = 0, (R+ρ)θ̈ = Rφ̈."""
-    from planner.dynamics import rigid_contact_force, sticking_contact_force
+    from graspgait.planner.dynamics import sticking_contact_force
+    from oracles import rigid_contact_force
 
     task = Task(disk_inertia_kgm2=0.7, finger_mass_kg=(1.3, 0.8))
     rng = np.random.default_rng(1)

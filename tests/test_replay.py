@@ -9,15 +9,17 @@ import math
 import numpy as np
 import pytest
 
-from models.task import Task
-from planner.result import GraspPlan, PlanFileError, Status, save_plan, to_json_dict
-from validate import metrics
-from validate.replay import ReplayInputError, control_averages, replay
-from validate.simulate import simulate
+from graspgait.models.task import Task
+from graspgait.planner.ocp import Status
+from graspgait.planner.planfile import Plan, PlanFileError, save_plan, to_json_dict
+from graspgait.validate import metrics
+from graspgait.validate.replay import ReplayInputError, control_averages, replay
+from graspgait.validate.logs import write_logs
+from graspgait.validate.simulate import simulate
 
 
 # --- a small synthetic plan (no planner needed) -------------------------------------------------------
-def _toy_plan(task: Task = Task(), u_interpolation: str = "linear") -> GraspPlan:
+def _toy_plan(task: Task = Task(), u_interpolation: str = "linear") -> Plan:
     """Both fingers resting on a disk at rest, finger 2 pressing with the minimum normal force: the
     physics is trivial, but the file is a complete, valid plan (two switches)."""
     T = task.duration_s
@@ -32,7 +34,7 @@ def _toy_plan(task: Task = Task(), u_interpolation: str = "linear") -> GraspPlan
     F[phase != 1, 2] = fn           # finger 2 at θ = π pushes toward +x
     F[phase == 1, 0] = -fn          # finger 1 at θ = 0 pushes toward −x
     u = F.copy()                    # at rest: u balances the contact reaction
-    return GraspPlan(status=Status.SOLVED, message="toy", task=task, switch_times=sw, t=t, phase=phase, x=x,
+    return Plan(status=Status.SOLVED, message="toy", task=task, switch_times=sw, t=t, phase=phase, x=x,
                      u=u, contact_force=F, cost=0.0, solver={"name": "toy"}, u_interpolation=u_interpolation,
                      max_violation=0.0)
 
@@ -90,43 +92,30 @@ def _bad_variants(d):
 
 
 @pytest.mark.parametrize("kind", ["missing key", "wrong shape", "NaN", "unknown format"])
-def test_bad_plan_file_raises_and_writes_nothing(tmp_path, kind):
+def test_bad_plan_file_raises(tmp_path, kind):
     d = to_json_dict(_toy_plan())
     path = tmp_path / "plan.json"
     path.write_text(json.dumps(_bad_variants(d)[kind]))  # json.dumps writes NaN as the NaN token
-    out = tmp_path / "out"
     with pytest.raises(PlanFileError):
-        simulate(path, out)
-    assert not out.exists()
+        simulate(path)
 
 
 def test_tip_radius_zero_raises_replay_input_error(tmp_path):
     plan = _toy_plan(Task(tip_radius_m=0.0))
     path = tmp_path / "plan.json"
     save_plan(plan, path)
-    out = tmp_path / "out"
     with pytest.raises(ReplayInputError, match="tip radius|tip_radius"):
-        simulate(path, out)
-    assert not out.exists()
+        simulate(path)
+    with pytest.raises(ReplayInputError):
+        simulate(plan)
     with pytest.raises(ReplayInputError):
         replay(plan)
-
-
-def test_existing_out_dir_untouched_on_bad_plan(tmp_path):
-    out = tmp_path / "out"
-    out.mkdir()
-    (out / "keep.txt").write_text("x")
-    path = tmp_path / "plan.json"
-    path.write_text("{not json")
-    with pytest.raises(PlanFileError):
-        simulate(path, out)
-    assert [p.name for p in out.iterdir()] == ["keep.txt"]
 
 
 # --- the default plan, end to end --------------------------------------------------------------------
 @pytest.fixture(scope="module")
 def default_plan_path(tmp_path_factory):
-    from planner.grasp import plan_grasp_gait
+    from graspgait.planner.grasp import plan_grasp_gait
 
     plan = plan_grasp_gait(Task())
     assert plan.ok, plan.message
@@ -138,14 +127,16 @@ def default_plan_path(tmp_path_factory):
 @pytest.fixture(scope="module")
 def default_report(default_plan_path, tmp_path_factory):
     out = tmp_path_factory.mktemp("sim")
-    report, rep, plan = simulate(default_plan_path, out)
-    return report, rep, plan, out
+    report = simulate(default_plan_path)
+    write_logs(report, out, figure=False)
+    return report, report.replay, report.plan, out
 
 
 @pytest.mark.slow
 def test_replay_is_deterministic(default_plan_path, default_report, tmp_path):
     report, _, _, out = default_report
-    report2, _, _ = simulate(default_plan_path, tmp_path / "again")
+    report2 = simulate(default_plan_path)
+    write_logs(report2, tmp_path / "again", figure=False)
     assert (tmp_path / "again" / "report.json").read_text() == (out / "report.json").read_text()
     assert metrics.report_text(report) == metrics.report_text(report2)
 
@@ -154,6 +145,7 @@ def test_replay_is_deterministic(default_plan_path, default_report, tmp_path):
 def test_report_format_and_finite(default_report):
     report, rep, plan, out = default_report
     assert json.loads((out / "report.json").read_text()) == json.loads(metrics.report_text(report))
+    report = report.to_dict()
     assert report["format"] == "graspgait.report/1" and report["duration_s"] == plan.task.duration_s
     for name, v in report["metrics"].items():
         assert name.startswith("n_") or name.endswith(("_deg", "_mm", "_ms", "_N", "_ratio", "_per_s")), name
@@ -171,5 +163,5 @@ def test_report_format_and_finite(default_report):
 @pytest.mark.parametrize("name", list(metrics.THRESHOLDS))
 def test_default_plan_meets_threshold(default_report, name):
     report = default_report[0]
-    value, limit = report["metrics"][name], metrics.THRESHOLDS[name]
+    value, limit = report.metrics[name], metrics.THRESHOLDS[name]
     assert value is not None and value <= limit, f"{name} = {value} > {limit}"

@@ -13,8 +13,11 @@ from pathlib import Path
 
 import numpy as np
 
-from planner.result import GraspPlan, atomic_write_bytes
-from validate.types import Replay
+from graspgait.models import palette
+from graspgait.models.files import atomic_write_bytes
+from graspgait.models.state import FINGER, PHI, PHI_DOT
+from graspgait.planner.planfile import Plan
+from graspgait.validate.types import Replay
 
 
 def time_to_s(t: np.ndarray | float, switch_times: np.ndarray, duration: float) -> np.ndarray:
@@ -36,10 +39,10 @@ def time_to_s(t: np.ndarray | float, switch_times: np.ndarray, duration: float) 
 
 
 # colours per curve: φ, θ1, θ2 (paper order)
-_COLOURS = ("#1f77b4", "#d62728", "#2ca02c")
+_COLOURS = tuple(palette.hex_rgb(palette.CURVE[k]) for k in ("phi", "theta1", "theta2"))
 
 
-def write_figure5(plan: GraspPlan, replay: Replay, path: str | os.PathLike) -> None:
+def write_figure5(plan: Plan, replay: Replay, path: str | os.PathLike) -> None:
     """Render Figure 5 for `plan` and its `replay` to the PNG `path` (written atomically)."""
     import matplotlib
 
@@ -63,8 +66,9 @@ def write_figure5(plan: GraspPlan, replay: Replay, path: str | os.PathLike) -> N
 
     fig = Figure(figsize=(8.0, 7.0), dpi=110)
     ax_a, ax_b = fig.subplots(2, 1, sharex=True)
-    angle_cols = ((0, r"$\varphi$", 0.0), (3, r"$\theta_1$", 0.0), (7, r"$\theta_2-\pi$", np.pi))
-    rate_cols = ((1, r"$\dot\varphi$"), (5, r"$\dot\theta_1$"), (9, r"$\dot\theta_2$"))
+    f1, f2 = FINGER[1], FINGER[2]
+    angle_cols = ((PHI, r"$\varphi$", 0.0), (f1.theta, r"$\theta_1$", 0.0), (f2.theta, r"$\theta_2-\pi$", np.pi))
+    rate_cols = ((PHI_DOT, r"$\dot\varphi$"), (f1.theta_dot, r"$\dot\theta_1$"), (f2.theta_dot, r"$\dot\theta_2$"))
     for (j, label, off), c in zip(angle_cols, _COLOURS):
         ax_a.plot(s_plan, np.degrees(xp[:, j] - off), color=c, lw=1.8, label=f"{label} plan")
         ax_a.plot(s_sim, np.degrees(xs[:, j] - off), color=c, lw=1.4, ls="--", label=f"{label} MuJoCo")

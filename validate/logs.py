@@ -1,4 +1,4 @@
-"""One entry point for the replay's pictures: sim.mcap, session.rrd and figure5.png in one folder."""
+"""`write_logs`: one call writes a replay's files into a folder (report.json and the recordings)."""
 
 from __future__ import annotations
 
@@ -6,42 +6,38 @@ import os
 import sys
 from pathlib import Path
 
-from planner.result import GraspPlan
-from validate.types import Replay
+from graspgait.validate.metrics import Report, write_report
 
-MCAP_NAME, RRD_NAME, FIGURE_NAME = "sim.mcap", "session.rrd", "figure5.png"
+REPORT_NAME, MCAP_NAME, RRD_NAME, FIGURE_NAME = "report.json", "sim.mcap", "session.rrd", "figure5.png"
 
 
-def write_logs(plan: GraspPlan, replay: Replay, report: dict | None, out_dir: str | os.PathLike, *,
-               spawn: bool = False, figure: bool = True) -> dict[str, Path]:
-    """Write sim.mcap, session.rrd and (unless figure=False) figure5.png into `out_dir`.
+def write_logs(report: Report, out_dir: str | os.PathLike, *, figure: bool = True) -> dict[str, Path]:
+    """Write report.json, sim.mcap, session.rrd and (unless figure=False) figure5.png into `out_dir`.
+
+    Each file is written through a temporary file and a rename: none is ever half-written.
 
     Args:
-        plan: the plan that was replayed.
-        replay: the replay's time series.
-        report: the report.json dict, or None.
+        report: the Report of a replay (`simulate`); it carries the plan and the time series.
         out_dir: output folder (created if missing).
-        spawn: open a Rerun viewer on session.rrd when one can be started here.
-        figure: also render the Figure-5 PNG (matplotlib; much slower than the two logs).
+        figure: also render the Figure-5 PNG (matplotlib; slower than the two recordings).
 
     Returns:
-        {"mcap": path, "rrd": path, "figure": path} of the files written.
+        {"report": path, "mcap": path, "rrd": path[, "figure": path]} of the files written.
     """
-    from validate.mcap_log import write_mcap
-    from validate.rerun_log import spawn_viewer, write_rrd
+    from graspgait.validate.mcap_log import write_mcap
+    from graspgait.validate.rerun_log import write_rrd
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    paths = {"mcap": out / MCAP_NAME, "rrd": out / RRD_NAME}
-    write_mcap(plan, replay, paths["mcap"], report=report)
-    write_rrd(plan, replay, report, paths["rrd"])
+    paths = {"report": out / REPORT_NAME, "mcap": out / MCAP_NAME, "rrd": out / RRD_NAME}
+    write_report(report, paths["report"])
+    write_mcap(report.plan, report.replay, paths["mcap"], report=report)
+    write_rrd(report.plan, report.replay, report, paths["rrd"])
     if figure:
-        from validate.figure import write_figure5
+        from graspgait.validate.figure import write_figure5
 
         paths["figure"] = out / FIGURE_NAME
-        write_figure5(plan, replay, paths["figure"])
-    if spawn:
-        print(spawn_viewer(paths["rrd"]))
+        write_figure5(report.plan, report.replay, paths["figure"])
     return paths
 
 
@@ -58,7 +54,7 @@ def open_instructions(paths: dict[str, Path], scene_xml: str | os.PathLike | Non
     if "figure" in paths:
         lines.append(f"Figure 5 (plan solid, MuJoCo dashed): {paths['figure']}")
     if scene_xml is None:
-        from models.mjcf import SCENE_PATH
+        from graspgait.models.mjcf import SCENE_PATH
 
         scene_xml = SCENE_PATH
     lines.append(f"MuJoCo model: {sys.executable} -m mujoco.viewer --mjcf {scene_xml}")

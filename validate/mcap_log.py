@@ -26,30 +26,20 @@ The numeric topics carry one message per logged sample: every k-th replay sample
 k = round(1 / (rate_hz · timestep_s)) (10 for the 1 ms replay at 100 Hz), starting with the first.
 Speed: numeric messages are encoded with numpy in one pass (fixed-layout double fields) instead of
 building a Protobuf object per message; the scene messages reuse one mutable Protobuf template per
-topic; the file is assembled by `_write_mcap_bytes`, which builds the Message records and message
-indexes in bulk with numpy and writes every other record (header, schemas, channels, chunks, chunk
-indexes, statistics, summary offsets, footer) with the `mcap` library's record classes. That is ~10×
-faster than `mcap.writer.Writer.add_message` per message. The output is a standard indexed, chunked,
+topic; the file is assembled by `validate.mcap_writer`. The output is a standard indexed, chunked,
 zstd-compressed MCAP (checked by `rerun mcap check` and read back with `mcap.reader` in the tests),
 and byte-identical for identical inputs (no wall-clock time is written anywhere).
 """
 
 from __future__ import annotations
 
-import io
 import json
 import math
 import os
-import struct
-import zlib
 from pathlib import Path
 
 import numpy as np
 from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
-from mcap.data_stream import RecordBuilder
-from mcap.opcode import Opcode
-from mcap.records import (Channel, Chunk, ChunkIndex, DataEnd, Footer, Header, Metadata, MetadataIndex, Schema,
-                          Statistics, SummaryOffset)
 from mcap_protobuf.schema import build_file_descriptor_set
 
 from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
@@ -59,8 +49,14 @@ from foxglove_schemas_protobuf.PackedElementField_pb2 import PackedElementField
 from foxglove_schemas_protobuf.PointCloud_pb2 import PointCloud
 from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
 
-from planner.result import GraspPlan, STATE_NAMES, atomic_write_bytes
-from validate.types import Replay
+from graspgait.models import palette
+from graspgait.models.files import atomic_write_bytes
+from graspgait.models.state import FINGER, FINGERS, PHI, PHI_DOT, STATE_NAMES, THETA_COLS, contact_components
+from graspgait.planner.planfile import Plan
+from graspgait.validate.events import ERROR, INFO, WARNING, event_log
+from graspgait.validate.mcap_writer import mcap_bytes
+from graspgait.validate.metrics import Report
+from graspgait.validate.types import Replay
 
 LOG_RATE_HZ = 100.0  # numeric topics: one message per replay sample at this rate (every 10th at 1 ms)
 SCENE_RATE_HZ = 25.0  # /tf, /scene/dynamic, /points/fingers (and the Rerun scene): smooth enough for a disk turning ≤ 10°/s
@@ -167,26 +163,11 @@ def time_ns(t: np.ndarray) -> np.ndarray:
     return np.maximum(np.rint(np.asarray(t, float) * 1e9), 0).astype(np.int64)
 
 
-def contact_components(force: np.ndarray, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Normal and tangential parts of the force each finger exerts on the disk.
-
-    Args:
-        force: (n, 4) F1x, F1y, F2x, F2y, N, world frame.
-        theta: (n, 2) angle of each finger tip about the disk axis, rad.
-
-    Returns:
-        normal (n, 2): pushing component along −e_r (towards the axis), N — positive when pushing;
-        tangential (n, 2): component along e_θ (counter-clockwise), N.
-    """
-    fx, fy = force[:, 0::2], force[:, 1::2]
-    c, s = np.cos(theta), np.sin(theta)
-    return -(fx * c + fy * s), -fx * s + fy * c
-
-
 def _state_table(x: np.ndarray, phase: np.ndarray) -> np.ndarray:
     deg = np.degrees
-    return np.column_stack([x, deg(x[:, 0]), deg(x[:, 3]), deg(x[:, 7] - math.pi), deg(x[:, 1]), deg(x[:, 5]),
-                            deg(x[:, 9]), phase])
+    f1, f2 = FINGER[1], FINGER[2]
+    return np.column_stack([x, deg(x[:, PHI]), deg(x[:, f1.theta]), deg(x[:, f2.theta] - math.pi), deg(x[:, PHI_DOT]),
+                            deg(x[:, f1.theta_dot]), deg(x[:, f2.theta_dot]), phase])
 
 
 def _contact_table(force: np.ndarray, theta: np.ndarray, in_contact: np.ndarray, pen_m: np.ndarray,
@@ -199,35 +180,35 @@ def _contact_table(force: np.ndarray, theta: np.ndarray, in_contact: np.ndarray,
     return np.hstack(cols)
 
 
-def numeric_tables(plan: GraspPlan, replay: Replay, idx: np.ndarray) -> dict[str, np.ndarray]:
+def numeric_tables(plan: Plan, replay: Replay, idx: np.ndarray) -> dict[str, np.ndarray]:
     """The value table (n_logged, n_fields) written on each numeric topic, in field order."""
     task = plan.task
     xs, xp = replay.x_sim[idx], replay.x_plan[idx]
     mode = np.asarray(replay.mode)[idx]
-    planned_contact = np.stack([np.array([task.contact_finger(int(p)) == j + 1 for p in mode], bool)
-                                for j in (0, 1)], 1) if mode.size else np.zeros((0, 2), bool)
+    holder = np.array([task.contact_finger(j) for j in range(task.n_switches + 1)])[mode]
+    planned_contact = np.stack([holder == i for i in FINGERS], 1)
     err = xs - xp
     fe_mm = 1e3 * np.linalg.norm(replay.finger_pos_sim[idx] - replay.finger_pos_plan[idx], axis=-1)
     mu = task.friction_coefficient
     return {
         "/plan/state": _state_table(xp, mode),
         "/sim/state": _state_table(xs, mode),
-        "/tracking_error": np.column_stack([err, np.degrees(err[:, [0, 3, 7]]), fe_mm]),
-        "/plan/contact": _contact_table(replay.contact_force_plan[idx], xp[:, [3, 7]], planned_contact,
+        "/tracking_error": np.column_stack([err, np.degrees(err[:, [PHI] + THETA_COLS]), fe_mm]),
+        "/plan/contact": _contact_table(replay.contact_force_plan[idx], xp[:, THETA_COLS], planned_contact,
                                         np.zeros((idx.size, 2)), mu),
-        "/sim/contact": _contact_table(replay.contact_force_sim[idx], xs[:, [3, 7]], replay.in_contact[idx],
+        "/sim/contact": _contact_table(replay.contact_force_sim[idx], xs[:, THETA_COLS], replay.in_contact[idx],
                                        replay.penetration_m[idx], mu),
         "/input": np.asarray(replay.u, float)[idx],
     }
 
 
 # --- scene ----------------------------------------------------------------------------------------
-_C_DISK = (0.62, 0.64, 0.68, 1.0)
-_C_MARK = (0.85, 0.1, 0.1, 1.0)
-_C_GHOST_MARK = (0.85, 0.1, 0.1, 0.35)
-_C_FINGER = ((0.95, 0.55, 0.05, 1.0), (0.45, 0.2, 0.8, 1.0))
-_C_WORKSPACE = ((0.95, 0.55, 0.05, 0.18), (0.45, 0.2, 0.8, 0.18))
-_GHOST_ALPHA = 0.35
+_C_DISK, _C_MARK = palette.DISK, palette.DISK_MARK
+_GHOST_ALPHA = palette.GHOST_ALPHA
+_C_GHOST_MARK = palette.with_alpha(_C_MARK, _GHOST_ALPHA)
+_C_FINGER = (palette.FINGER[1], palette.FINGER[2])
+_C_WORKSPACE = tuple(palette.with_alpha(c, palette.WORKSPACE_ALPHA) for c in _C_FINGER)
+_C_FORCE = palette.CONTACT_FORCE
 
 
 def _set_color(c, rgba) -> None:
@@ -242,7 +223,7 @@ def _set_ts(ts, ns: int) -> None:
     ts.seconds, ts.nanos = divmod(int(ns), 1_000_000_000)
 
 
-def _tip_diameter(plan: GraspPlan) -> float:
+def _tip_diameter(plan: Plan) -> float:
     return max(2 * plan.task.tip_radius_m, MIN_TIP_DRAW_DIAMETER_M)
 
 
@@ -256,7 +237,7 @@ def _add_spoke(entity, radius_m: float, z_m: float, color) -> None:
     _set_color(mark.color, color)
 
 
-def _static_scene(plan: GraspPlan) -> SceneUpdate:
+def _static_scene(plan: Plan) -> SceneUpdate:
     task = plan.task
     R, a = task.disk_radius_m, task.workspace_half_angle_rad
     su = SceneUpdate()
@@ -289,7 +270,7 @@ def _static_scene(plan: GraspPlan) -> SceneUpdate:
             for rr_ in (0.0, r_out):
                 p = edge.points.add()
                 p.x, p.y, p.z = rr_ * math.cos(e), rr_ * math.sin(e), 0.001
-        _set_color(edge.color, _C_WORKSPACE[i][:3] + (0.9,))
+        _set_color(edge.color, palette.with_alpha(_C_WORKSPACE[i], palette.EDGE_ALPHA))
         txt = ws.texts.add(billboard=True, font_size=14.0, scale_invariant=True,
                            text=f"finger {i + 1} workspace (±{math.degrees(a):.0f}°)")
         txt.pose.position.x, txt.pose.position.y = (r_out + 0.1) * math.cos(centre), 0.0
@@ -320,7 +301,7 @@ def _pack_points(xyz: np.ndarray, rgba: np.ndarray) -> bytes:
     return rec.tobytes()
 
 
-def _static_clouds(plan: GraspPlan) -> dict[str, PointCloud]:
+def _static_clouds(plan: Plan) -> dict[str, PointCloud]:
     task = plan.task
     R, a = task.disk_radius_m, task.workspace_half_angle_rad
     ang = np.linspace(0, 2 * math.pi, 96, endpoint=False)
@@ -334,13 +315,13 @@ def _static_clouds(plan: GraspPlan) -> dict[str, PointCloud]:
     for i, centre in enumerate((0.0, math.pi)):
         for e in (centre - a, centre + a):
             ws_pts.append(np.column_stack([r_out * math.cos(e), r_out * math.sin(e), np.zeros_like(r_out)]))
-            ws_rgba.append(np.tile(_C_WORKSPACE[i][:3] + (0.9,), (r_out.size, 1)))
+            ws_rgba.append(np.tile(palette.with_alpha(_C_WORKSPACE[i], palette.EDGE_ALPHA), (r_out.size, 1)))
     return {"/points/disk": _point_cloud(DISK_FRAME, disk_xyz, disk_rgba),
             "/points/disk_plan": _point_cloud(DISK_PLAN_FRAME, mark, np.tile(_C_GHOST_MARK, (mark.shape[0], 1))),
             "/points/workspace": _point_cloud(WORLD_FRAME, np.vstack(ws_pts), np.vstack(ws_rgba))}
 
 
-def _scene_payloads(plan: GraspPlan, replay: Replay, idx: np.ndarray, t_ns: np.ndarray) -> dict[str, list[bytes]]:
+def _scene_payloads(plan: Plan, replay: Replay, idx: np.ndarray, t_ns: np.ndarray) -> dict[str, list[bytes]]:
     """Serialised /tf, /scene/dynamic and /points/fingers messages at the samples `idx`."""
     task = plan.task
     R = task.disk_radius_m
@@ -348,7 +329,7 @@ def _scene_payloads(plan: GraspPlan, replay: Replay, idx: np.ndarray, t_ns: np.n
     pos_s, pos_p = replay.finger_pos_sim[idx], replay.finger_pos_plan[idx]
     f_s = replay.contact_force_sim[idx].reshape(-1, 2, 2)
     f_p = replay.contact_force_plan[idx].reshape(-1, 2, 2)
-    th_s, th_p = replay.x_sim[idx][:, [3, 7]], replay.x_plan[idx][:, [3, 7]]
+    th_s, th_p = replay.x_sim[idx][:, THETA_COLS], replay.x_plan[idx][:, THETA_COLS]
     d = _tip_diameter(plan)
 
     # /tf template
@@ -375,7 +356,7 @@ def _scene_payloads(plan: GraspPlan, replay: Replay, idx: np.ndarray, t_ns: np.n
     for alpha in (1.0, _GHOST_ALPHA):
         for i in (0, 1):
             ar = ent_f.arrows.add(shaft_diameter=0.025, head_diameter=0.06)
-            _set_color(ar.color, (0.1, 0.6, 0.2, alpha))
+            _set_color(ar.color, palette.with_alpha(_C_FORCE, alpha))
             arrows.append(ar)
     ents = (ent_s, ent_p, ent_f)
     # force arrows end at the contact point (on the rim) and point along the force
@@ -434,163 +415,21 @@ def _scene_payloads(plan: GraspPlan, replay: Replay, idx: np.ndarray, t_ns: np.n
     return {"/tf": tf_out, "/scene/dynamic": su_out, "/points/fingers": pc_out}
 
 
-def _event_logs(plan: GraspPlan, replay: Replay, report: dict | None) -> list[tuple[int, Log]]:
-    task = plan.task
-    T = task.duration_s
-    out: list[tuple[float, int, str, int]] = []  # (time_s, order, text, level)
-    for i, mode in enumerate(task.modes):
-        t0 = 0.0 if i == 0 else float(plan.switch_times[i - 1])
-        what = "start" if i == 0 else f"planned switch t{i} = {t0:.3f} s"
-        out.append((t0, 0, f"phase {i}: mode {mode}, finger {task.contact_finger(i)} holds the disk ({what})",
-                    Log.INFO))
-    for ev in replay.contact_events:
-        out.append((float(ev.time_s), 1, f"contact {ev.kind}: finger {ev.finger} at {ev.time_s:.4f} s (observed)",
-                    Log.INFO))
-    if report:
-        for sev in report.get("switch_events", []) or []:
-            obs = sev.get("observed_time_s")
-            err = sev.get("error_ms")
-            t_ev = float(obs) if obs is not None else float(sev.get("planned_time_s", 0.0))
-            txt = (f"switch {sev.get('kind')} finger {sev.get('finger')}: planned {sev.get('planned_time_s', 0.0):.4f} s, "
-                   + (f"observed {obs:.4f} s ({err:+.1f} ms)" if obs is not None and err is not None else "not observed"))
-            out.append((t_ev, 2, txt, Log.INFO if obs is not None else Log.WARNING))
-        failed = [k for k, v in (report.get("passed") or {}).items() if not v]
-        verdict = "replay OK: all metrics within thresholds" if report.get("ok") else \
-            f"replay FAILED: {', '.join(failed) or 'see report.json'}"
-        out.append((T, 3, verdict, Log.INFO if report.get("ok") else Log.ERROR))
-    out.sort(key=lambda e: (e[0], e[1]))
+_LOG_LEVEL = {INFO: Log.INFO, WARNING: Log.WARNING, ERROR: Log.ERROR}
+
+
+def _event_logs(plan: Plan, replay: Replay, report: Report | None) -> list[tuple[int, Log]]:
     logs = []
-    for t_s, _, text, level in out:
-        ns = int(round(min(max(t_s, 0.0), T) * 1e9))
-        lg = Log(level=level, message=text, name="graspgait", file="", line=0)
+    for e in event_log(plan, replay, report):
+        ns = int(round(max(e.time_s, 0.0) * 1e9))
+        lg = Log(level=_LOG_LEVEL[e.level], message=e.text, name="graspgait", file="", line=0)
         _set_ts(lg.timestamp, ns)
         logs.append((ns, lg))
     return logs
 
 
-_MCAP_MAGIC = bytes((137, 77, 67, 65, 80, 48, 13, 10))
-_MSG_HEADER = np.dtype([("op", "u1"), ("len", "<u8"), ("channel", "<u2"), ("seq", "<u4"), ("log", "<u8"),
-                        ("pub", "<u8")])  # packed: 31 bytes, the fixed part of an MCAP Message record
-CHUNK_TARGET_BYTES = 1 << 20  # uncompressed records per chunk
-
-
-def _write_mcap_bytes(schemas: dict[str, bytes], topics: dict[str, str], metadata: dict[str, str], *,
-                      channel: np.ndarray, log_time: np.ndarray, sequence: np.ndarray,
-                      payloads: list[bytes]) -> bytes:
-    """A complete indexed MCAP file (chunked, zstd, message indexes, summary with CRC) as bytes.
-
-    Message records and message indexes are built with numpy in bulk; every other record is written
-    by the `mcap` library's own record classes, so the layout is the library's. Channels are numbered
-    1.. in the order of `topics`; messages must come sorted by log_time.
-    """
-    import zstandard
-
-    rb = RecordBuilder()
-    out = io.BytesIO()
-    out.write(_MCAP_MAGIC)
-
-    def flush() -> None:
-        out.write(rb.end())
-
-    Header(profile="", library="graspgait").write(rb)
-    schema_ids = {name: i for i, name in enumerate(schemas, start=1)}
-    schema_recs = [Schema(id=schema_ids[n], name=n, encoding="protobuf", data=d) for n, d in schemas.items()]
-    channel_recs = [Channel(id=i, topic=tp, message_encoding="protobuf", schema_id=schema_ids[sn], metadata={})
-                    for i, (tp, sn) in enumerate(topics.items(), start=1)]
-    for r in schema_recs + channel_recs:
-        r.write(rb)
-    flush()
-    md_offset = out.tell()
-    Metadata(name="graspgait", metadata=metadata).write(rb)
-    md_len = rb.count
-    flush()
-
-    n = len(payloads)
-    lens = np.array(list(map(len, payloads)), np.int64)
-    hdr = np.empty(n, _MSG_HEADER)
-    hdr["op"] = Opcode.MESSAGE
-    hdr["len"] = 22 + lens
-    hdr["channel"], hdr["seq"], hdr["log"], hdr["pub"] = channel, sequence, log_time, log_time
-    hb = hdr.tobytes()
-    w = _MSG_HEADER.itemsize
-    rec_len = w + lens
-    # chunk boundaries by cumulative size
-    csum = np.cumsum(rec_len)
-    bounds = [0]
-    while bounds[-1] < n:
-        base = csum[bounds[-1] - 1] if bounds[-1] else 0
-        nxt = int(np.searchsorted(csum, base + CHUNK_TARGET_BYTES, side="right"))
-        bounds.append(min(n, max(nxt, bounds[-1] + 1)))
-    chunk_indexes = []
-    cctx = zstandard.ZstdCompressor(level=1)
-    for a, b in zip(bounds[:-1], bounds[1:]):
-        parts: list = [None] * (2 * (b - a))
-        parts[0::2] = [hb[i * w:(i + 1) * w] for i in range(a, b)]
-        parts[1::2] = payloads[a:b]
-        records = b"".join(parts)
-        offs = np.concatenate([[0], np.cumsum(rec_len[a:b])[:-1]])
-        comp = cctx.compress(records)
-        t0, t1 = int(log_time[a:b].min()), int(log_time[a:b].max())
-        chunk = Chunk(compression="zstd", data=comp, message_start_time=t0, message_end_time=t1,
-                      uncompressed_crc=zlib.crc32(records), uncompressed_size=len(records))
-        chunk_start = out.tell()
-        chunk.write(rb)
-        chunk_len = rb.count
-        flush()
-        mi_start = out.tell()
-        mi_offsets = {}
-        ch = channel[a:b]
-        for cid in np.unique(ch).tolist():
-            sel = np.flatnonzero(ch == cid)
-            pairs = np.empty((sel.size, 2), "<u8")
-            pairs[:, 0], pairs[:, 1] = log_time[a:b][sel], offs[sel]
-            body = struct.pack("<HI", cid, 16 * sel.size) + pairs.tobytes()
-            mi_offsets[int(cid)] = out.tell()
-            out.write(struct.pack("<BQ", Opcode.MESSAGE_INDEX, len(body)) + body)
-        chunk_indexes.append(ChunkIndex(message_start_time=t0, message_end_time=t1, chunk_start_offset=chunk_start,
-                                        chunk_length=chunk_len, message_index_offsets=mi_offsets,
-                                        message_index_length=out.tell() - mi_start, compression="zstd",
-                                        compressed_size=len(comp), uncompressed_size=len(records)))
-    DataEnd(data_section_crc=0).write(rb)
-    flush()
-
-    summary_start = out.tell()
-    sb = RecordBuilder()
-    offsets = []
-
-    def group(opcode: int, recs) -> None:
-        start = sb.count
-        for r in recs:
-            r.write(sb)
-        offsets.append(SummaryOffset(group_opcode=opcode, group_start=summary_start + start,
-                                     group_length=sb.count - start))
-
-    counts = np.bincount(channel, minlength=len(topics) + 1)
-    stats = Statistics(message_count=n, schema_count=len(schema_recs), channel_count=len(channel_recs),
-                       attachment_count=0, metadata_count=1, chunk_count=len(chunk_indexes),
-                       message_start_time=int(log_time.min()) if n else 0,
-                       message_end_time=int(log_time.max()) if n else 0,
-                       channel_message_counts={i: int(counts[i]) for i in range(1, len(topics) + 1)})
-    group(Opcode.SCHEMA, schema_recs)
-    group(Opcode.CHANNEL, channel_recs)
-    group(Opcode.STATISTICS, [stats])
-    group(Opcode.CHUNK_INDEX, chunk_indexes)
-    group(Opcode.METADATA_INDEX, [MetadataIndex(offset=md_offset, length=md_len, name="graspgait")])
-    summary_offset_start = summary_start + sb.count
-    for o in offsets:
-        o.write(sb)
-    summary = sb.end()
-    crc = zlib.crc32(summary)
-    crc = zlib.crc32(struct.pack("<BQQQ", Opcode.FOOTER, 20, summary_start, summary_offset_start), crc)
-    out.write(summary)
-    Footer(summary_start=summary_start, summary_offset_start=summary_offset_start, summary_crc=crc).write(rb)
-    flush()
-    out.write(_MCAP_MAGIC)
-    return out.getvalue()
-
-
-def write_mcap(plan: GraspPlan, replay: Replay, path: str | os.PathLike, *, rate_hz: float = LOG_RATE_HZ,
-               scene_rate_hz: float = SCENE_RATE_HZ, report: dict | None = None) -> None:
+def write_mcap(plan: Plan, replay: Replay, path: str | os.PathLike, *, rate_hz: float = LOG_RATE_HZ,
+               scene_rate_hz: float = SCENE_RATE_HZ, report: Report | None = None) -> None:
     """Write the replay of `plan` to the MCAP file `path` (atomically; see the module doc for topics).
 
     Args:
@@ -599,7 +438,7 @@ def write_mcap(plan: GraspPlan, replay: Replay, path: str | os.PathLike, *, rate
         path: output .mcap.
         rate_hz: rate of the numeric topics (one message per replay sample at this rate).
         scene_rate_hz: rate of /tf, /scene/dynamic and /points/fingers.
-        report: report.json dict; when given, its switch events and verdict go to /events.
+        report: the replay's Report; when given, its switch events and verdict go to /events.
     """
     path = Path(path)
     idx_num = logged_indices(replay, rate_hz)
@@ -645,7 +484,7 @@ def write_mcap(plan: GraspPlan, replay: Replay, path: str | os.PathLike, *, rate
     for tp in order_topics:
         datas += payloads[tp][1]
     order = np.lexsort((all_rank, all_t))
-    data = _write_mcap_bytes(schemas, {tp: TOPICS[tp] for tp in order_topics}, metadata,
+    data = mcap_bytes(schemas, {tp: TOPICS[tp] for tp in order_topics}, metadata,
                              channel=all_rank[order] + 1, log_time=all_t[order], sequence=all_seq[order],
                              payloads=[datas[i] for i in order.tolist()])
     atomic_write_bytes(path, data)

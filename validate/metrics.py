@@ -1,4 +1,4 @@
-"""Metrics of one open-loop replay against its plan, and report.json (SPEC §4).
+"""Metrics of one replay against its plan: the `Report` and its file, report.json (docs/formats.md).
 
 Every metric name ends in its unit (`_deg`, `_mm`, `_mm_per_s`, `_deg_per_s`, `_ms`, `_N`, `_ratio` for
 a dimensionless ratio) or starts with `n_` for a count. All are computed vectorised from the `Replay`.
@@ -17,12 +17,13 @@ early event is matched and shows as a timing error; an observed event left over 
 
 Slip: during each contact interval (a maximal run of samples in contact) the slip velocity is the tip
 centre's tangential velocity minus the disk surface's, v_s = r·θ̇ − R·φ̇ (a translating sphere sticks
-when they are equal, SPEC §4); the interval's slip is the farthest the contact point wandered from
+when they are equal); the interval's slip is the farthest the contact point wandered from
 where it landed, max_t |∫ v_s dt| over the interval (oscillation cannot hide it, jitter does not add up).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import os
@@ -30,8 +31,11 @@ from typing import Any
 
 import numpy as np
 
-from planner.result import GraspPlan, atomic_write_text
-from validate.types import ContactEvent, Replay
+from graspgait.models.files import atomic_write_text
+from graspgait.models.state import (FINGER, FINGERS, PHI, PHI_DOT, contact_components, other, polar_to_cartesian,
+                                    slip_velocity)
+from graspgait.planner.planfile import Plan
+from graspgait.validate.types import ContactEvent, Replay
 
 REPORT_FORMAT = "graspgait.report/1"
 
@@ -61,11 +65,11 @@ FRICTION_USAGE_MIN_NORMAL_N = 1e-3  # floor of that bound when the task allows z
 
 
 # --- planned events ---------------------------------------------------------------------------------
-def planned_events(plan: GraspPlan) -> list[ContactEvent]:
+def planned_events(plan: Plan) -> list[ContactEvent]:
     """The contact events the plan implies, in time order (see module docstring)."""
     task = plan.task
     n_phase = task.n_switches + 1
-    free = [3 - task.contact_finger(j) for j in range(n_phase)]
+    free = [other(task.contact_finger(j)) for j in range(n_phase)]
     events = [ContactEvent(0.0, free[0], "break")]
     for j, ts in enumerate(plan.switch_times, start=1):
         events.append(ContactEvent(float(ts), free[j], "break"))
@@ -102,17 +106,12 @@ def match_events(planned: list[ContactEvent], observed: tuple[ContactEvent, ...]
 def contact_intervals(in_contact: np.ndarray) -> list[tuple[int, int, int]]:
     """(finger 1|2, first sample, last sample) of each maximal run of samples in contact."""
     out = []
-    for i in range(in_contact.shape[1]):
-        c = np.concatenate([[False], in_contact[:, i], [False]]).astype(np.int8)
+    for col, finger in enumerate(FINGERS):
+        c = np.concatenate([[False], in_contact[:, col], [False]]).astype(np.int8)
         starts = np.flatnonzero(np.diff(c) == 1)
         ends = np.flatnonzero(np.diff(c) == -1) - 1
-        out += [(i + 1, int(a), int(b)) for a, b in zip(starts, ends)]
+        out += [(finger, int(a), int(b)) for a, b in zip(starts, ends)]
     return sorted(out, key=lambda x: (x[1], x[0]))
-
-
-def _slip_velocity(plan: GraspPlan, x: np.ndarray, finger: int) -> np.ndarray:
-    i = finger - 1
-    return x[:, 2 + 4 * i] * x[:, 5 + 4 * i] - plan.task.disk_radius_m * x[:, 1]
 
 
 def _max_or_zero(a: np.ndarray) -> float:
@@ -124,34 +123,80 @@ def _num(v: float | None) -> float | None:
 
 
 # --- the report ---------------------------------------------------------------------------------------
-def compute_report(plan: GraspPlan, replay: Replay, plan_name: str = "plan.json") -> dict[str, Any]:
-    """report.json of SPEC §4 for one replay: metrics, planned vs observed events, thresholds, verdict."""
+@dataclasses.dataclass(frozen=True, eq=False)
+class Report:
+    """The verdict on one replay of a plan: its metrics against the thresholds, and the events.
+
+    Attributes:
+        passed: every threshold met (report.json's "ok").
+        checks: {threshold name: met} (report.json's "passed").
+        metrics: {name: value}; each name ends in its unit or starts with n_ (None: not measurable).
+        thresholds: {name: limit}; a metric passes when it is <= its limit.
+        switch_events: each planned make/break with the observed time and error (dicts, report.json's form).
+        contact_events: every observed make/break, in time order.
+        contact_intervals: each maximal run in contact with its slip (dicts).
+        control: how the plan was executed ({"mode": "feedforward"} or the tracking gains).
+        duration_s: the plan's duration.
+        plan_name: the plan file's name as report.json names it.
+        plan: the plan that was replayed.
+        replay: the replay's time series (for the loggers).
+    """
+
+    passed: bool
+    checks: dict[str, bool]
+    metrics: dict[str, Any]
+    thresholds: dict[str, float]
+    switch_events: tuple[dict[str, Any], ...]
+    contact_events: tuple[ContactEvent, ...]
+    contact_intervals: tuple[dict[str, Any], ...]
+    control: dict[str, Any] | None
+    duration_s: float
+    plan_name: str
+    plan: Plan
+    replay: Replay
+
+    @property
+    def failed(self) -> list[str]:
+        """Names of the thresholds missed."""
+        return [k for k, ok in self.checks.items() if not ok]
+
+    def to_dict(self) -> dict[str, Any]:
+        """The report.json object."""
+        return {
+            "format": REPORT_FORMAT,
+            "plan": self.plan_name,
+            "duration_s": self.duration_s,
+            "metrics": dict(self.metrics),
+            "switch_events": [dict(e) for e in self.switch_events],
+            "contact_events": [{"time_s": e.time_s, "finger": e.finger, "kind": e.kind} for e in self.contact_events],
+            "contact_intervals": [dict(c) for c in self.contact_intervals],
+            **({"control": dict(self.control)} if self.control is not None else {}),
+            "thresholds": dict(self.thresholds),
+            "passed": dict(self.checks),
+            "ok": self.passed,
+        }
+
+
+def compute_report(plan: Plan, replay: Replay, plan_name: str = "plan.json",
+                   control: dict[str, Any] | None = None) -> Report:
+    """Score one replay of `plan`: metrics, planned against observed events, thresholds, verdict."""
     task = plan.task
     t, xs, xp = replay.t, replay.x_sim, replay.x_plan
     dt = replay.timestep_s
     m: dict[str, Any] = {}
 
     # object angle
-    ang = np.degrees(np.abs(xs[:, 0] - xp[:, 0]))
+    ang = np.degrees(np.abs(xs[:, PHI] - xp[:, PHI]))
     m["final_angle_error_deg"] = float(ang[-1])
     m["max_angle_error_deg"] = float(ang.max())
-    m["max_angle_rate_error_deg_per_s"] = float(np.degrees(np.abs(xs[:, 1] - xp[:, 1])).max())
-    m["final_angle_deg"] = float(np.degrees(xs[-1, 0]))
+    m["max_angle_rate_error_deg_per_s"] = float(np.degrees(np.abs(xs[:, PHI_DOT] - xp[:, PHI_DOT])).max())
+    m["final_angle_deg"] = float(np.degrees(xs[-1, PHI]))
 
     # finger tips (centres), world frame
     pe = np.linalg.norm(replay.finger_pos_sim - replay.finger_pos_plan, axis=2) * 1e3  # (n, 2) mm
     m["finger_position_error_rms_mm"] = float(np.sqrt(np.mean(pe**2)))
     m["finger_position_error_max_mm"] = float(pe.max())
-
-    def cart_vel(x):
-        out = np.empty((len(x), 2, 2))
-        for i in range(2):
-            r, th, rd, thd = (x[:, 2 + 4 * i + j] for j in range(4))
-            c, s = np.cos(th), np.sin(th)
-            out[:, i, 0], out[:, i, 1] = rd * c - r * thd * s, rd * s + r * thd * c
-        return out
-
-    ve = np.linalg.norm(cart_vel(xs) - cart_vel(xp), axis=2) * 1e3
+    ve = np.linalg.norm(polar_to_cartesian(xs)[1] - polar_to_cartesian(xp)[1], axis=2) * 1e3
     m["finger_velocity_error_rms_mm_per_s"] = float(np.sqrt(np.mean(ve**2)))
     m["finger_velocity_error_max_mm_per_s"] = float(ve.max())
 
@@ -181,14 +226,13 @@ def compute_report(plan: GraspPlan, replay: Replay, plan_name: str = "plan.json"
 
     # penetration, final gaps
     m["max_penetration_mm"] = float(replay.penetration_m.max() * 1e3)
-    for i in range(2):
-        gap = (xs[-1, 2 + 4 * i] - task.contact_radius_m) * 1e3
-        m[f"final_gap_finger{i + 1}_mm"] = float(gap)
+    for i in FINGERS:
+        m[f"final_gap_finger{i}_mm"] = float((xs[-1, FINGER[i].r] - task.contact_radius_m) * 1e3)
 
     # slip per contact interval, friction usage, contact force error
     intervals = []
     for finger, a, b in contact_intervals(replay.in_contact):
-        vs = _slip_velocity(plan, xs[a: b + 1], finger)
+        vs = slip_velocity(xs[a: b + 1], finger, task.disk_radius_m)
         cum = np.concatenate([[0.0], np.cumsum(0.5 * (vs[1:] + vs[:-1]) * np.diff(t[a: b + 1]))])
         intervals.append({"finger": finger, "start_s": float(t[a]), "end_s": float(t[b]),
                           "slip_mm": float(np.abs(cum).max() * 1e3)})
@@ -196,16 +240,10 @@ def compute_report(plan: GraspPlan, replay: Replay, plan_name: str = "plan.json"
     m["n_contact_intervals"] = len(intervals)
 
     fmin = max(FRICTION_USAGE_MIN_NORMAL_FRACTION * task.min_normal_force_N, FRICTION_USAGE_MIN_NORMAL_N)
-    usage, fn_min = [], []
-    for i in range(2):
-        th = xs[:, 3 + 4 * i]
-        Fx, Fy = replay.contact_force_sim[:, 2 * i], replay.contact_force_sim[:, 2 * i + 1]
-        fn = -(Fx * np.cos(th) + Fy * np.sin(th))
-        ft = -Fx * np.sin(th) + Fy * np.cos(th)
-        ok = replay.in_contact[:, i] & (fn >= fmin)
-        usage.append(np.abs(ft[ok]) / fn[ok])
-        fn_min.append(fn[replay.in_contact[:, i]])
-    m["max_friction_usage_ratio"] = _max_or_zero(np.concatenate(usage))
+    fn, ft = contact_components(replay.contact_force_sim, xs[:, [FINGER[i].theta for i in FINGERS]])
+    ok = replay.in_contact & (fn >= fmin)
+    usage = np.abs(ft[ok]) / fn[ok]
+    m["max_friction_usage_ratio"] = _max_or_zero(usage)
     fe = np.linalg.norm((replay.contact_force_sim - replay.contact_force_plan).reshape(len(t), 2, 2), axis=2)
     m["contact_force_error_rms_N"] = float(np.sqrt(np.mean(fe**2)))
     m["contact_force_error_max_N"] = float(fe.max())
@@ -213,46 +251,37 @@ def compute_report(plan: GraspPlan, replay: Replay, plan_name: str = "plan.json"
     m["n_steps"] = int(len(t) - 1)
 
     m = {k: (_num(v) if isinstance(v, float) else v) for k, v in m.items()}
-    passed = {k: (m.get(k) is not None and m[k] <= lim) for k, lim in THRESHOLDS.items()}
-    return {
-        "format": REPORT_FORMAT,
-        "plan": str(plan_name),
-        "duration_s": float(task.duration_s),
-        "metrics": m,
-        "switch_events": switch_events,
-        "contact_events": [{"time_s": e.time_s, "finger": e.finger, "kind": e.kind} for e in observed],
-        "contact_intervals": intervals,
-        "thresholds": dict(THRESHOLDS),
-        "passed": passed,
-        "ok": all(passed.values()),
-    }
+    checks = {k: (m.get(k) is not None and m[k] <= lim) for k, lim in THRESHOLDS.items()}
+    return Report(passed=all(checks.values()), checks=checks, metrics=m, thresholds=dict(THRESHOLDS),
+                  switch_events=tuple(switch_events), contact_events=tuple(observed),
+                  contact_intervals=tuple(intervals), control=control,
+                  duration_s=float(task.duration_s), plan_name=str(plan_name), plan=plan, replay=replay)
 
 
-def report_text(report: dict[str, Any]) -> str:
-    """The deterministic JSON text of a report (sorted keys, no wall-clock values)."""
-    return json.dumps(report, indent=1, sort_keys=True, allow_nan=False) + "\n"
+def report_text(report: Report) -> str:
+    """The deterministic JSON text of report.json (sorted keys, no wall-clock values)."""
+    return json.dumps(report.to_dict(), indent=1, sort_keys=True, allow_nan=False) + "\n"
 
 
-def summary_table(report: dict[str, Any]) -> str:
+def summary_table(report: Report) -> str:
     """A short table a person reads at a glance: each thresholded metric, its limit, pass/fail, and the
     planned vs observed switch events."""
     rows = [f"{'metric':<32} {'value':>10} {'limit':>8}  result"]
-    for name, limit in report["thresholds"].items():
-        v = report["metrics"].get(name)
+    for name, limit in report.thresholds.items():
+        v = report.metrics.get(name)
         val = "missing" if v is None else f"{v:.4g}"
-        rows.append(f"{name:<32} {val:>10} {limit:>8g}  {'pass' if report['passed'][name] else 'FAIL'}")
+        rows.append(f"{name:<32} {val:>10} {limit:>8g}  {'pass' if report.checks[name] else 'FAIL'}")
     rows.append("")
     rows.append(f"{'event':<16} {'planned s':>10} {'observed s':>11} {'error ms':>9}")
-    for e in report["switch_events"]:
+    for e in report.switch_events:
         obs = "missing" if e["observed_time_s"] is None else f"{e['observed_time_s']:.4f}"
         err = "" if e["error_ms"] is None else f"{e['error_ms']:+.1f}"
         rows.append(f"finger {e['finger']} {e['kind']:<7} {e['planned_time_s']:>10.4f} {obs:>11} {err:>9}")
     rows.append("")
-    rows.append("replay " + ("PASSED every threshold" if report["ok"] else
-                             "FAILED: " + ", ".join(k for k, ok in report["passed"].items() if not ok)))
+    rows.append("replay " + ("PASSED every threshold" if report.passed else "FAILED: " + ", ".join(report.failed)))
     return "\n".join(rows)
 
 
-def write_report(report: dict[str, Any], path: str | os.PathLike) -> None:
+def write_report(report: Report, path: str | os.PathLike) -> None:
     """Write report.json atomically."""
     atomic_write_text(path, report_text(report))

@@ -1,4 +1,4 @@
-"""Open-loop MuJoCo replay of a grasp-gait plan with its feedforward forces (SPEC §2).
+"""Open-loop MuJoCo replay of a grasp-gait plan with its feedforward forces.
 
 The whole control sequence is computed from the plan up front and the simulation runs in C through
 `mujoco.rollout`, which returns every step's sensor readings; all derived quantities (polar state,
@@ -32,15 +32,18 @@ import mujoco
 import numpy as np
 from mujoco import rollout as mj_rollout
 
-from models import mjcf
-from models.task import Task
-from planner.dynamics import dynamics_function
-from planner.result import GraspPlan, sample_knots
-from validate.types import ContactEvent, Replay
+from graspgait.models import mjcf
+from graspgait.models.state import (FINGER, FINGERS, PHI, PHI_DOT, R_COLS, THETA_COLS, cartesian_to_polar,
+                                    normal_tangential, polar_to_cartesian, polar_to_world)
+from graspgait.models.task import Task
+from graspgait.planner.dynamics import dynamics_function
+from graspgait.planner.interp import hermite_sample, knot_interval, sample_knots
+from graspgait.planner.planfile import Plan
+from graspgait.validate.types import ContactEvent, Replay
 
 Progress = Callable[[str], None] | None
 
-STATE_SPEC = mujoco.mjtState.mjSTATE_FULLPHYSICS  # what rollout starts from (time, qpos, qvel, act, ...)
+ROLLOUT_STATE = mujoco.mjtState.mjSTATE_FULLPHYSICS  # what rollout starts from (time, qpos, qvel, act, ...)
 SEED_ITERATIONS = 4  # secant steps to find the initial penetration (force is affine in depth: 2 suffice)
 SETTLE_S = 0.1  # s simulated past the plan's end, holding the final grasp, so its last landing is seen
 
@@ -59,7 +62,7 @@ def _sensor(model: mujoco.MjModel, name: str) -> slice:
     return slice(int(s.adr[0]), int(s.adr[0] + s.dim[0]))
 
 
-def _check_plan(plan: GraspPlan, model: mujoco.MjModel | None) -> None:
+def _check_plan(plan: Plan, model: mujoco.MjModel | None) -> None:
     task = plan.task
     if task.tip_radius_m <= 0:
         raise ReplayInputError(
@@ -86,7 +89,7 @@ def _check_plan(plan: GraspPlan, model: mujoco.MjModel | None) -> None:
         raise ReplayInputError(f"duration_s={task.duration_s:g} needs more than 5e7 steps of {dt:g} s")
 
 
-def control_averages(plan: GraspPlan, t0: np.ndarray, dt: float) -> np.ndarray:
+def control_averages(plan: Plan, t0: np.ndarray, dt: float) -> np.ndarray:
     """(n, 4) average of the plan's u(t) over each [t0_k, t0_k + dt], vectorised.
 
     u(t) is piecewise linear ("linear") or piecewise constant ("zoh") between knots; at a repeated
@@ -112,77 +115,45 @@ def control_averages(plan: GraspPlan, t0: np.ndarray, dt: float) -> np.ndarray:
     return (integral(t0 + dt) - integral(t0)) / dt
 
 
-def sample_plan_states(plan: GraspPlan, t: np.ndarray) -> np.ndarray:
+def sample_plan_states(plan: Plan, t: np.ndarray) -> np.ndarray:
     """(n, 10) planned state at times t: cubic Hermite per knot interval, using ẋ = f(x, u, F) of the
     planner's dynamics at the knots as the end slopes (exact for Hermite–Simpson's cubic states, and
     far closer than linear interpolation between coarse knots). At a switch the new phase applies."""
     tk, x = np.asarray(plan.t, float), np.asarray(plan.x, float)
     f = dynamics_function(plan.task).map(len(tk))
     xd = np.asarray(f(x.T, np.asarray(plan.u, float).T, np.asarray(plan.contact_force, float).T)).T
-    tc = np.clip(t, tk[0], tk[-1])
-    k = np.clip(np.searchsorted(tk, tc, side="right") - 1, 0, len(tk) - 2)
-    h = tk[k + 1] - tk[k]
-    hs = np.where(h > 0, h, 1.0)
-    s = np.where(h > 0, (tc - tk[k]) / hs, 1.0)[:, None]
-    h = h[:, None]
-    h00, h10 = 2 * s**3 - 3 * s**2 + 1, s**3 - 2 * s**2 + s
-    h01, h11 = -2 * s**3 + 3 * s**2, s**3 - s**2
-    return h00 * x[k] + h10 * h * xd[k] + h01 * x[k + 1] + h11 * h * xd[k + 1]
-
-
-def polar_to_cartesian(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Plan-convention states (n, 10) -> finger tip positions and velocities (n, 2, 2), world frame."""
-    pos, vel = np.empty(x.shape[:-1] + (2, 2)), np.empty(x.shape[:-1] + (2, 2))
-    for i in range(2):
-        r, th, rd, thd = (x[..., 2 + 4 * i + j] for j in range(4))
-        c, s = np.cos(th), np.sin(th)
-        pos[..., i, 0], pos[..., i, 1] = r * c, r * s
-        vel[..., i, 0], vel[..., i, 1] = rd * c - r * thd * s, rd * s + r * thd * c
-    return pos, vel
-
-
-def cartesian_to_polar(phi, phi_dot, pos, vel, theta_ref) -> np.ndarray:
-    """Inverse of `polar_to_cartesian` (plus the disk), θ unwrapped and on the branch of theta_ref[i]."""
-    n = pos.shape[0]
-    x = np.empty((n, 10))
-    x[:, 0], x[:, 1] = phi, phi_dot
-    for i in range(2):
-        px, py, vx, vy = pos[:, i, 0], pos[:, i, 1], vel[:, i, 0], vel[:, i, 1]
-        r = np.hypot(px, py)
-        th = np.unwrap(np.arctan2(py, px))
-        th += 2 * np.pi * np.round((theta_ref[i] - th[0]) / (2 * np.pi))
-        c, s = np.cos(th), np.sin(th)
-        x[:, 2 + 4 * i] = r
-        x[:, 3 + 4 * i] = th
-        x[:, 4 + 4 * i] = vx * c + vy * s
-        x[:, 5 + 4 * i] = (-vx * s + vy * c) / r
-    return x
+    return hermite_sample(tk, x, xd, t)
 
 
 def _set_plan_state(model, data, x0: np.ndarray) -> None:
+    """MuJoCo state from a plan-convention state, through the joints' names."""
     pos, vel = polar_to_cartesian(x0)
     mujoco.mj_resetData(model, data)
-    data.qpos[:] = [x0[0], pos[0, 0], pos[0, 1], pos[1, 0], pos[1, 1]]
-    data.qvel[:] = [x0[1], vel[0, 0], vel[0, 1], vel[1, 0], vel[1, 1]]
+    jnt = model.joint("disk_hinge")
+    data.qpos[jnt.qposadr[0]], data.qvel[jnt.dofadr[0]] = x0[PHI], x0[PHI_DOT]
+    for k, i in enumerate(FINGERS):
+        for axis, name in enumerate(("x", "y")):
+            jnt = model.joint(f"finger{i}_{name}")
+            data.qpos[jnt.qposadr[0]], data.qvel[jnt.dofadr[0]] = pos[k, axis], vel[k, axis]
 
 
-def _seed_penetration(model, data, plan: GraspPlan, x0: np.ndarray, u0: np.ndarray) -> np.ndarray:
+def _seed_penetration(model, data, plan: Plan, x0: np.ndarray, u0: np.ndarray) -> np.ndarray:
     """x0 with each initially pushing finger moved radially in to the depth that carries its planned
     normal force in MuJoCo's soft contact (secant on depth; the force is affine in depth there)."""
     x0 = x0.copy()
     F0 = np.asarray(plan.contact_force[0], float)
-    for i in range(2):
-        th = x0[3 + 4 * i]
-        fn_plan = -(F0[2 * i] * math.cos(th) + F0[2 * i + 1] * math.sin(th))
+    for i in FINGERS:
+        f = FINGER[i]
+        fn_plan = normal_tangential(x0[f.theta], F0[f.fx], F0[f.fy])[0]
         if fn_plan <= 0:
             continue
-        sl = _sensor(model, f"finger{i + 1}_contact")
+        sl = _sensor(model, f"finger{i}_contact")
         lay = mjcf.contact_sensor_layout()
-        r_touch = x0[2 + 4 * i]
+        r_touch = x0[f.r]
 
         def normal_force(depth: float) -> float:
             x = x0.copy()
-            x[2 + 4 * i] = r_touch - depth
+            x[f.r] = r_touch - depth
             _set_plan_state(model, data, x)
             data.ctrl[:] = u0
             mujoco.mj_forward(model, data)
@@ -196,36 +167,37 @@ def _seed_penetration(model, data, plan: GraspPlan, x0: np.ndarray, u0: np.ndarr
                 break
             d0, d1, f0 = d1, d1 + (fn_plan - f1) * (d1 - d0) / (f1 - f0), f1
             f1 = normal_force(d1)
-        x0[2 + 4 * i] = r_touch - max(d1, 0.0)
+        x0[f.r] = r_touch - max(d1, 0.0)
     return x0
 
 
-def hold_controls(plan: GraspPlan) -> np.ndarray:
+def hold_controls(plan: Plan) -> np.ndarray:
     """(4,) N, controls after the plan ends: each finger pushes min_normal_force_N toward the disk axis
     from its planned final angle, the grasp a controller would hold (no torque on the disk)."""
-    th = plan.x[-1, [3, 7]]
-    f = plan.task.min_normal_force_N
-    return np.array([-f * np.cos(th[0]), -f * np.sin(th[0]), -f * np.cos(th[1]), -f * np.sin(th[1])])
+    u = np.zeros(len(plan.input_names))
+    for i in FINGERS:
+        f = FINGER[i]
+        u[f.ux], u[f.uy] = polar_to_world(plan.x[-1, f.theta], -plan.task.min_normal_force_N, 0.0)
+    return u
 
 
-def planned_mode(plan: GraspPlan, t: np.ndarray) -> np.ndarray:
+def planned_mode(plan: Plan, t: np.ndarray) -> np.ndarray:
     """(n,) planned phase index at each time (the new phase from a switch time on)."""
-    k = np.clip(np.searchsorted(plan.t, t, side="right") - 1, 0, len(plan.t) - 1)
-    return np.asarray(plan.phase)[k].astype(int)
+    return np.asarray(plan.phase)[knot_interval(np.asarray(plan.t, float), t)].astype(int)
 
 
 def contact_events(t: np.ndarray, in_contact: np.ndarray, initial: np.ndarray) -> tuple[ContactEvent, ...]:
     """Every make/break of each finger, time-ordered: an event at the first sample of the new state."""
     prev = np.vstack([np.asarray(initial, bool)[None, :], in_contact[:-1]])
     events = []
-    for i in range(in_contact.shape[1]):
-        change = np.flatnonzero(in_contact[:, i] != prev[:, i])
-        events += [ContactEvent(float(t[k]), i + 1, "make" if in_contact[k, i] else "break") for k in change]
+    for col, finger in enumerate(FINGERS):
+        change = np.flatnonzero(in_contact[:, col] != prev[:, col])
+        events += [ContactEvent(float(t[k]), finger, "make" if in_contact[k, col] else "break") for k in change]
     return tuple(sorted(events, key=lambda e: (e.time_s, e.finger)))
 
 
 # --- the replay -----------------------------------------------------------------------------------------
-def replay(plan: GraspPlan, *, model: mujoco.MjModel | None = None, progress: Progress = None) -> Replay:
+def replay(plan: Plan, *, model: mujoco.MjModel | None = None, progress: Progress = None) -> Replay:
     """Replay `plan` open loop in MuJoCo and record the time series (see module docstring).
 
     Args:
@@ -249,12 +221,13 @@ def replay(plan: GraspPlan, *, model: mujoco.MjModel | None = None, progress: Pr
 
     ctrl = control_averages(plan, t, dt)
     n_settle = int(round(SETTLE_S / dt))
-    ctrl_run = np.vstack([ctrl, np.repeat(hold_controls(plan)[None, :], n_settle, axis=0)])
+    u_run = np.vstack([ctrl, np.repeat(hold_controls(plan)[None, :], n_settle, axis=0)])
+    ctrl_run = u_run[:, mjcf.ctrl_columns(model, plan.input_names)]
     x0 = np.asarray(plan.x[0], float)
-    x0 = _seed_penetration(model, data, plan, x0, ctrl[0])
+    x0 = _seed_penetration(model, data, plan, x0, ctrl_run[0])
     _set_plan_state(model, data, x0)
-    state0 = np.empty(mujoco.mj_stateSize(model, STATE_SPEC))
-    mujoco.mj_getState(model, data, state0, STATE_SPEC)
+    state0 = np.empty(mujoco.mj_stateSize(model, ROLLOUT_STATE))
+    mujoco.mj_getState(model, data, state0, ROLLOUT_STATE)
 
     say(f"replaying {n_steps} steps of {dt * 1e3:g} ms in MuJoCo {mujoco.__version__}")
     wall0 = time.perf_counter()
@@ -271,34 +244,34 @@ def replay(plan: GraspPlan, *, model: mujoco.MjModel | None = None, progress: Pr
         return sens[:, _sensor(model, name)]
 
     phi, phi_dot = col("disk_angle")[:, 0], col("disk_rate")[:, 0]
-    pos = np.stack([np.hstack([col(f"finger{i}_x_pos"), col(f"finger{i}_y_pos")]) for i in (1, 2)], axis=1)
-    vel = np.stack([np.hstack([col(f"finger{i}_x_vel"), col(f"finger{i}_y_vel")]) for i in (1, 2)], axis=1)
+    pos = np.stack([np.hstack([col(f"finger{i}_x_pos"), col(f"finger{i}_y_pos")]) for i in FINGERS], axis=1)
+    vel = np.stack([np.hstack([col(f"finger{i}_x_vel"), col(f"finger{i}_y_vel")]) for i in FINGERS], axis=1)
     x_plan = sample_plan_states(plan, t)
-    x_sim = cartesian_to_polar(phi, phi_dot, pos, vel, (x_plan[0, 3], x_plan[0, 7]))
+    x_sim = cartesian_to_polar(phi, phi_dot, pos, vel, tuple(x_plan[0, THETA_COLS]))
     pos_plan, _ = polar_to_cartesian(x_plan)
 
     lay = mjcf.contact_sensor_layout()
-    force = np.zeros((len(t), 4))
+    force = np.zeros((len(t), len(plan.contact_force_names)))
     in_contact = np.zeros((len(t), 2), bool)
     penetration = np.zeros((len(t), 2))
-    for i in range(2):
-        c = col(f"finger{i + 1}_contact")
+    for k, i in enumerate(FINGERS):
+        c = col(f"finger{i}_contact")
         found, fcf, dist = c[:, lay["found"]][:, 0] > 0, c[:, lay["force"]], c[:, lay["dist"]][:, 0]
         normal, tangent = c[:, lay["normal"]], c[:, lay["tangent"]]
         tangent2 = np.cross(normal, tangent)
         fw = fcf[:, :1] * normal + fcf[:, 1:2] * tangent + fcf[:, 2:3] * tangent2  # on the disk, world
-        force[:, 2 * i: 2 * i + 2] = np.where(found[:, None], fw[:, :2], 0.0)
-        in_contact[:, i] = found & (dist < 0)
-        penetration[:, i] = np.where(in_contact[:, i], -dist, 0.0)
+        force[:, FINGER[i].f] = np.where(found[:, None], fw[:, :2], 0.0)
+        in_contact[:, k] = found & (dist < 0)
+        penetration[:, k] = np.where(in_contact[:, k], -dist, 0.0)
 
-    initial = np.asarray([plan.x[0, 2 + 4 * i] <= task.contact_radius_m + 1e-9 for i in range(2)])
+    initial = plan.x[0, R_COLS] <= task.contact_radius_m + 1e-9
     # events from the whole run, the settling window included (the plan's last landing is due at its
     # very end); every time series stops at the plan's duration
     t_run = np.arange(n_steps + 1 + n_settle) * dt
     in_contact_run = np.zeros((len(t_run), 2), bool)
-    for i in range(2):
-        c = sens_run[:, _sensor(model, f"finger{i + 1}_contact")]
-        in_contact_run[:, i] = (c[:, lay["found"]][:, 0] > 0) & (c[:, lay["dist"]][:, 0] < 0)
+    for k, i in enumerate(FINGERS):
+        c = sens_run[:, _sensor(model, f"finger{i}_contact")]
+        in_contact_run[:, k] = (c[:, lay["found"]][:, 0] > 0) & (c[:, lay["dist"]][:, 0] < 0)
     events = contact_events(t_run, in_contact_run, initial)
     say(f"replay done: {n_steps / max(wall, 1e-9):.3g} steps/s, {len(events)} contact events")
     return Replay(
@@ -308,7 +281,7 @@ def replay(plan: GraspPlan, *, model: mujoco.MjModel | None = None, progress: Pr
         contact_events=events, timestep_s=dt, wall_time_s=wall)
 
 
-def mj_step_rate(model: mujoco.MjModel, n_steps: int = 20000, plan: GraspPlan | None = None) -> float:
+def mj_step_rate(model: mujoco.MjModel, n_steps: int = 20000, plan: Plan | None = None) -> float:
     """Bare simulator throughput, steps/s: a Python loop of `mujoco.mj_step` on a fresh MjData.
 
     With `plan`, the loop replays the same trajectory as `replay` (same initial state, one
@@ -323,7 +296,7 @@ def mj_step_rate(model: mujoco.MjModel, n_steps: int = 20000, plan: GraspPlan | 
     else:
         dt = float(model.opt.timestep)
         t = np.arange(n_steps) * dt
-        ctrl = control_averages(plan, t, dt)
+        ctrl = control_averages(plan, t, dt)[:, mjcf.ctrl_columns(model, plan.input_names)]
         x0 = _seed_penetration(model, data, plan, np.asarray(plan.x[0], float), ctrl[0])
         _set_plan_state(model, data, x0)
     step = mujoco.mj_step

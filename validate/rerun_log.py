@@ -27,31 +27,39 @@ import os
 import shutil
 import subprocess
 import sys
-import tempfile
 import uuid
 from pathlib import Path
 
 import numpy as np
 import rerun as rr  # imported with the module: its ~0.3 s import is not part of writing a log
 
-from planner.result import GraspPlan
-from validate.mcap_log import (LOG_RATE_HZ, SCENE_RATE_HZ, FORCE_SCALE_M_PER_N, _tip_diameter, contact_components,
-                               logged_indices)
-from validate.types import Replay
+from graspgait.models import palette
+from graspgait.models.files import atomic_path
+from graspgait.models.state import FINGER, PHI, PHI_DOT, THETA_COLS, contact_components
+from graspgait.planner.planfile import Plan
+from graspgait.validate.events import ERROR, INFO, WARNING, event_log
+from graspgait.validate.mcap_log import FORCE_SCALE_M_PER_N, LOG_RATE_HZ, SCENE_RATE_HZ, _tip_diameter, logged_indices
+from graspgait.validate.metrics import Report
+from graspgait.validate.types import Replay
 
 APPLICATION_ID = "graspgait"
 TIMELINE = "sim_time"
 
-_BLUE, _RED, _GREEN = (31, 119, 180), (214, 39, 40), (44, 160, 44)
 _PLAN_W, _SIM_W = 2.5, 1.5
-_FINGER_RGB = ((242, 140, 13), (115, 51, 204))
+_RGB = {k: palette.rgba8(c)[:3] for k, c in palette.CURVE.items()}
+_FINGER_RGB = tuple(palette.rgba8(palette.FINGER[i])[:3] for i in (1, 2))
+_GHOST_A = palette.rgba8(palette.with_alpha(palette.DISK, palette.GHOST_ALPHA))[3]
+_DISK_RGB, _MARK_RGB = palette.rgba8(palette.DISK)[:3], palette.rgba8(palette.DISK_MARK)[:3]
+_FORCE_RGB = palette.rgba8(palette.CONTACT_FORCE)[:3]
+_NEUTRAL_RGB = palette.rgba8(palette.NEUTRAL)[:3]
+_LEVEL = {INFO: "INFO", WARNING: "WARN", ERROR: "ERROR"}
 
 
-def _light(rgb: tuple[int, int, int], f: float = 0.55) -> tuple[int, int, int]:
-    return tuple(int(round(c + (255 - c) * f)) for c in rgb)
+def _light(rgb: tuple[int, int, int]) -> tuple[int, int, int]:
+    return palette.rgba8(palette.lighter(tuple(c / 255 for c in rgb) + (1.0,)))[:3]
 
 
-def _recording_id(plan: GraspPlan, replay: Replay) -> str:
+def _recording_id(plan: Plan, replay: Replay) -> str:
     """A recording id derived from the data, so identical runs carry the same id."""
     h = uuid.uuid5(uuid.NAMESPACE_URL, "graspgait:" + ",".join(
         f"{v:.9g}" for v in (replay.t.size, replay.timestep_s, *plan.switch_times, *replay.x_sim[-1],
@@ -96,57 +104,39 @@ def _series(rec, rr, path: str, t: np.ndarray, values: np.ndarray, names: list[s
                      .partition(np.full(n, m)))
 
 
-def _report_markdown(report: dict) -> str:
-    lines = [f"# graspgait replay: {'OK' if report.get('ok') else 'FAILED'}", "",
+def _report_markdown(report: Report) -> str:
+    lines = [f"# graspgait replay: {'OK' if report.passed else 'FAILED'}", "",
              "| metric | value | threshold | passed |", "|---|---|---|---|"]
-    thr = report.get("thresholds") or {}
-    passed = report.get("passed") or {}
-    for k, v in (report.get("metrics") or {}).items():
+    for k, v in report.metrics.items():
         val = f"{v:.4g}" if isinstance(v, (int, float)) and not isinstance(v, bool) else str(v)
-        lines.append(f"| {k} | {val} | {thr.get(k, '')} | {passed.get(k, '')} |")
-    sw = report.get("switch_events") or []
-    if sw:
+        lines.append(f"| {k} | {val} | {report.thresholds.get(k, '')} | {report.checks.get(k, '')} |")
+    if report.switch_events:
         lines += ["", "| planned (s) | observed (s) | finger | kind | error (ms) |", "|---|---|---|---|---|"]
-        for e in sw:
-            obs = e.get("observed_time_s")
-            err = e.get("error_ms")
-            lines.append(f"| {e.get('planned_time_s', 0):.4f} | {'' if obs is None else f'{obs:.4f}'} | "
-                         f"{e.get('finger')} | {e.get('kind')} | {'' if err is None else f'{err:+.2f}'} |")
+        for e in report.switch_events:
+            obs, err = e["observed_time_s"], e["error_ms"]
+            lines.append(f"| {e['planned_time_s']:.4f} | {'' if obs is None else f'{obs:.4f}'} | "
+                         f"{e['finger']} | {e['kind']} | {'' if err is None else f'{err:+.2f}'} |")
     return "\n".join(lines) + "\n"
 
 
-def write_rrd(plan: GraspPlan, replay: Replay, report: dict | None, path: str | os.PathLike, *,
-              spawn: bool = False) -> None:
+def write_rrd(plan: Plan, replay: Replay, report: Report | None, path: str | os.PathLike) -> None:
     """Write the Rerun recording of a replay to `path` (atomically), with its default blueprint.
 
     Args:
         plan: the plan that was replayed.
         replay: the replay's time series.
-        report: the report.json dict (metrics, switch events), or None.
+        report: the replay's Report (metrics, switch events), or None.
         path: output .rrd.
-        spawn: also open a viewer on the file when one can be started (see `spawn_viewer`).
     """
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    os.close(fd)
-    try:
+    with atomic_path(path) as tmp:
         rec = rr.RecordingStream(APPLICATION_ID, recording_id=_recording_id(plan, replay), send_properties=True)
-        rec.save(tmp, default_blueprint=_blueprint())
+        rec.save(str(tmp), default_blueprint=_blueprint())
         _log_all(rec, rr, plan, replay, report)
         rec.flush()
         rec.disconnect()
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    if spawn:
-        print(spawn_viewer(path))
 
 
-def _log_all(rec, rr, plan: GraspPlan, replay: Replay, report: dict | None) -> None:
+def _log_all(rec, rr, plan: Plan, replay: Replay, report: Report | None) -> None:
     task = plan.task
     R, alpha, mu = task.disk_radius_m, task.workspace_half_angle_rad, task.friction_coefficient
     deg = np.degrees
@@ -154,11 +144,11 @@ def _log_all(rec, rr, plan: GraspPlan, replay: Replay, report: dict | None) -> N
     # --- static scene -----------------------------------------------------------------------------
     rec.log("scene", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
     rec.log("scene/disk/body", rr.Cylinders3D(lengths=[0.06], radii=[R], centers=[(0, 0, -0.03)],
-                                              colors=[(158, 163, 173)], fill_mode="solid"), static=True)
+                                              colors=[_DISK_RGB], fill_mode="solid"), static=True)
     rec.log("scene/disk/mark", rr.LineStrips3D([[(0, 0, 0.003), (R, 0, 0.003)]], radii=[0.015],
-                                               colors=[(217, 26, 26)], labels=["disk (sim)"]), static=True)
+                                               colors=[_MARK_RGB], labels=["disk (sim)"]), static=True)
     rec.log("scene/disk_plan/mark", rr.LineStrips3D([[(0, 0, 0.006), (R, 0, 0.006)]], radii=[0.015],
-                                                    colors=[(217, 26, 26, 90)], labels=["disk (plan)"]), static=True)
+                                                    colors=[_MARK_RGB + (_GHOST_A,)], labels=["disk (plan)"]), static=True)
     r_out = 1.35 * R
     strips, cols, labels = [], [], []
     for i, c in enumerate((0.0, math.pi)):
@@ -173,8 +163,8 @@ def _log_all(rec, rr, plan: GraspPlan, replay: Replay, report: dict | None) -> N
                                                         labels=["finger 1", "finger 2"]), static=True)
     rec.log("scene/fingers/plan", rr.Points3D.from_fields(radii=[d / 2] * 2,
                                                          colors=[c + (90,) for c in _FINGER_RGB]), static=True)
-    rec.log("scene/forces/sim", rr.Arrows3D.from_fields(radii=[0.012] * 2, colors=[(26, 153, 51)] * 2), static=True)
-    rec.log("scene/forces/plan", rr.Arrows3D.from_fields(radii=[0.012] * 2, colors=[(26, 153, 51, 90)] * 2),
+    rec.log("scene/forces/sim", rr.Arrows3D.from_fields(radii=[0.012] * 2, colors=[_FORCE_RGB] * 2), static=True)
+    rec.log("scene/forces/plan", rr.Arrows3D.from_fields(radii=[0.012] * 2, colors=[_FORCE_RGB + (_GHOST_A,)] * 2),
             static=True)
 
     # --- time-varying scene at SCENE_RATE_HZ ---------------------------------------------------------
@@ -193,7 +183,7 @@ def _log_all(rec, rr, plan: GraspPlan, replay: Replay, report: dict | None) -> N
         p3[:, :, :2] = pos[isc]
         rec.send_columns(f"scene/fingers/{kind}", indexes=time_sc,
                          columns=rr.Points3D.columns(positions=p3.reshape(-1, 3)).partition(two))
-        th = x[isc][:, [3, 7]]
+        th = x[isc][:, THETA_COLS]
         f = force[isc].reshape(nsc, 2, 2) * FORCE_SCALE_M_PER_N
         v3 = np.zeros((nsc, 2, 3))
         v3[:, :, :2] = f
@@ -207,27 +197,29 @@ def _log_all(rec, rr, plan: GraspPlan, replay: Replay, report: dict | None) -> N
     ip = logged_indices(replay, LOG_RATE_HZ)
     tp = replay.t[ip]
     xp, xs = replay.x_plan[ip], replay.x_sim[ip]
-    ang = lambda x: deg(np.column_stack([x[:, 0], x[:, 3], x[:, 7] - math.pi]))  # noqa: E731
-    vel = lambda x: deg(x[:, [1, 5, 9]])  # noqa: E731
+    f1, f2 = FINGER[1], FINGER[2]
+    ang = lambda x: deg(np.column_stack([x[:, PHI], x[:, f1.theta], x[:, f2.theta] - math.pi]))  # noqa: E731
+    vel = lambda x: deg(x[:, [PHI_DOT, f1.theta_dot, f2.theta_dot]])  # noqa: E731
     for path, f, labels in (("plots/angles", ang, ("φ", "θ1", "θ2 − π")),
                             ("plots/velocities", vel, ("φ̇", "θ̇1", "θ̇2"))):
         a_p, a_s = f(xp), f(xs)
         vals = np.column_stack([a_p[:, 0], a_s[:, 0], a_p[:, 1], a_s[:, 1], a_p[:, 2], a_s[:, 2]])
         names = [f"{lab} {k}" for lab in labels for k in ("plan", "MuJoCo")]
-        colors = [c for rgb in (_BLUE, _RED, _GREEN) for c in (rgb, _light(rgb))]
+        colors = [c for k in ("phi", "theta1", "theta2") for c in (_RGB[k], _light(_RGB[k]))]
         _series(rec, rr, path, tp, vals, names, colors, [_PLAN_W, _SIM_W] * 3)
     fe_mm = 1e3 * np.linalg.norm(replay.finger_pos_sim[ip] - replay.finger_pos_plan[ip], axis=-1)
     _series(rec, rr, "plots/tracking_error", tp,
             np.column_stack([deg(xs[:, 0] - xp[:, 0]), fe_mm]),
             ["φ error (deg)", "finger 1 position error (mm)", "finger 2 position error (mm)"],
-            [_BLUE, _FINGER_RGB[0], _FINGER_RGB[1]], [1.5] * 3)
-    n_s, t_s = contact_components(replay.contact_force_sim[ip], xs[:, [3, 7]])
-    n_p, t_p = contact_components(replay.contact_force_plan[ip], xp[:, [3, 7]])
+            [_RGB["phi"], _FINGER_RGB[0], _FINGER_RGB[1]], [1.5] * 3)
+    n_s, t_s = contact_components(replay.contact_force_sim[ip], xs[:, THETA_COLS])
+    n_p, t_p = contact_components(replay.contact_force_plan[ip], xp[:, THETA_COLS])
     for i in (0, 1):
         _series(rec, rr, f"plots/contact/finger{i + 1}", tp,
                 np.column_stack([n_p[:, i], n_s[:, i], np.abs(t_p[:, i]), np.abs(t_s[:, i]), mu * n_s[:, i]]),
                 ["normal plan", "normal MuJoCo", "|tangential| plan", "|tangential| MuJoCo", "μ·normal MuJoCo"],
-                [_BLUE, _light(_BLUE), _RED, _light(_RED), (90, 90, 90)], [_PLAN_W, _SIM_W, _PLAN_W, _SIM_W, 1.0])
+                [_FINGER_RGB[i], _light(_FINGER_RGB[i]), _MARK_RGB, _light(_MARK_RGB), _NEUTRAL_RGB],
+                [_PLAN_W, _SIM_W, _PLAN_W, _SIM_W, 1.0])
 
     # --- modes, contacts, events, report ---------------------------------------------------------------
     starts = np.concatenate([[0.0], np.asarray(plan.switch_times, float)])
@@ -241,26 +233,11 @@ def _log_all(rec, rr, plan: GraspPlan, replay: Replay, report: dict | None) -> N
     rec.send_columns("modes/contact", indexes=[rr.TimeColumn(TIMELINE, duration=replay.t[rows])],
                      columns=rr.StateChange.columns(state=states).partition(np.full(rows.size, 2)))
 
-    ev: list[tuple[float, int, str, str]] = []
-    for i, m in enumerate(task.modes):
-        ev.append((float(starts[i]), 0, f"phase {i}: mode {m}, finger {task.contact_finger(i)} holds the disk"
-                   + ("" if i == 0 else f" (planned switch t{i} = {starts[i]:.3f} s)"), "INFO"))
-    for e in replay.contact_events:
-        ev.append((float(e.time_s), 1, f"contact {e.kind}: finger {e.finger} at {e.time_s:.4f} s (observed)", "INFO"))
-    if report:
-        for s in report.get("switch_events") or []:
-            obs, err = s.get("observed_time_s"), s.get("error_ms")
-            ev.append((float(obs if obs is not None else s.get("planned_time_s", 0.0)), 2,
-                       f"switch {s.get('kind')} finger {s.get('finger')}: planned {s.get('planned_time_s', 0.0):.4f} s, "
-                       + (f"observed {obs:.4f} s ({err:+.1f} ms)" if obs is not None and err is not None
-                          else "not observed"), "INFO" if obs is not None else "WARN"))
-        ev.append((float(task.duration_s), 3, "replay OK: all metrics within thresholds" if report.get("ok") else
-                   "replay FAILED: " + ", ".join(k for k, v in (report.get("passed") or {}).items() if not v),
-                   "INFO" if report.get("ok") else "ERROR"))
+    if report is not None:
         rec.log("report", rr.TextDocument(_report_markdown(report), media_type="text/markdown"), static=True)
-    ev.sort(key=lambda e: (e[0], e[1]))
-    rec.send_columns("events", indexes=[rr.TimeColumn(TIMELINE, duration=np.array([e[0] for e in ev]))],
-                     columns=rr.TextLog.columns(text=[e[2] for e in ev], level=[e[3] for e in ev]))
+    ev = event_log(plan, replay, report)
+    rec.send_columns("events", indexes=[rr.TimeColumn(TIMELINE, duration=np.array([e.time_s for e in ev]))],
+                     columns=rr.TextLog.columns(text=[e.text for e in ev], level=[_LEVEL[e.level] for e in ev]))
 
 
 def _rerun_executable() -> str | None:

@@ -1,42 +1,48 @@
-"""Plan file -> MuJoCo replay -> report.json: the `graspgait simulate` stage without printing."""
+"""`simulate`: replay a plan in MuJoCo and score it — the library entry point of the validate stage."""
 
 from __future__ import annotations
 
 import os
 from pathlib import Path
-from typing import Any, Callable
+from typing import Callable
 
-from models import mjcf
-from planner.result import GraspPlan, load_plan
-from validate.metrics import compute_report, write_report
-from validate.replay import ReplayInputError, replay
-from validate.types import Replay
+import mujoco
 
-REPORT_NAME = "report.json"
+from graspgait.models import mjcf
+from graspgait.planner.planfile import Plan, load_plan
+from graspgait.validate.metrics import Report, compute_report
+from graspgait.validate.replay import ReplayInputError, replay
 
 
-def simulate(plan_path: str | os.PathLike, out_dir: str | os.PathLike,
-             progress: Callable[[str], None] | None = None) -> tuple[dict[str, Any], Replay, GraspPlan]:
-    """Load and validate `plan_path`, replay it open loop in MuJoCo, write `out_dir/report.json`.
+def simulate(plan: Plan | str | os.PathLike, *, model: mujoco.MjModel | None = None,
+             progress: Callable[[str], None] | None = None) -> Report:
+    """Replay `plan` open loop in MuJoCo with its feedforward forces and score it.
 
-    Nothing is written (out_dir is not even created) unless the plan loads and the model can represent
-    it: PlanFileError (bad plan file) and ReplayInputError (e.g. tip radius 0) propagate first.
+    Writes nothing (see `write_logs` for report.json and the recordings).
+
+    Args:
+        plan: a Plan, or the path of a plan.json (validated on reading).
+        model: a compiled model of the plan's task; default: generated from the plan's task.
+        progress: called with short status lines (library code does not print).
+
+    Raises:
+        PlanFileError: `plan` is a path to an invalid plan file.
+        ReplayInputError: the MuJoCo model cannot represent the plan (e.g. tip radius 0).
 
     Returns:
-        (report dict, the Replay, the loaded plan).
+        The Report: `report.passed` says whether every threshold holds.
     """
-    say = progress or (lambda msg: None)
-    plan = load_plan(plan_path)
-    try:
-        model = mjcf.compile_model(plan.task)
-    except ValueError as e:  # the task cannot be a MuJoCo model (tip radius 0, ...)
-        raise ReplayInputError(str(e)) from None
-    say(f"loaded {plan_path}: {len(plan.t)} knots, modes {'-'.join(plan.modes)}, "
-        f"switches at {', '.join(f'{t:.3f}' for t in plan.switch_times)} s")
+    say = progress or (lambda _msg: None)
+    plan_name = "plan.json"
+    if not isinstance(plan, Plan):
+        plan_name = Path(plan).name
+        plan = load_plan(plan)
+    if model is None:
+        try:
+            model = mjcf.compile_model(plan.task)
+        except ValueError as e:  # the task cannot be a MuJoCo model (tip radius 0, ...)
+            raise ReplayInputError(str(e)) from None
+    say(f"plan: {len(plan.t)} knots, modes {'-'.join(plan.modes)}, "
+        f"switches at {', '.join(f'{t:.3f}' for t in plan.switch_times) or 'none'} s")
     rep = replay(plan, model=model, progress=progress)
-    report = compute_report(plan, rep, plan_name=Path(plan_path).name)
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    write_report(report, out / REPORT_NAME)
-    say(f"wrote {out / REPORT_NAME}: {'ok' if report['ok'] else 'FAILED ' + ', '.join(k for k, v in report['passed'].items() if not v)}")
-    return report, rep, plan
+    return compute_report(plan, rep, plan_name=plan_name)

@@ -1,92 +1,34 @@
-"""Plan results as frozen dataclasses of numpy arrays, and the versioned `plan.json` format (SPEC §4)."""
+"""A grasp-gait plan as a frozen dataclass of numpy arrays, and its versioned file format, plan.json.
+
+The format is documented in docs/formats.md (`graspgait.plan/1`).
+"""
 
 from __future__ import annotations
 
 import dataclasses
-import enum
 import json
 import math
 import os
-import tempfile
 from pathlib import Path
 from typing import Any, Mapping
 
 import numpy as np
 
-from models.task import Task, TaskError
+from graspgait.models.files import atomic_write_text
+from graspgait.models.state import CONTACT_FORCE_NAMES, INPUT_NAMES, STATE_NAMES
+from graspgait.models.task import Task, TaskError
+from graspgait.planner.interp import sample_knots
+from graspgait.planner.ocp import Status
 
 PLAN_FORMAT = "graspgait.plan/1"
-STATE_NAMES = ("phi", "phi_dot", "r1", "theta1", "r1_dot", "theta1_dot", "r2", "theta2", "r2_dot", "theta2_dot")
-INPUT_NAMES = ("u1x", "u1y", "u2x", "u2y")
-CONTACT_FORCE_NAMES = ("F1x", "F1y", "F2x", "F2y")
-
-
-class Status(enum.Enum):
-    """How a solve ended. Only SOLVED is a plan to execute; the others keep the last iterate."""
-
-    SOLVED = "solved"
-    MAX_ITERATIONS = "max_iterations"
-    INFEASIBLE = "infeasible"
-    FAILED = "failed"
-
-
-_UMASK = os.umask(0)
-os.umask(_UMASK)
 
 
 class PlanFileError(ValueError):
     """A plan.json that is not a valid graspgait plan (one line says what is wrong)."""
 
 
-def atomic_write_text(path: str | os.PathLike, text: str) -> None:
-    """Write `text` to `path` through a temporary file and a rename, so no half-written file remains."""
-    atomic_write_bytes(path, text.encode())
-
-
-def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
-    """Write `data` to `path` through a temporary file and a rename, so no half-written file remains."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-        os.chmod(tmp, 0o666 & ~_UMASK)  # mkstemp makes 0600; give the file the usual permissions
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
-def sample_knots(t_knots: np.ndarray, values: np.ndarray, t: np.ndarray | float, zoh: bool = False) -> np.ndarray:
-    """Piecewise-linear (or zero-order-hold) interpolation through knots that may repeat at switches.
-
-    At a repeated knot time (a switch) the later row applies from that time on.
-
-    Args:
-        t_knots: (K,) non-decreasing knot times, s.
-        values: (K, ...) values at the knots.
-        t: query time(s), s; clipped to [t_knots[0], t_knots[-1]].
-        zoh: hold the value of knot k on [t_k, t_{k+1}) instead of interpolating.
-
-    Returns:
-        (*t.shape, ...) interpolated values.
-    """
-    t_knots = np.asarray(t_knots, float)
-    values = np.asarray(values, float)
-    tq = np.clip(np.asarray(t, float), t_knots[0], t_knots[-1])
-    k = np.clip(np.searchsorted(t_knots, tq, side="right") - 1, 0, len(t_knots) - 2)
-    dt = t_knots[k + 1] - t_knots[k]
-    w = np.where(dt > 0, (tq - t_knots[k]) / np.where(dt > 0, dt, 1.0), 1.0)
-    if zoh:
-        w = np.where(tq >= t_knots[-1], 1.0, 0.0)
-    w = w.reshape(w.shape + (1,) * (values.ndim - 1))
-    return (1 - w) * values[k] + w * values[k + 1]
-
-
 @dataclasses.dataclass(frozen=True, eq=False)
-class GraspPlan:
+class Plan:
     """A grasp-gait plan: knot times, states, inputs and contact forces, with how it was obtained.
 
     Attributes:
@@ -145,13 +87,13 @@ class GraspPlan:
         return sample_knots(self.t, self.column(name), t, zoh=zoh)
 
     def __eq__(self, other: object) -> bool:
-        if not isinstance(other, GraspPlan):
+        if not isinstance(other, Plan):
             return NotImplemented
         return to_json_dict(self) == to_json_dict(other)
 
 
-def to_json_dict(plan: GraspPlan) -> dict[str, Any]:
-    """The plan as the plain-JSON object of SPEC §4."""
+def to_json_dict(plan: Plan) -> dict[str, Any]:
+    """The plan as the plain-JSON object of plan.json (docs/formats.md)."""
     def rows(a: np.ndarray) -> list:
         return [[float(v) for v in row] for row in a]
 
@@ -177,7 +119,7 @@ def to_json_dict(plan: GraspPlan) -> dict[str, Any]:
     }
 
 
-def save_plan(plan: GraspPlan, path: str | os.PathLike) -> None:
+def save_plan(plan: Plan, path: str | os.PathLike) -> None:
     """Write `plan` to `path` as plan.json, atomically."""
     atomic_write_text(path, json.dumps(to_json_dict(plan), indent=1, allow_nan=False) + "\n")
 
@@ -201,7 +143,7 @@ def _table(d: Mapping, names_key: str, data_key: str, required: tuple[str, ...],
     return arr[:, [names.index(s) for s in required]]
 
 
-def from_json_dict(d: Any) -> GraspPlan:
+def from_json_dict(d: Any) -> Plan:
     """Validate and convert a plan.json object. Raises PlanFileError with one line on any defect."""
     if not isinstance(d, dict):
         raise PlanFileError("plan.json must hold a JSON object")
@@ -252,13 +194,13 @@ def from_json_dict(d: Any) -> GraspPlan:
         status = Status(d.get("status", solver.get("status", "solved")))
     except ValueError:
         status = Status.FAILED
-    return GraspPlan(status=status, message=str(d.get("message", "")), task=task, switch_times=sw, t=t,
+    return Plan(status=status, message=str(d.get("message", "")), task=task, switch_times=sw, t=t,
                      phase=phase.astype(int), x=x, u=u, contact_force=f, cost=float(cost), solver=solver,
                      u_interpolation=d["u_interpolation"],
                      max_violation=float(d.get("max_constraint_violation", float("nan"))))
 
 
-def load_plan(path: str | os.PathLike) -> GraspPlan:
+def load_plan(path: str | os.PathLike) -> Plan:
     """Read and validate plan.json. Raises PlanFileError (one line) for any defect."""
     try:
         text = Path(path).read_text()

@@ -1,4 +1,5 @@
-"""Checks of a plan that do not trust its transcription: re-integration through the rigid-contact model."""
+"""Test oracles that do not trust the planner's transcription: a rigid-contact re-integration of a
+plan's inputs, and the sticking contact force solved numerically."""
 
 from __future__ import annotations
 
@@ -7,8 +8,11 @@ import math
 import casadi as ca
 import numpy as np
 
-from planner.dynamics import finger_disk_rhs, sticking_contact_force
-from planner.result import GraspPlan, sample_knots
+from graspgait.models.state import FINGER, PHI_DOT
+from graspgait.models.task import Task
+from graspgait.planner.dynamics import dynamics_function, finger_disk_rhs, sticking_contact_force
+from graspgait.planner.interp import sample_knots
+from graspgait.planner.planfile import Plan
 
 REINTEGRATION_STEP_S = 1e-3  # s, RK4 step; its own error (~dt⁴) is far below the plan's accuracy
 
@@ -39,16 +43,16 @@ def plastic_landing(task, x: np.ndarray, finger: int) -> np.ndarray:
     passes through unchanged up to its discretisation error.
     """
     x = x.copy()
-    i = finger - 1
-    m, I = task.finger_mass_kg[i], task.disk_inertia_kgm2
-    r, thd, phid = x[2 + 4 * i], x[5 + 4 * i], x[1]
+    f = FINGER[finger]
+    m, I = task.finger_mass_kg[finger - 1], task.disk_inertia_kgm2
+    r, thd, phid = x[f.r], x[f.theta_dot], x[PHI_DOT]
     k = task.disk_radius_m / task.contact_radius_m
     phid_new = (m * r * r * thd + I * phid) / (m * r * r * k + I)
-    x[1], x[5 + 4 * i], x[4 + 4 * i] = phid_new, k * phid_new, 0.0
+    x[PHI_DOT], x[f.theta_dot], x[f.r_dot] = phid_new, k * phid_new, 0.0
     return x
 
 
-def reintegrate(plan: GraspPlan, step_s: float = REINTEGRATION_STEP_S) -> tuple[np.ndarray, np.ndarray]:
+def reintegrate(plan: Plan, step_s: float = REINTEGRATION_STEP_S) -> tuple[np.ndarray, np.ndarray]:
     """Integrate the plan's own u(t) (per its u_interpolation) through the rigid-contact model with RK4.
 
     Each phase is integrated from its switch to the next in equal steps of at most `step_s`; at each
@@ -87,7 +91,28 @@ def reintegrate(plan: GraspPlan, step_s: float = REINTEGRATION_STEP_S) -> tuple[
     return np.asarray(ts), np.asarray(xs)
 
 
-def final_angle_error_deg(plan: GraspPlan) -> float:
-    """|φ_reintegrated(T) − φ_planned(T)|, degrees."""
-    _, x = reintegrate(plan)
-    return abs(math.degrees(x[-1, 0] - plan.x[-1, 0]))
+def rigid_contact_force(task: Task, x: np.ndarray, u: np.ndarray, finger: int) -> np.ndarray:
+    """Contact force (N, world frame) a sticking finger exerts on the disk, solved numerically.
+
+    The two conditions a sticking tip must keep, r̈ = 0 and (R+ρ)·θ̈ = R·φ̈, are affine in the finger's
+    contact force: evaluate them at F = 0 and at the two unit forces and solve the 2×2 system.
+
+    Returns:
+        (4,) contact forces [F1x, F1y, F2x, F2y], N; the other finger exerts none.
+    """
+    f = dynamics_function(task)
+    fc = FINGER[finger]
+
+    def conditions(F):
+        xd = np.asarray(f(x, u, F)).ravel()
+        return np.array([xd[fc.r_dot], task.contact_radius_m * xd[fc.theta_dot] - task.disk_radius_m * xd[PHI_DOT]])
+
+    g0 = conditions(np.zeros(4))
+    cols = []
+    for k in (fc.fx, fc.fy):
+        F = np.zeros(4)
+        F[k] = 1.0
+        cols.append(conditions(F) - g0)
+    F = np.zeros(4)
+    F[[fc.fx, fc.fy]] = np.linalg.solve(np.column_stack(cols), -g0)
+    return F

@@ -1,4 +1,4 @@
-"""A physically plausible synthetic plan and replay, for developing and testing the loggers.
+"""Test scaffolding: a physically plausible synthetic plan and replay, for testing the loggers.
 
 Nothing here is planned or simulated: the disk angle is a piecewise cubic through the values the paper
 reports for α = 15° (§4.1: finger 2 turns the disk ~14°, finger 1 ~30°, finger 2 completes to 60°),
@@ -14,16 +14,20 @@ import math
 
 import numpy as np
 
-from models.task import Task
-from planner.result import GraspPlan, Status
-from validate.types import ContactEvent, Replay
+from graspgait.models.task import Task
+from graspgait.models.state import (CONTACT_FORCE_NAMES, FINGER, INPUT_NAMES, NX, PHI, PHI_DOT, STATE_NAMES,
+                                    polar_to_cartesian)
+from graspgait.planner.interp import hermite_basis
+from graspgait.planner.ocp import Status
+from graspgait.planner.planfile import Plan
+from graspgait.validate.types import ContactEvent, Replay
 
 
 def _hermite(t: np.ndarray, t0: float, t1: float, y0: float, y1: float, v0: float, v1: float):
     """Cubic Hermite value, first and second derivative on [t0, t1]."""
     h = t1 - t0
     s = (t - t0) / h
-    h00, h10, h01, h11 = 2 * s**3 - 3 * s**2 + 1, s**3 - 2 * s**2 + s, -2 * s**3 + 3 * s**2, s**3 - s**2
+    h00, h10, h01, h11 = hermite_basis(s)
     d00, d10, d01, d11 = 6 * s**2 - 6 * s, 3 * s**2 - 4 * s + 1, -6 * s**2 + 6 * s, 3 * s**2 - 2 * s
     e00, e10, e01, e11 = 12 * s - 6, 6 * s - 4, -12 * s + 6, 6 * s - 2
     y = h00 * y0 + h10 * h * v0 + h01 * y1 + h11 * h * v1
@@ -43,8 +47,8 @@ def _bump(t: np.ndarray, t0: float, t1: float, c: float):
 
 
 def synthetic_plan(task: Task | None = None, knots_per_phase: int = 41,
-                   switch_times: tuple[float, ...] = (3.22, 7.01)) -> GraspPlan:
-    """A GraspPlan shaped like the paper's Figure 5 for the default two-switch task."""
+                   switch_times: tuple[float, ...] = (3.22, 7.01)) -> Plan:
+    """A Plan shaped like the paper's Figure 5 for the default two-switch task."""
     task = task or Task()
     assert task.n_switches == len(switch_times)
     R, rc, alpha = task.disk_radius_m, task.contact_radius_m, task.workspace_half_angle_rad
@@ -84,13 +88,12 @@ def synthetic_plan(task: Task | None = None, knots_per_phase: int = 41,
         th_f, dth_f, ddth_f = _hermite(tt, t0, t1, theta[f], target, vs, ve)
         r_f, dr_f, ddr_f = _bump(tt, t0, t1, 2 * task.clearance_m)
         r_f = r_f + rc
-        x = np.zeros((tt.size, 10))
-        x[:, 0], x[:, 1] = phi, dphi
+        x = np.zeros((tt.size, NX))
+        x[:, PHI], x[:, PHI_DOT] = phi, dphi
         cols = {c: (np.full_like(tt, rc), th_c, np.zeros_like(tt), dth_c),
                 f: (r_f, th_f, dr_f, dth_f)}
         for j in (0, 1):
-            r, th, dr, dth = cols[j]
-            x[:, 2 + 4 * j], x[:, 3 + 4 * j], x[:, 4 + 4 * j], x[:, 5 + 4 * j] = r, th, dr, dth
+            x[:, FINGER[j + 1].polar] = np.column_stack(cols[j])
         # contact force of the contact finger on the disk: inward normal + tangential for the torque
         tc = th_c
         e_r = np.stack([np.cos(tc), np.sin(tc)], 1)
@@ -99,7 +102,7 @@ def synthetic_plan(task: Task | None = None, knots_per_phase: int = 41,
         tang = task.disk_inertia_kgm2 * ddphi / R
         F = -normal[:, None] * e_r + tang[:, None] * e_t
         force = np.zeros((tt.size, 4))
-        force[:, 2 * c:2 * c + 2] = F
+        force[:, FINGER[c + 1].f] = F
         # finger accelerations in polar form → inputs u = m·a + F (finger feels −F from the disk)
         u = np.zeros((tt.size, 4))
         for j, (r, th, dr, dth, ddr, ddth) in (
@@ -108,14 +111,14 @@ def synthetic_plan(task: Task | None = None, knots_per_phase: int = 41,
             ar = ddr - r * dth**2
             at = r * ddth + 2 * dr * dth
             a = np.stack([ar * np.cos(th) - at * np.sin(th), ar * np.sin(th) + at * np.cos(th)], 1)
-            u[:, 2 * j:2 * j + 2] = m[j] * a + force[:, 2 * j:2 * j + 2]
+            u[:, FINGER[j + 1].u] = m[j] * a + force[:, FINGER[j + 1].f]
         theta = [float(th_c[-1]) if c == 0 else float(th_f[-1]), float(th_c[-1]) if c == 1 else float(th_f[-1])]
         rows_t.append(tt)
         rows_x.append(x)
         rows_ph.append(np.full(tt.size, i))
         rows_u.append(u)
         rows_f.append(force)
-    return GraspPlan(status=Status.SOLVED, message="synthetic", task=task,
+    return Plan(status=Status.SOLVED, message="synthetic", task=task,
                      switch_times=np.asarray(switch_times, float), t=np.concatenate(rows_t),
                      phase=np.concatenate(rows_ph), x=np.vstack(rows_x), u=np.vstack(rows_u),
                      contact_force=np.vstack(rows_f), cost=0.0,
@@ -124,28 +127,24 @@ def synthetic_plan(task: Task | None = None, knots_per_phase: int = 41,
                      max_violation=0.0)
 
 
-def _polar_xy(r: np.ndarray, th: np.ndarray) -> np.ndarray:
-    return np.stack([r * np.cos(th), r * np.sin(th)], -1)
-
-
-def synthetic_replay(plan: GraspPlan, timestep_s: float = 1e-3) -> Replay:
+def synthetic_replay(plan: Plan, timestep_s: float = 1e-3) -> Replay:
     """A Replay of `plan` at `timestep_s`: the plan plus a small deterministic tracking error."""
     task = plan.task
     T = task.duration_s
     n = int(round(T / timestep_s)) + 1
     t = np.arange(n) * timestep_s
-    from planner.result import STATE_NAMES
     x_plan = np.stack([plan.sample(s, t) for s in STATE_NAMES], 1)
-    f_plan = np.stack([plan.sample(s, t) for s in ("F1x", "F1y", "F2x", "F2y")], 1)
-    u = np.stack([plan.sample(s, t) for s in ("u1x", "u1y", "u2x", "u2y")], 1)
+    f_plan = np.stack([plan.sample(s, t) for s in CONTACT_FORCE_NAMES], 1)
+    u = np.stack([plan.sample(s, t) for s in INPUT_NAMES], 1)
     ramp = t / T
     x_sim = x_plan.copy()
-    x_sim[:, 0] += 4e-4 * ramp * np.sin(2.1 * t)             # φ error up to ~0.02°
-    x_sim[:, 1] += 4e-4 * (ramp * 2.1 * np.cos(2.1 * t) + np.sin(2.1 * t) / T)
+    x_sim[:, PHI] += 4e-4 * ramp * np.sin(2.1 * t)             # φ error up to ~0.02°
+    x_sim[:, PHI_DOT] += 4e-4 * (ramp * 2.1 * np.cos(2.1 * t) + np.sin(2.1 * t) / T)
     for j in (0, 1):
-        x_sim[:, 2 + 4 * j] -= 5e-5                            # tips sink 0.05 mm
-        x_sim[:, 3 + 4 * j] += 3e-4 * ramp * np.sin(1.3 * t + j)
-        x_sim[:, 5 + 4 * j] += 3e-4 * (ramp * 1.3 * np.cos(1.3 * t + j) + np.sin(1.3 * t + j) / T)
+        fc = FINGER[j + 1]
+        x_sim[:, fc.r] -= 5e-5                            # tips sink 0.05 mm
+        x_sim[:, fc.theta] += 3e-4 * ramp * np.sin(1.3 * t + j)
+        x_sim[:, fc.theta_dot] += 3e-4 * (ramp * 1.3 * np.cos(1.3 * t + j) + np.sin(1.3 * t + j) / T)
     mode = np.searchsorted(plan.switch_times, t, side="right")
     contact_plan = np.stack([np.array([task.contact_finger(int(p)) == j + 1 for p in range(task.n_switches + 1)])[mode]
                              for j in (0, 1)], 1)
@@ -164,33 +163,7 @@ def synthetic_replay(plan: GraspPlan, timestep_s: float = 1e-3) -> Replay:
     f_sim = f_plan * (1 + 0.02 * np.sin(3.0 * t))[:, None] + 0.01 * np.cos(5.0 * t)[:, None]
     f_sim *= np.repeat(in_contact, 2, axis=1)
     pen = np.where(in_contact, 5e-5 + 1e-5 * np.sin(t)[:, None], 0.0)
-    fp_sim = np.stack([_polar_xy(x_sim[:, 2 + 4 * j], x_sim[:, 3 + 4 * j]) for j in (0, 1)], 1)
-    fp_plan = np.stack([_polar_xy(x_plan[:, 2 + 4 * j], x_plan[:, 3 + 4 * j]) for j in (0, 1)], 1)
+    fp_sim, fp_plan = polar_to_cartesian(x_sim)[0], polar_to_cartesian(x_plan)[0]
     return Replay(t=t, x_sim=x_sim, x_plan=x_plan, finger_pos_sim=fp_sim, finger_pos_plan=fp_plan, u=u,
                   contact_force_sim=f_sim, contact_force_plan=f_plan, in_contact=in_contact, penetration_m=pen,
                   mode=mode.astype(int), contact_events=tuple(events), timestep_s=timestep_s, wall_time_s=0.1)
-
-
-def synthetic_report(plan: GraspPlan, replay: Replay) -> dict:
-    """A report.json-shaped dict for the synthetic pair (numbers computed, thresholds illustrative)."""
-    err_deg = np.degrees(replay.x_sim[:, 0] - replay.x_plan[:, 0])
-    fe = np.linalg.norm(replay.finger_pos_sim - replay.finger_pos_plan, axis=-1) * 1e3
-    sw = []
-    for i, ts in enumerate(plan.switch_times):
-        for ev in replay.contact_events:
-            if ev.time_s >= ts and ev.time_s < ts + 0.1 and ev.finger in (plan.task.contact_finger(i), plan.task.contact_finger(i + 1)):
-                sw.append({"planned_time_s": float(ts), "observed_time_s": ev.time_s, "finger": ev.finger,
-                           "kind": ev.kind, "error_ms": (ev.time_s - ts) * 1e3})
-    metrics = {"final_angle_error_deg": float(abs(err_deg[-1])), "max_angle_error_deg": float(np.abs(err_deg).max()),
-               "finger_position_error_rms_mm": float(np.sqrt(np.mean(fe**2))),
-               "finger_position_error_max_mm": float(fe.max()),
-               "switch_timing_error_ms": float(max(abs(s["error_ms"]) for s in sw)),
-               "max_penetration_mm": float(replay.penetration_m.max() * 1e3), "max_slip_mm": 0.0,
-               "n_spurious_contact_events": 0}
-    thresholds = {"final_angle_error_deg": 0.05, "max_angle_error_deg": 0.5, "finger_position_error_max_mm": 5.0,
-                  "switch_timing_error_ms": 20.0, "max_penetration_mm": 1.0}
-    passed = {k: metrics[k] <= v for k, v in thresholds.items()}
-    return {"format": "graspgait.report/1", "plan": "plan.json", "duration_s": plan.task.duration_s,
-            "metrics": metrics, "switch_events": sw,
-            "contact_events": [{"time_s": e.time_s, "finger": e.finger, "kind": e.kind} for e in replay.contact_events],
-            "thresholds": thresholds, "passed": passed, "ok": all(passed.values())}

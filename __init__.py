@@ -1,0 +1,67 @@
+"""graspgait: plan a contact-switching grasp gait (Žefran & Kumar) and prove it in MuJoCo.
+
+The package face — everything a script needs::
+
+    import math
+    from graspgait import Task, plan, simulate, write_logs
+
+    task = Task(workspace_half_angle_rad=math.radians(15), rotation_rad=math.radians(60))
+    p = plan(task, switches="auto")          # the variational planner; p.switch_times, p.cost
+    report = simulate(p)                     # MuJoCo replay of the plan's feedforward forces
+    print(report.passed, report.metrics["final_angle_error_deg"])
+    write_logs(report, "out")                # report.json, sim.mcap, session.rrd, figure5.png
+
+Names are imported on first use, so `import graspgait` (and `graspgait --version`) stays fast.
+"""
+
+from __future__ import annotations
+
+import importlib
+from importlib.metadata import PackageNotFoundError, version as _version
+from typing import TYPE_CHECKING
+
+try:
+    __version__ = _version("graspgait")
+except PackageNotFoundError:  # a source tree that was never installed
+    __version__ = "0+unknown"
+
+_EXPORTS = {
+    "Task": "graspgait.models.task",
+    "TaskError": "graspgait.models.task",
+    "PlannerOptions": "graspgait.planner.grasp",
+    "InfeasibleTaskError": "graspgait.planner.grasp",
+    "plan": "graspgait.planner.grasp",
+    "Plan": "graspgait.planner.planfile",
+    "PlanFileError": "graspgait.planner.planfile",
+    "load_plan": "graspgait.planner.planfile",
+    "save_plan": "graspgait.planner.planfile",
+    "Status": "graspgait.planner.ocp",
+    "simulate": "graspgait.validate.simulate",
+    "Report": "graspgait.validate.metrics",
+    "ReplayInputError": "graspgait.validate.replay",
+    "write_logs": "graspgait.validate.logs",
+}
+__all__ = ["__version__", *_EXPORTS]
+
+if TYPE_CHECKING:  # pragma: no cover - for type checkers and IDEs only
+    from graspgait.models.task import Task, TaskError
+    from graspgait.planner.grasp import InfeasibleTaskError, PlannerOptions, plan
+    from graspgait.planner.ocp import Status
+    from graspgait.planner.planfile import Plan, PlanFileError, load_plan, save_plan
+    from graspgait.validate.logs import write_logs
+    from graspgait.validate.metrics import Report
+    from graspgait.validate.replay import ReplayInputError
+    from graspgait.validate.simulate import simulate
+
+
+def __getattr__(name: str):
+    module = _EXPORTS.get(name)
+    if module is None:
+        raise AttributeError(f"module 'graspgait' has no attribute {name!r}")
+    value = getattr(importlib.import_module(module), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))
