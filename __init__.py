@@ -17,13 +17,9 @@ Names are imported on first use, so `import graspgait` (and `graspgait --version
 from __future__ import annotations
 
 import importlib
-from importlib.metadata import PackageNotFoundError, version as _version
 from typing import TYPE_CHECKING
 
-try:
-    __version__ = _version("graspgait")
-except PackageNotFoundError:  # a source tree that was never installed
-    __version__ = "0+unknown"
+__version__ = "0.2.0"  # the one source of the version: pyproject.toml reads it from here
 
 _EXPORTS = {
     "Task": "graspgait.models.task",

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from graspgait.models import mjcf
+from graspgait.models.state import CONE_AXIS_RAD, FINGER, FINGERS, INPUT_NAMES, PHI, PHI_DOT, STATE_NAMES
 from graspgait.models.task import Task
 from graspgait.planner.dynamics import finger_disk_rhs
 
@@ -99,21 +100,37 @@ def test_tip_radius_zero_is_refused():
 
 
 # --- dynamics agreement -------------------------------------------------------------------------------
-def _polar_acc_to_cartesian(x, xd, i):
-    r, th, rd, thd = x[2 + 4 * i: 6 + 4 * i]
-    rdd, thdd = xd[4 + 4 * i], xd[5 + 4 * i]
+# These tests derive the Cartesian quantities here, independently of graspgait.models.state.
+def _polar_acc_to_cartesian(x, xd, finger):
+    f = FINGER[finger]
+    r, th, rd, thd = x[f.polar]
+    rdd, thdd = xd[f.r_dot], xd[f.theta_dot]
     c, s = math.cos(th), math.sin(th)
     a_r, a_t = rdd - r * thd**2, r * thdd + 2 * rd * thd
     return np.array([a_r * c - a_t * s, a_r * s + a_t * c])
 
 
+def _dof(model, name):
+    return int(model.joint(name).dofadr[0])
+
+
 def _set_polar(model, data, x):
-    data.qpos[0], data.qvel[0] = x[0], x[1]
-    for i in range(2):
-        r, th, rd, thd = x[2 + 4 * i: 6 + 4 * i]
+    data.qpos[model.joint("disk_hinge").qposadr[0]], data.qvel[_dof(model, "disk_hinge")] = x[PHI], x[PHI_DOT]
+    for i in FINGERS:
+        r, th, rd, thd = x[FINGER[i].polar]
         c, s = math.cos(th), math.sin(th)
-        data.qpos[1 + 2 * i: 3 + 2 * i] = [r * c, r * s]
-        data.qvel[1 + 2 * i: 3 + 2 * i] = [rd * c - r * thd * s, rd * s + r * thd * c]
+        for name, p, v in (("x", r * c, rd * c - r * thd * s), ("y", r * s, rd * s + r * thd * c)):
+            data.qpos[model.joint(f"finger{i}_{name}").qposadr[0]] = p
+            data.qvel[_dof(model, f"finger{i}_{name}")] = v
+
+
+def _finger_qacc(model, data, finger):
+    return np.array([data.qacc[_dof(model, f"finger{finger}_{a}")] for a in ("x", "y")])
+
+
+def _ctrl(model, u):
+    """ctrl from the plan's u, by actuator name."""
+    return u[mjcf.ctrl_columns(model, INPUT_NAMES)]
 
 
 @pytest.mark.parametrize("task", [Task(), OTHER_TASK], ids=["default", "other"])
@@ -121,20 +138,22 @@ def test_free_fingers_agree_with_planner_dynamics(task):
     model, rng = mjcf.compile_model(task), np.random.default_rng(1)
     data = mujoco.MjData(model)
     for _ in range(20):
-        x = np.array([rng.uniform(-1, 1), rng.uniform(-1, 1),
-                      task.contact_radius_m + rng.uniform(0.01, 0.5), rng.uniform(-0.3, 0.3),
-                      rng.normal(), rng.normal(),
-                      task.contact_radius_m + rng.uniform(0.01, 0.5), math.pi + rng.uniform(-0.3, 0.3),
-                      rng.normal(), rng.normal()])
+        x = np.zeros(len(STATE_NAMES))
+        x[PHI], x[PHI_DOT] = rng.uniform(-1, 1, 2)
+        for i in FINGERS:
+            f = FINGER[i]
+            x[f.r] = task.contact_radius_m + rng.uniform(0.01, 0.5)
+            x[f.theta] = CONE_AXIS_RAD[i] + rng.uniform(-0.3, 0.3)
+            x[f.r_dot], x[f.theta_dot] = rng.normal(size=2)
         u = rng.normal(0, 2, 4)
         _set_polar(model, data, x)
-        data.ctrl[:] = u
+        data.ctrl[:] = _ctrl(model, u)
         mujoco.mj_forward(model, data)
         assert data.ncon == 0
         xd = np.asarray(finger_disk_rhs(task, x, u, np.zeros(4))).ravel()
-        assert data.qacc[0] == pytest.approx(xd[1], abs=FREE_ATOL)
-        for i in range(2):
-            assert data.qacc[1 + 2 * i: 3 + 2 * i] == pytest.approx(_polar_acc_to_cartesian(x, xd, i), abs=FREE_ATOL)
+        assert data.qacc[_dof(model, "disk_hinge")] == pytest.approx(xd[PHI_DOT], abs=FREE_ATOL)
+        for i in FINGERS:
+            assert _finger_qacc(model, data, i) == pytest.approx(_polar_acc_to_cartesian(x, xd, i), abs=FREE_ATOL)
 
 
 @pytest.mark.parametrize("finger", [1, 2])
@@ -144,34 +163,36 @@ def test_sticking_contact_agrees_with_planner_dynamics(finger):
     model, rng = mjcf.compile_model(task), np.random.default_rng(2)
     data = mujoco.MjData(model)
     lay = mjcf.contact_sensor_layout()
-    sl = slice(model.sensor(f"finger{finger}_contact").adr[0],
-               model.sensor(f"finger{finger}_contact").adr[0] + model.sensor(f"finger{finger}_contact").dim[0])
-    i = finger - 1
+    sensor = model.sensor(f"finger{finger}_contact")
+    sl = slice(sensor.adr[0], sensor.adr[0] + sensor.dim[0])
+    f = FINGER[finger]
     for _ in range(20):
         phi_dot = rng.uniform(-0.5, 0.5)
-        x = np.zeros(10)
-        x[0], x[1] = rng.uniform(-1, 1), phi_dot
-        for j in range(2):
-            x[2 + 4 * j] = task.contact_radius_m + 0.3
-            x[3 + 4 * j] = j * math.pi + rng.uniform(-0.3, 0.3)
-        x[2 + 4 * i] = task.contact_radius_m - rng.uniform(1e-7, 1e-6)  # pressed in
-        x[5 + 4 * i] = task.disk_radius_m * phi_dot / x[2 + 4 * i]  # sticking: r θ̇ = R φ̇
-        th = x[3 + 4 * i]
+        x = np.zeros(len(STATE_NAMES))
+        x[PHI], x[PHI_DOT] = rng.uniform(-1, 1), phi_dot
+        for j in FINGERS:
+            x[FINGER[j].r] = task.contact_radius_m + 0.3
+            x[FINGER[j].theta] = CONE_AXIS_RAD[j] + rng.uniform(-0.3, 0.3)
+        x[f.r] = task.contact_radius_m - rng.uniform(1e-7, 1e-6)  # pressed in
+        x[f.theta_dot] = task.disk_radius_m * phi_dot / x[f.r]  # sticking: r θ̇ = R φ̇
+        th = x[f.theta]
         u = rng.normal(0, 1, 4)
-        u[2 * i: 2 * i + 2] += -2.0 * np.array([math.cos(th), math.sin(th)])  # push onto the disk
+        u[f.u] += -2.0 * np.array([math.cos(th), math.sin(th)])  # push onto the disk
         _set_polar(model, data, x)
-        data.ctrl[:] = u
+        data.ctrl[:] = _ctrl(model, u)
         mujoco.mj_forward(model, data)
         block = data.sensordata[sl]
         assert block[lay["found"]][0] == 1 and block[lay["dist"]][0] < 0
         n, t1 = block[lay["normal"]], block[lay["tangent"]]
-        f = block[lay["force"]]
-        Fw = f[0] * n + f[1] * t1 + f[2] * np.cross(n, t1)  # force of the finger on the disk, world
+        fc = block[lay["force"]]
+        Fw = fc[0] * n + fc[1] * t1 + fc[2] * np.cross(n, t1)  # force of the finger on the disk, world
         F = np.zeros(4)
-        F[2 * i: 2 * i + 2] = Fw[:2]
-        assert -(F[2 * i] * math.cos(th) + F[2 * i + 1] * math.sin(th)) > 0  # it pushes
+        F[f.f] = Fw[:2]
+        assert -(F[f.fx] * math.cos(th) + F[f.fy] * math.sin(th)) > 0  # it pushes
         xd = np.asarray(finger_disk_rhs(task, x, u, F)).ravel()
         scale = np.abs(u).max() + 1.0
-        assert data.qacc[0] == pytest.approx(xd[1], rel=CONTACT_RTOL, abs=CONTACT_RTOL * scale / task.disk_inertia_kgm2)
-        a = _polar_acc_to_cartesian(x, xd, i) * task.finger_mass_kg[i]
-        assert data.qacc[1 + 2 * i: 3 + 2 * i] * task.finger_mass_kg[i] == pytest.approx(a, abs=CONTACT_RTOL * scale)
+        assert data.qacc[_dof(model, "disk_hinge")] == pytest.approx(
+            xd[PHI_DOT], rel=CONTACT_RTOL, abs=CONTACT_RTOL * scale / task.disk_inertia_kgm2)
+        a = _polar_acc_to_cartesian(x, xd, finger) * task.finger_mass_kg[finger - 1]
+        assert _finger_qacc(model, data, finger) * task.finger_mass_kg[finger - 1] == pytest.approx(
+            a, abs=CONTACT_RTOL * scale)

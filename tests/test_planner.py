@@ -14,7 +14,8 @@ from oracles import reintegrate
 from graspgait.planner.dynamics import finger_disk_rhs
 from graspgait.planner.grasp import InfeasibleTaskError, PlannerOptions, build_problem, plan_grasp_gait
 from graspgait.planner.ocp import Problem
-from graspgait.models.state import CONTACT_FORCE_NAMES, INPUT_NAMES, STATE_NAMES
+from graspgait.models.state import (CONE_AXIS_RAD, CONTACT_FORCE_NAMES, FINGER, FINGERS, INPUT_NAMES, PHI, PHI_DOT,
+                                    STATE_NAMES)
 from graspgait.planner.ocp import Status
 from graspgait.planner.planfile import (PlanFileError, from_json_dict,
                             load_plan, save_plan, to_json_dict)
@@ -45,11 +46,11 @@ def _fd_cartesian_check(task, x, u, F, h=1e-4):
     xp, xm = rk4(x, h), rk4(x, -h)
 
     def cart(xx, i):
-        r, th = xx[2 + 4 * i], xx[3 + 4 * i]
+        r, th = xx[FINGER[i].r], xx[FINGER[i].theta]
         return np.array([r * math.cos(th), r * math.sin(th)])
 
-    acc = [(cart(xp, i) - 2 * cart(x, i) + cart(xm, i)) / h**2 for i in range(2)]
-    phi_dd = (xp[0] - 2 * x[0] + xm[0]) / h**2
+    acc = {i: (cart(xp, i) - 2 * cart(x, i) + cart(xm, i)) / h**2 for i in FINGERS}
+    phi_dd = (xp[PHI] - 2 * x[PHI] + xm[PHI]) / h**2
     return acc, phi_dd
 
 
@@ -59,16 +60,20 @@ def test_dynamics_match_eqs_17_18_by_finite_differences():
     rng = np.random.default_rng(0)
     fd_tol = 1e-5  # central differences at h = 1e-4 s: O(h²) truncation and O(eps/h²) round-off
     for _ in range(5):
-        x = np.array([rng.uniform(-1, 1), rng.uniform(-1, 1), rng.uniform(1.0, 1.3), rng.uniform(-0.3, 0.3),
-                      rng.uniform(-1, 1), rng.uniform(-1, 1), rng.uniform(1.0, 1.3),
-                      math.pi + rng.uniform(-0.3, 0.3), rng.uniform(-1, 1), rng.uniform(-1, 1)])
+        x = np.zeros(len(STATE_NAMES))
+        x[PHI], x[PHI_DOT] = rng.uniform(-1, 1, 2)
+        for i in FINGERS:
+            f = FINGER[i]
+            x[f.r], x[f.theta] = rng.uniform(1.0, 1.3), CONE_AXIS_RAD[i] + rng.uniform(-0.3, 0.3)
+            x[f.r_dot], x[f.theta_dot] = rng.uniform(-1, 1, 2)
         u, F = rng.normal(size=4), rng.normal(size=4)
         acc, phi_dd = _fd_cartesian_check(task, x, u, F)
-        for i in range(2):
-            np.testing.assert_allclose(task.finger_mass_kg[i] * acc[i], u[2 * i:2 * i + 2] - F[2 * i:2 * i + 2],
+        for i in FINGERS:
+            np.testing.assert_allclose(task.finger_mass_kg[i - 1] * acc[i], u[FINGER[i].u] - F[FINGER[i].f],
                                        atol=fd_tol * 10)
         R = task.disk_radius_m
-        torque = sum(R * (math.cos(x[3 + 4 * i]) * F[2 * i + 1] - math.sin(x[3 + 4 * i]) * F[2 * i]) for i in range(2))
+        torque = sum(R * (math.cos(x[FINGER[i].theta]) * F[FINGER[i].fy] - math.sin(x[FINGER[i].theta]) * F[FINGER[i].fx])
+                     for i in FINGERS)
         assert abs(task.disk_inertia_kgm2 * phi_dd - torque) < fd_tol * 10
 
 
@@ -112,7 +117,7 @@ def test_default_plan_converges_with_paper_behaviour(default_plan):
     assert deg(ph[0][-1, 7] - ph[0][0, 7]) >= 12.0, "phase 1: finger 2 turns the disk at least 12°"
     assert abs(deg(ph[0][-1, 3]) - (-a)) <= 3.0, "phase 1: finger 1 ends within 3° of its lower edge"
     assert deg(ph[1][-1, 0] - ph[1][0, 0]) >= 24.0, "phase 2: finger 1 turns the disk at least 24°"
-    assert abs(x[-1, 0] - p.task.rotation_rad) < KNOT_CONSTRAINT_TOL and abs(x[-1, 1]) < KNOT_CONSTRAINT_TOL
+    assert abs(x[-1, PHI] - p.task.rotation_rad) < KNOT_CONSTRAINT_TOL and abs(x[-1, PHI_DOT]) < KNOT_CONSTRAINT_TOL
 
 
 def test_default_plan_constraints_at_every_knot(default_plan):
@@ -120,14 +125,14 @@ def test_default_plan_constraints_at_every_knot(default_plan):
     p, task = default_plan, default_plan.task
     Rc, R, a = task.contact_radius_m, task.disk_radius_m, task.workspace_half_angle_rad
     x, F = p.x, p.contact_force
-    assert np.all(np.abs(x[:, 3]) <= a + KNOT_CONSTRAINT_TOL)
-    assert np.all(np.abs(x[:, 7] - math.pi) <= a + KNOT_CONSTRAINT_TOL)
+    for i in FINGERS:
+        assert np.all(np.abs(x[:, FINGER[i].theta] - CONE_AXIS_RAD[i]) <= a + KNOT_CONSTRAINT_TOL)
     bounds = np.concatenate([[0.0], p.switch_times, [task.duration_s]])
     for j in range(task.n_switches + 1):
         m = p.phase == j
-        c, f = task.contact_finger(j), 3 - task.contact_finger(j)
-        th = x[m, 3 + 4 * (c - 1)]
-        Fx, Fy = F[m, 2 * (c - 1)], F[m, 2 * (c - 1) + 1]
+        c, f = FINGER[task.contact_finger(j)], FINGER[3 - task.contact_finger(j)]
+        th = x[m, c.theta]
+        Fx, Fy = F[m, c.fx], F[m, c.fy]
         Fn, Ft = -(Fx * np.cos(th) + Fy * np.sin(th)), -Fx * np.sin(th) + Fy * np.cos(th)
         tau = (p.t[m] - bounds[j]) / (bounds[j + 1] - bounds[j])
         opts = PlannerOptions()
@@ -137,14 +142,14 @@ def test_default_plan_constraints_at_every_knot(default_plan):
         assert np.all(Fn[~unloading] >= task.min_normal_force_N - KNOT_CONSTRAINT_TOL)
         assert np.all(Fn >= opts.liftoff_normal_force_N - KNOT_CONSTRAINT_TOL)
         assert np.all(np.abs(Ft) <= task.friction_coefficient * Fn + KNOT_CONSTRAINT_TOL)
-        assert np.all(np.abs(F[m, 2 * (f - 1):2 * f]) <= KNOT_CONSTRAINT_TOL), "free finger exerts no force"
-        np.testing.assert_allclose(x[m, 2 + 4 * (c - 1)], Rc, atol=KNOT_CONSTRAINT_TOL)
-        np.testing.assert_allclose(Rc * x[m, 5 + 4 * (c - 1)], R * x[m, 1], atol=KNOT_CONSTRAINT_TOL)
+        assert np.all(np.abs(F[m, f.f]) <= KNOT_CONSTRAINT_TOL), "free finger exerts no force"
+        np.testing.assert_allclose(x[m, c.r], Rc, atol=KNOT_CONSTRAINT_TOL)
+        np.testing.assert_allclose(Rc * x[m, c.theta_dot], R * x[m, PHI_DOT], atol=KNOT_CONSTRAINT_TOL)
         clear = Rc + task.clearance_m * (4 * tau * (1 - tau)) ** 2
-        assert np.all(x[m, 2 + 4 * (f - 1)] >= clear - KNOT_CONSTRAINT_TOL)
+        assert np.all(x[m, f.r] >= clear - KNOT_CONSTRAINT_TOL)
         # the free finger is really clear mid-phase (not just touching)
         mid = (tau > 0.25) & (tau < 0.75)
-        assert np.all(x[m, 2 + 4 * (f - 1)][mid] > Rc + task.clearance_m / 2)
+        assert np.all(x[m, f.r][mid] > Rc + task.clearance_m / 2)
     # each switch is a duplicated knot with equal state
     for ts in p.switch_times:
         k = np.flatnonzero(np.abs(p.t - ts) < 1e-12)
@@ -157,7 +162,7 @@ def test_default_plan_constraints_at_every_knot(default_plan):
 def test_reintegration_through_rigid_contact_model(default_plan):
     t, x = reintegrate(default_plan)
     assert abs(t[-1] - default_plan.task.duration_s) < 1e-9
-    err = abs(math.degrees(x[-1, 0] - default_plan.x[-1, 0]))
+    err = abs(math.degrees(x[-1, PHI] - default_plan.x[-1, PHI]))
     assert err <= REINTEGRATION_TOL_DEG
 
 
@@ -231,7 +236,7 @@ def test_one_switch_infeasible_at_15_deg_feasible_at_25():
     with pytest.raises(InfeasibleTaskError, match=r"at most 2·alpha.*try --switches 2"):
         plan_grasp_gait(Task(n_switches=1))
     p = plan_grasp_gait(Task(n_switches=1, workspace_half_angle_rad=math.radians(25)))
-    assert p.ok and p.modes == ("D1", "D2") and abs(p.x[-1, 0] - math.radians(60)) < KNOT_CONSTRAINT_TOL
+    assert p.ok and p.modes == ("D1", "D2") and abs(p.x[-1, PHI] - math.radians(60)) < KNOT_CONSTRAINT_TOL
 
 
 @pytest.mark.parametrize("field, value", [

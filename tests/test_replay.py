@@ -9,6 +9,7 @@ import math
 import numpy as np
 import pytest
 
+from graspgait.models.state import FINGER, PHI, R_COLS
 from graspgait.models.task import Task
 from graspgait.planner.ocp import Status
 from graspgait.planner.planfile import Plan, PlanFileError, save_plan, to_json_dict
@@ -27,12 +28,12 @@ def _toy_plan(task: Task = Task(), u_interpolation: str = "linear") -> Plan:
     t = np.array([0, T / 6, sw[0], sw[0], T / 2, sw[1], sw[1], 5 * T / 6, T])
     phase = np.array([0, 0, 0, 1, 1, 1, 2, 2, 2])
     x = np.zeros((len(t), 10))
-    x[:, 2] = x[:, 6] = task.contact_radius_m
-    x[:, 7] = math.pi
+    x[:, R_COLS] = task.contact_radius_m
+    x[:, FINGER[2].theta] = math.pi
     fn = task.min_normal_force_N
     F = np.zeros((len(t), 4))
-    F[phase != 1, 2] = fn           # finger 2 at θ = π pushes toward +x
-    F[phase == 1, 0] = -fn          # finger 1 at θ = 0 pushes toward −x
+    F[phase != 1, FINGER[2].fx] = fn         # finger 2 at θ = π pushes toward +x
+    F[phase == 1, FINGER[1].fx] = -fn        # finger 1 at θ = 0 pushes toward −x
     u = F.copy()                    # at rest: u balances the contact reaction
     return Plan(status=Status.SOLVED, message="toy", task=task, switch_times=sw, t=t, phase=phase, x=x,
                      u=u, contact_force=F, cost=0.0, solver={"name": "toy"}, u_interpolation=u_interpolation,
@@ -69,11 +70,11 @@ def test_toy_replay_is_finite_and_holds_the_grasp():
     assert rep.in_contact[0, 1] and not rep.in_contact[0, 0]  # finger 2 starts loaded, finger 1 leaves
     assert rep.contact_events[0].finger == 1 and rep.contact_events[0].kind == "break"
     assert rep.contact_events[0].time_s == 0.0
-    assert np.abs(rep.x_sim[:, 0]).max() < 1e-9  # nothing turns the disk
+    assert np.abs(rep.x_sim[:, PHI]).max() < 1e-9  # nothing turns the disk
     assert rep.penetration_m.max() < 1e-6
     # the loaded finger's contact force on the disk matches the plan while it stays loaded
     k = (rep.mode == 0) & (rep.t + rep.timestep_s <= plan.switch_times[0])  # steps not straddling the switch
-    assert rep.contact_force_sim[k, 2] == pytest.approx(rep.contact_force_plan[k, 2], abs=1e-6)
+    assert rep.contact_force_sim[k, FINGER[2].fx] == pytest.approx(rep.contact_force_plan[k, FINGER[2].fx], abs=1e-6)
 
 
 # --- bad input ------------------------------------------------------------------------------------------
