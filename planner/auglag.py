@@ -84,12 +84,14 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import io
+import logging
 import math
 import time
 
 import casadi as ca
 import numpy as np
 
+_LOG = logging.getLogger("graspgait.auglag")  # option verbose=True logs each iteration at INFO
 _BIG = 1e20  # stand-in for ±inf inside the CasADi functions
 _EPS = np.finfo(float).eps
 
@@ -209,7 +211,7 @@ class AugLagSolver:
     # ------------------------------------------------------------------ helpers
     def _log(self, msg: str) -> None:
         if self.options["verbose"]:
-            print(msg)
+            _LOG.info(msg)
 
     @staticmethod
     def _proj(w, lbx, ubx):
