@@ -52,8 +52,10 @@ def test_wheel_holds_only_graspgait(tmp_path):
     assert "graspgait/models/two_finger_disk.xml" in names
 
 
+@pytest.mark.slow
 def test_beside_configobj_and_a_users_models_package(tmp_path):
-    """configobj ships a top-level `validate`; a user's folder has its own `models`: all keep working."""
+    """configobj ships a top-level `validate`; a user's folder has its own `models`: all keep working,
+    and the face plans and replays the default task."""
     user = tmp_path / "models"
     user.mkdir()
     (user / "__init__.py").write_text("")
@@ -67,8 +69,10 @@ def test_beside_configobj_and_a_users_models_package(tmp_path):
             "assert graspgait.models.task.Task is Task\n"
             "leaked = [m for m in ('planner', 'pipeline') if m in sys.modules]\n"
             "assert not leaked, leaked\n"
+            "report = simulate(plan(Task()))\n"
+            "assert report.passed, report.failed\n"
             "print('ok')\n")
-    r = _run(code, tmp_path)
+    r = _run(code, tmp_path, timeout=300)
     assert r.returncode == 0 and r.stdout.strip() == "ok", r.stderr
 
 
