@@ -1,0 +1,94 @@
+"""What the views of a replay draw beside the raw time series: one home for the loggers and the video.
+
+The geometry (cones, rim, arrow poses) lives in `models.geometry`; this module derives, from a plan and
+its replay, the quantities every view shows the same way: the friction limit the planner used, the
+length scale of the force arrows, the labels and colours of the mode and contact lanes, and an optional
+feedback-force series.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from graspgait.models import palette
+from graspgait.models.task import Task
+from graspgait.planner.planfile import Plan
+from graspgait.validate.types import Replay
+
+FORCE_ARROW_MAX_LENGTH_PER_DISK_RADIUS = 0.45
+"""The largest planned contact force of a run is drawn this long (in disk radii): long enough to read
+its direction at the scale that shows the whole disk, short enough to stay inside the drawn cones."""
+
+_PLANNER_FRICTION_MARGIN_KEYS = ("friction_margin",)
+
+
+def friction_margin(plan: Plan) -> float | None:
+    """The fraction of μ the planner allowed the contact forces (PlannerOptions.friction_margin).
+
+    Read from the plan's solver record (`solver["friction_margin"]` or
+    `solver["planner_options"]["friction_margin"]`) when it is there, otherwise the PlannerOptions
+    default. None for the paper's constraint set, which has no friction limit.
+    """
+    solver = plan.solver or {}
+    if solver.get("constraints") == "paper":
+        return None
+    for source in (solver, solver.get("planner_options") or {}):
+        for key in _PLANNER_FRICTION_MARGIN_KEYS:
+            if isinstance(source, dict) and isinstance(source.get(key), (int, float)):
+                return float(source[key])
+    from graspgait.planner.grasp import PlannerOptions
+
+    return float(PlannerOptions().friction_margin)
+
+
+def friction_limit_coefficient(plan: Plan) -> float | None:
+    """The friction limit the plan was made under, as a coefficient: |F_t| ≤ this × F_n (None: no limit)."""
+    margin = friction_margin(plan)
+    return None if margin is None else margin * plan.task.friction_coefficient
+
+
+def force_scale_m_per_N(plan: Plan, replay: Replay) -> float:
+    """Drawn length of a force arrow per newton: the largest planned contact force gets
+    FORCE_ARROW_MAX_LENGTH_PER_DISK_RADIUS disk radii."""
+    f = np.asarray(replay.contact_force_plan, float).reshape(-1, 2, 2)
+    fmax = float(np.max(np.linalg.norm(f, axis=-1), initial=0.0))
+    if fmax <= 0:
+        fmax = plan.task.min_normal_force_N
+    return FORCE_ARROW_MAX_LENGTH_PER_DISK_RADIUS * plan.task.disk_radius_m / fmax
+
+
+def mode_label(task: Task, phase: int) -> str:
+    """'D1: finger 2 holds' — the planned mode of phase `phase` and the finger that holds the disk."""
+    return f"{task.modes[phase]}: finger {task.contact_finger(phase)} holds"
+
+
+def mode_states(task: Task) -> tuple[list[str], list[palette.RGBA]]:
+    """Every planned-mode label with its colour (the holding finger's colour)."""
+    labels, colours = [], []
+    for j in range(task.n_switches + 1):
+        lab = mode_label(task, j)
+        if lab not in labels:
+            labels.append(lab)
+            colours.append(palette.mode_color(task.contact_finger(j)))
+    return labels, colours
+
+
+CONTACT_STATES = ("contact", "free")
+"""The two states of a finger's contact lane."""
+
+
+def contact_state_colour(finger: int, state: str) -> palette.RGBA:
+    """A finger's lane is its own colour while it touches the disk and neutral grey while it is free."""
+    return palette.FINGER[finger] if state == "contact" else palette.NEUTRAL
+
+
+def feedback_force(replay) -> np.ndarray | None:
+    """The replay's feedback-force series `u_feedback` (n, 4) N (u1x, u1y, u2x, u2y), if it has one that is
+    not all zero; None otherwise (an open-loop replay)."""
+    fb = getattr(replay, "u_feedback", None)
+    if fb is None:
+        return None
+    fb = np.asarray(fb, float)
+    if fb.shape != (np.asarray(replay.t).size, 4) or not np.any(fb != 0):
+        return None
+    return fb
