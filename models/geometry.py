@@ -65,10 +65,12 @@ def cone_edges_xy(task: Task, finger: int) -> np.ndarray:
 
 
 def cone_label_xy(task: Task, finger: int) -> tuple[float, float]:
-    """Where a cone's label goes: on its axis, just beyond the drawn cone."""
-    r = cone_draw_radius_m(task) + 0.08 * task.disk_radius_m
-    c = CONE_AXIS_RAD[finger]
-    return r * math.cos(c), r * math.sin(c)
+    """Where a cone's label goes: under the outer end of the cone's lower edge, clear of the cone (a
+    finger never leaves its cone), so a label never covers a tip."""
+    r, c, a = cone_draw_radius_m(task), CONE_AXIS_RAD[finger], task.workspace_half_angle_rad
+    x = r * math.cos(c) * math.cos(a)
+    y = -r * math.sin(a) - 0.14 * task.disk_radius_m
+    return x, y
 
 
 def rim_xy(radius_m: float, n: int = RIM_SEGMENTS) -> np.ndarray:

@@ -49,6 +49,15 @@ def mode_color(holding_finger: int) -> RGBA:
     return FINGER[holding_finger]
 
 
+def mix(rgba: RGBA, other: RGBA, amount: float) -> RGBA:
+    """`rgba` mixed toward `other` by `amount` (0: unchanged, 1: other); alpha of `rgba`."""
+    return tuple(a + (b - a) * amount for a, b in zip(rgba[:3], other[:3])) + (rgba[3],)
+
+
+DARK_BACKGROUND: RGBA = _hex("#0D0D0D")
+"""Rerun's default dark 3D background (fills drawn opaque there are mixed toward it instead of alpha)."""
+
+
 def with_alpha(rgba: RGBA, alpha: float) -> RGBA:
     """The same colour with another alpha."""
     return (rgba[0], rgba[1], rgba[2], alpha)
