@@ -19,7 +19,7 @@ CONE_DRAW_MARGIN_PER_DISK_RADIUS = 0.3
 """The workspace cones are drawn out to this far beyond the farthest a finger goes (the rim plus tip
 radius plus the lift-off clearance), so each tip always sits well inside its cone's picture."""
 
-TIP_DRAW_DIAMETER_PER_DISK_RADIUS = 0.06
+TIP_DRAW_DIAMETER_PER_DISK_RADIUS = 0.08
 """Finger tips are drawn at least this big (in disk radii) in the scene views: the real tip (2 cm on a
 1 m disk by default) is a speck at the scale that shows the whole disk. The disk and the cones are to
 scale; the tips are enlarged (the views say so)."""

@@ -20,7 +20,7 @@
       <!-- No geom collides on its own: the only contacts are the explicit finger-disk pairs below. -->
       <geom contype="0" conaffinity="0"/>
       <default class="disk">
-        <geom type="cylinder" rgba="0.62 0.64 0.68 1"/>
+        <geom type="cylinder" rgba="0.6039 0.6196 0.651 1"/>
       </default>
       <default class="finger">
         <geom type="sphere" size="0.01"/>
@@ -52,11 +52,11 @@
       <inertial pos="0 0 0" mass="1" diaginertia="0.5 0.5 1"/>
       <!-- Contact surface: a thin cylinder of radius R, thicker than the tip so the tip meets its side. -->
       <geom name="disk" class="disk" size="1 0.02"/>
-      <site name="disk_rim_marker" pos="1 0 0" size="0.005" rgba="0.84 0.15 0.16 1"/>
+      <site name="disk_rim_marker" pos="1 0 0" size="0.005" rgba="0.8353 0.3686 0 1"/>
       <!-- Visual only (class default: no collisions; the explicit inertial above fixes the mass): a spoke
            from the axis to the rim at phi = 0, so the disk's rotation can be seen. -->
       <geom name="disk_spoke" type="box" pos="0.5 0 0.02" size="0.5 0.015 0.015"
-            rgba="0.84 0.15 0.16 1"/>
+            rgba="0.8353 0.3686 0 1"/>
     </body>
 
     <!-- Finger i: the slides' ref equals the body position, so slide qpos = world x, y of the tip centre
@@ -66,9 +66,9 @@
       <joint name="finger1_y" class="finger" axis="0 1 0" ref="0"/>
       <!-- Point mass m1 of the Task (inertia of a solid sphere; unused, the tip only translates). -->
       <inertial pos="0 0 0" mass="1" diaginertia="4e-05 4e-05 4e-05"/>
-      <geom name="finger1_tip" class="finger" rgba="0.12 0.47 0.71 1"/>
+      <geom name="finger1_tip" class="finger" rgba="0 0.4471 0.698 1"/>
       <!-- Visual only: a translucent halo so the 0.01 m tip can be seen at the scene's scale. -->
-      <geom name="finger1_halo" type="sphere" size="0.04" rgba="0.12 0.47 0.71 0.35"/>
+      <geom name="finger1_halo" type="sphere" size="0.06" rgba="0 0.4471 0.698 0.55"/>
       <site name="finger1_tip_site" size="0.005"/>
     </body>
     <body name="finger2" pos="-1.01 0 0" childclass="two_finger_disk">
@@ -76,9 +76,9 @@
       <joint name="finger2_y" class="finger" axis="0 1 0" ref="0"/>
       <!-- Point mass m2 of the Task. -->
       <inertial pos="0 0 0" mass="1" diaginertia="4e-05 4e-05 4e-05"/>
-      <geom name="finger2_tip" class="finger" rgba="1 0.5 0.05 1"/>
+      <geom name="finger2_tip" class="finger" rgba="0.902 0.6235 0 1"/>
       <!-- Visual only: a translucent halo so the 0.01 m tip can be seen at the scene's scale. -->
-      <geom name="finger2_halo" type="sphere" size="0.04" rgba="1 0.5 0.05 0.35"/>
+      <geom name="finger2_halo" type="sphere" size="0.06" rgba="0.902 0.6235 0 0.55"/>
       <site name="finger2_tip_site" size="0.005"/>
     </body>
   </worldbody>

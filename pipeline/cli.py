@@ -154,9 +154,25 @@ def do_plan(a, out_path: Path | None):
     return p
 
 
-def do_simulate(plan, out_dir: Path, spawn: bool = False) -> int:
-    """Replay `plan` (a Plan or a plan.json path) in MuJoCo, write report.json and the logs into out_dir,
-    print the summary."""
+def _check_video() -> None:
+    """--video: refuse before any work when no OpenGL backend or no encoder is here (exit 2, one line)."""
+    from graspgait.validate.video import VideoError, check_video_possible
+
+    try:
+        check_video_possible()
+    except VideoError as e:
+        raise CliError(str(e), EXIT_BAD_INPUT)
+
+
+def _video_progress(done: int, total: int) -> None:
+    if done == total or done % 30 == 0:
+        end = "\n" if done == total else ""
+        print(f"\rvideo: {done}/{total} frames", end=end, file=sys.stderr, flush=True)
+
+
+def do_simulate(plan, out_dir: Path, spawn: bool = False, video: bool = False) -> int:
+    """Replay `plan` (a Plan or a plan.json path) in MuJoCo, write report.json and the logs into out_dir
+    (and replay.mp4 with `video`), print the summary."""
     from graspgait.planner.planfile import PlanFileError
     from graspgait.validate.logs import open_instructions, write_logs
     from graspgait.validate.metrics import summary_table
@@ -168,8 +184,16 @@ def do_simulate(plan, out_dir: Path, spawn: bool = False) -> int:
         report = simulate(plan, progress=_say)
     except (PlanFileError, ReplayInputError) as e:
         raise CliError(str(e), EXIT_BAD_INPUT)
-    _say("writing report.json, sim.mcap, session.rrd, figure5.png ...")
+    _say("writing report.json, sim.mcap, session.rrd, figure5.png, foxglove_layout.json, model.xml, scene.xml ...")
     paths = write_logs(report, out_dir)
+    if video:
+        from graspgait.validate.logs import VIDEO_NAME
+        from graspgait.validate.video import VideoError, write_video
+
+        try:
+            paths["video"] = write_video(report, out_dir / VIDEO_NAME, progress=_video_progress)
+        except VideoError as e:
+            raise CliError(str(e), EXIT_BAD_INPUT)
     print(summary_table(report))
     print(f"report: {paths['report']}")
     for line in open_instructions(paths):
@@ -192,6 +216,10 @@ def do_bench(a) -> int:
     return EXIT_OK
 
 
+_VIDEO_HELP = ("also write replay.mp4: an offscreen MuJoCo render of the replay with the plan's ghost and the "
+               "contact events (needs EGL or OSMesa, and the video extra: pip install 'graspgait[video]')")
+
+
 def build_parser() -> argparse.ArgumentParser:
     top = _Parser(prog="graspgait", description="Plan a two-finger grasp gait (Žefran & Kumar) and prove it "
                                                 "open loop in MuJoCo.")
@@ -205,10 +233,12 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("plan", type=Path, metavar="PLAN.json")
     s.add_argument("--out", type=Path, default=Path("out"), metavar="DIR", help="output folder (default out)")
     s.add_argument("--spawn", action="store_true", help="open a Rerun viewer on the recording if possible")
+    s.add_argument("--video", action="store_true", help=_VIDEO_HELP)
     r = sub.add_parser("run", help="plan then simulate (no arguments: the paper's α = 15° task)")
     _add_plan_options(r)
     r.add_argument("--out", type=Path, default=Path("out"), metavar="DIR", help="output folder (default out)")
     r.add_argument("--spawn", action="store_true", help="open a Rerun viewer on the recording if possible")
+    r.add_argument("--video", action="store_true", help=_VIDEO_HELP)
     b = sub.add_parser("bench", help="benchmark planning and replay; --json for machine-readable output")
     b.add_argument("--json", action="store_true", help="print one JSON object (docs/formats.md) instead of a table")
     b.add_argument("--runs", type=int, default=5, help="solves per configuration, >= 5 for a median (default 5)")
@@ -231,18 +261,22 @@ def main(argv: list[str] | None = None) -> int:
             if not a.plan.is_file():
                 raise CliError(f"plan file {str(a.plan)!r} does not exist (make one with graspgait plan)",
                                EXIT_BAD_INPUT)
-            return do_simulate(a.plan, a.out, a.spawn)
+            if a.video:
+                _check_video()
+            return do_simulate(a.plan, a.out, a.spawn, a.video)
         if a.command == "run":
             _check_out_dir(a.out)
             if a.constraints == "paper":
                 raise CliError("run: --constraints paper plans the paper's point fingers (r = R), which a MuJoCo "
                                "sphere cannot represent; reproduce the paper with `graspgait plan --constraints "
                                "paper`, or simulate the realistic set (the default)", EXIT_BAD_INPUT)
+            if a.video:
+                _check_video()
             p = do_plan(a, None)
             from graspgait.planner.planfile import save_plan
 
             save_plan(p, a.out / "plan.json")
-            return do_simulate(p, a.out, a.spawn)
+            return do_simulate(p, a.out, a.spawn, a.video)
         if a.command == "bench":
             if a.runs < 1 or any(n < 2 for n in a.elements):
                 raise CliError("--runs must be >= 1 and --elements >= 2", EXIT_BAD_INPUT)

@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import shutil
 import struct
 import subprocess
 import sys
+import types
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -55,7 +58,7 @@ def _read(path: Path):
 
 
 def test_writes_every_file(out):
-    assert set(out) == {"report", "mcap", "rrd", "figure"}
+    assert set(out) == {"report", "mcap", "rrd", "figure", "layout", "model", "scene"}
     for p in out.values():
         assert p.exists() and p.stat().st_size > 1000
 
@@ -88,9 +91,9 @@ def test_mcap_topics_schemas_and_counts(out, data):
 def test_mcap_times_are_sim_time(out, data):
     plan, replay, _ = data
     msgs, _ = _read(out["mcap"])
-    T_ns = int(round(plan.task.duration_s * 1e9))
+    end_ns = int(round(max(replay.t[-1], max(e.time_s for e in replay.contact_events)) * 1e9))
     times = np.array([m[2] for m in msgs])
-    assert times.min() == 0 and times.max() <= T_ns
+    assert times.min() == 0 and times.max() <= end_ns
     assert all(m[2] == m[3] for m in msgs)  # publish_time = log_time
     assert np.all(np.diff(times) >= 0)  # written in time order
     idx = mcap_log.logged_indices(replay)
@@ -151,7 +154,9 @@ def test_mcap_scene_content(out, data):
     static = next(m[4] for m in msgs if m[0] == "/scene/static")
     ids = {e.id: e for e in static.entities}
     assert {"disk", "disk_plan_mark", "workspace_cones"} <= set(ids)
-    assert ids["disk"].frame_id == "disk" and ids["disk"].cylinders[0].size.x == pytest.approx(2.0)
+    assert ids["disk"].frame_id == "disk" and ids["disk"].frame_locked
+    face = np.array([(p.x, p.y) for p in ids["disk"].triangles[0].points])
+    np.testing.assert_allclose(np.abs(face).max(), plan.task.disk_radius_m, rtol=1e-12)  # the face fills the rim
     assert len(ids["workspace_cones"].triangles) == 2
     dyn = [m[4] for m in msgs if m[0] == "/scene/dynamic"]
     assert {e.id for e in dyn[len(dyn) // 2].entities} == {"fingers_sim", "fingers_plan", "contact_forces"}
@@ -220,20 +225,172 @@ def test_rrd_verify_and_entities(out):
     assert r.returncode == 0, r.stdout + r.stderr
     p = subprocess.run([_rerun(), "rrd", "print", str(out["rrd"])], capture_output=True, text=True, timeout=60)
     text = p.stdout
-    for ent, comp in (("/scene/disk", "Transform3D:quaternion"), ("/scene/disk/body", "Cylinders3D"),
+    for ent, comp in (("/scene/disk", "Transform3D:quaternion"), ("/scene/disk/body", "Mesh3D"),
                       ("/scene/disk/mark", "LineStrips3D"), ("/scene/disk_plan", "Transform3D:quaternion"),
-                      ("/scene/workspace", "LineStrips3D"), ("/scene/fingers/sim", "Points3D:positions"),
-                      ("/scene/fingers/plan", "Points3D:positions"), ("/scene/forces/sim", "Arrows3D"),
+                      ("/scene/workspace/edges", "LineStrips3D"), ("/scene/workspace/fill", "Mesh3D"),
+                      ("/scene/workspace/labels", "Points3D:labels"), ("/scene/fingers/sim", "Points3D:positions"),
+                      ("/scene/fingers/plan", "LineStrips3D:strips"), ("/scene/forces/sim", "Arrows3D"),
                       ("/plots/angles", "Scalars:scalars"), ("/plots/velocities", "Scalars:scalars"),
-                      ("/plots/tracking_error", "Scalars:scalars"), ("/plots/contact/finger1", "Scalars:scalars"),
+                      ("/plots/tracking_error/angles", "Scalars:scalars"),
+                      ("/plots/tracking_error/position", "Scalars:scalars"), ("/plots/contact/finger1", "Scalars:scalars"),
                       ("/plots/contact/finger2", "Scalars:scalars"), ("/modes/planned", "StateChange:state"),
-                      ("/modes/contact", "StateChange:state"), ("/events", "TextLog:text"),
+                      ("/modes/planned", "StateConfiguration:colors"), ("/modes/contact/finger1", "StateChange:state"),
+                      ("/modes/contact/finger2", "StateConfiguration:colors"), ("/events", "TextLog:text"),
                       ("/report", "TextDocument")):
         assert any(f"- {ent} - data columns:" in ln and comp in ln for ln in text.splitlines()), ent
+    assert "/scene/forces/feedback" not in text and "/plots/feedback" not in text  # open loop: no feedback drawn
     v = subprocess.run([_rerun(), "rrd", "print", "-vvv", str(out["rrd"])], capture_output=True, text=True, timeout=60)
-    for view in ("Scene (top view", "TimeSeries", "TextLog", "StateTimeline", "Fig. 5(a)", "Fig. 5(b)", "sim_time"):
+    for view in ("Scene from above", "to scale", "TimeSeries", "TextLog", "StateTimeline", "Fig. 5(a)", "Fig. 5(b)",
+                 "dφ/dt", "sim_time"):
         assert view in v.stdout, view
+    assert "φ̇" not in v.stdout and "θ̇" not in v.stdout  # combining dots: Rerun's font cannot draw them
     assert "1001 rows" in text  # plots at 100 Hz over 10 s
+
+
+def test_rrd_is_byte_reproducible(tmp_path, data):
+    """Two writes of the same replay give identical bytes (ids, store ids, footer order fixed), and Rerun
+    accepts the file; another replay gets other ids."""
+    from graspgait.validate import rrd_ids
+
+    plan, replay, report = data
+    a, b = tmp_path / "a.rrd", tmp_path / "b.rrd"
+    write_rrd(plan, replay, report, a)
+    write_rrd(plan, replay, report, b)
+    assert a.read_bytes() == b.read_bytes()
+    r = subprocess.run([_rerun(), "rrd", "verify", str(a)], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stdout + r.stderr
+    ids = rrd_ids.row_ids(a.read_bytes())
+    assert len({bytes(x) for x in ids}) == len(ids)  # row ids stay unique
+    assert b"start_time" not in a.read_bytes()  # no wall-clock recording property
+    other = dataclasses.replace(replay, x_sim=replay.x_sim + 1e-6)
+    c = tmp_path / "c.rrd"
+    write_rrd(plan, other, report, c)
+    ids_c = {bytes(x) for x in rrd_ids.row_ids(c.read_bytes())}
+    assert not ids_c & {bytes(x) for x in ids}  # ids derive from the recording
+
+
+def test_rrd_static_latest_row_wins_after_renumbering(tmp_path):
+    """Renumbering keeps the order of row ids: of two static writes to one entity, the later stays the latest."""
+    import rerun as rr
+
+    from graspgait.validate import rrd_ids
+
+    p = tmp_path / "x.rrd"
+    rec = rr.RecordingStream("graspgait_test", recording_id="fixed", send_properties=False)
+    rec.save(str(p))
+    rec.log("thing", rr.TextDocument("first"), static=True)
+    rec.flush()
+    rec.log("thing", rr.TextDocument("second"), static=True)
+    rec.flush()
+    rec.disconnect()
+    out = rrd_ids.canonical_rrd(p.read_bytes(), "fixed")
+    p.write_bytes(out)
+    rows = rrd_ids.row_ids(out)
+    assert rows.shape[0] == 2 and bytes(rows[0]) < bytes(rows[1])
+    r = subprocess.run([_rerun(), "rrd", "print", "-vvv", str(p)], capture_output=True, text=True, timeout=60)
+    assert r.stdout.index("first") < r.stdout.index("second")
+
+
+def _walk(msg):
+    """Every sub-message of a Protobuf message, depth first."""
+    yield msg
+    for fd, value in msg.ListFields():
+        if fd.message_type is None:
+            continue
+        for v in (value if getattr(fd, "is_repeated", False) or isinstance(value, Sequence) else [value]):
+            yield from _walk(v)
+
+
+# Quaternions are written from float64 sin/cos of half angles: unit to round-off.
+UNIT_QUATERNION_TOL = 1e-9
+
+
+def test_every_quaternion_is_unit(out):
+    msgs, _ = _read(out["mcap"])
+    n = 0
+    for topic, _, _, _, proto, _ in msgs:
+        for m in _walk(proto):
+            if m.DESCRIPTOR.full_name == "foxglove.Quaternion":
+                n += 1
+                norm = math.sqrt(m.x ** 2 + m.y ** 2 + m.z ** 2 + m.w ** 2)
+                assert abs(norm - 1.0) < UNIT_QUATERNION_TOL, (topic, m)
+    assert n > 1000
+
+
+def test_disk_marks_turn_in_foxglove(out, data):
+    """/points/disk and /points/disk_plan are re-stamped at every scene step, so Foxglove (which places a
+    cloud by the /tf at the cloud's stamp) turns them with the disk."""
+    _, replay, _ = data
+    msgs, _ = _read(out["mcap"])
+    tf_times = [m[2] for m in msgs if m[0] == "/tf"]
+    for topic in ("/points/disk", "/points/disk_plan"):
+        stamps = [m[4].timestamp.ToNanoseconds() for m in msgs if m[0] == topic]
+        assert stamps == tf_times, topic
+        assert all(m[4].frame_id in ("disk", "disk_plan") for m in msgs if m[0] == topic)
+
+
+def test_mcap_events_at_their_real_times(tmp_path, data):
+    """An event after the plan's end (the last landing, in the settling window) keeps its time; the
+    verdict comes after it."""
+    from graspgait.validate.types import ContactEvent
+
+    plan, replay, report = data
+    late = plan.task.duration_s + 0.0092
+    rep = dataclasses.replace(replay, contact_events=replay.contact_events + (ContactEvent(late, 1, "make"),))
+    p = tmp_path / "late.mcap"
+    mcap_log.write_mcap(plan, rep, p, report=report)
+    msgs, _ = _read(p)
+    ev = [(m[2], m[4].message) for m in msgs if m[0] == "/events"]
+    landing = next(t for t, text in ev if "contact make: finger 1 at" in text and f"{late:.4f}" in text)
+    assert landing == int(round(late * 1e9))
+    assert "replay" in ev[-1][1] and ev[-1][0] >= landing
+
+
+def test_foxglove_layout_parses_and_names_existing_topics(out):
+    from graspgait.validate.foxglove_layout import topics_named
+
+    lay = json.loads(out["layout"].read_text())
+    assert {"configById", "layout"} <= set(lay)
+    msgs, _ = _read(out["mcap"])
+    topics = {m[0] for m in msgs}
+    schema_of = {m[0]: m[1] for m in msgs}
+    named = topics_named(lay)
+    assert named and named <= topics, named - topics
+    kinds = {k.split("!")[0] for k in lay["configById"]}
+    assert {"3D", "Plot", "RosOut"} <= kinds
+    three_d = next(v for k, v in lay["configById"].items() if k.startswith("3D!"))
+    assert three_d["topics"]["/scene/static"]["visible"] and three_d["topics"]["/scene/dynamic"]["visible"]
+    assert three_d["scene"]["transforms"]["showLabel"] is False  # no frame label over the disk
+    for cfg in lay["configById"].values():
+        for path in cfg.get("paths", []):
+            topic, field = path["value"].split(".", 1)
+            fields = mcap_log.numeric_message_class(schema_of[topic]).DESCRIPTOR.fields_by_name
+            assert field in fields, path["value"]
+
+    def panels(node):
+        return [node] if isinstance(node, str) else panels(node["first"]) + panels(node["second"])
+
+    assert sorted(panels(lay["layout"])) == sorted(lay["configById"])
+
+
+def test_feedback_force_is_drawn_when_present(tmp_path, data):
+    """A replay with a nonzero feedback-force series gets a /feedback topic, arrows and a Rerun plot."""
+    plan, replay, report = data
+    fb = np.zeros((replay.t.size, 4))
+    fb[:, 0] = 0.1 * np.sin(replay.t)
+    rep = types.SimpleNamespace(**{f.name: getattr(replay, f.name) for f in dataclasses.fields(replay)}, u_feedback=fb)
+    p = tmp_path / "fb.mcap"
+    mcap_log.write_mcap(plan, rep, p, report=report)
+    msgs, _ = _read(p)
+    got = [m[4] for m in msgs if m[0] == "/feedback"]
+    assert len(got) == len(mcap_log.logged_indices(replay))
+    assert got[-1].u1x == pytest.approx(fb[mcap_log.logged_indices(replay)[-1], 0])
+    dyn = [m[4] for m in msgs if m[0] == "/scene/dynamic"]
+    assert "feedback_forces" in {e.id for e in dyn[len(dyn) // 2].entities}
+    rrd = tmp_path / "fb.rrd"
+    write_rrd(plan, rep, report, rrd)
+    text = subprocess.run([_rerun(), "rrd", "print", str(rrd)], capture_output=True, text=True, timeout=60).stdout
+    assert "/scene/forces/feedback" in text and "/plots/feedback" in text
 
 
 def test_figure_png(out):
@@ -264,13 +421,30 @@ def test_open_instructions_and_spawn(out, monkeypatch):
     lines = open_instructions(out)
     text = "\n".join(lines)
     assert f"rerun {out['rrd']}" in text and "Foxglove" in text and f"rerun {out['mcap']}" in text
-    from graspgait.models.mjcf import SCENE_PATH
-
-    assert f"{sys.executable} -m mujoco.viewer --mjcf {SCENE_PATH}" in text and SCENE_PATH.is_file()
+    assert f"Layouts → Import from file → {out['layout']}" in text
+    assert f"{sys.executable} -m mujoco.viewer --mjcf {out['scene']}" in text  # the task's own scene
     monkeypatch.delenv("DISPLAY", raising=False)
     monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
     if sys.platform.startswith("linux"):
         assert spawn_viewer(out["rrd"]).startswith("no viewer started: no display")
+
+
+def test_out_folder_holds_the_tasks_own_model(tmp_path, data):
+    """model.xml and scene.xml in the out folder are the replayed task's (not the packaged default)."""
+    import mujoco
+
+    from graspgait.models.task import Task
+    from synthetic import synthetic_plan as make_plan
+
+    plan, replay, _ = data
+    task = Task(disk_inertia_kgm2=2.0, friction_coefficient=0.7)
+    p = make_plan(task)
+    rep = synthetic_replay(p)
+    paths = write_logs(compute_report(p, rep), tmp_path, figure=False)
+    scene_model = mujoco.MjModel.from_xml_path(str(paths["scene"]))
+    assert scene_model.body("disk").inertia[2] == pytest.approx(2.0)
+    assert scene_model.pair_friction[0, 0] == pytest.approx(0.7)
+    assert f"--mjcf {paths['scene']}" in "\n".join(open_instructions(paths))
 
 
 @pytest.mark.slow

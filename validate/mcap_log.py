@@ -49,10 +49,11 @@ from foxglove_schemas_protobuf.PackedElementField_pb2 import PackedElementField
 from foxglove_schemas_protobuf.PointCloud_pb2 import PointCloud
 from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
 
-from graspgait.models import palette
+from graspgait.models import geometry, palette
 from graspgait.models.files import atomic_write_bytes
 from graspgait.models.state import FINGER, FINGERS, PHI, PHI_DOT, STATE_NAMES, THETA_COLS, contact_components
 from graspgait.planner.planfile import Plan
+from graspgait.validate import scene
 from graspgait.validate.events import ERROR, INFO, WARNING, event_log
 from graspgait.validate.mcap_writer import mcap_bytes
 from graspgait.validate.metrics import Report
@@ -60,8 +61,6 @@ from graspgait.validate.types import Replay
 
 LOG_RATE_HZ = 100.0  # numeric topics: one message per replay sample at this rate (every 10th at 1 ms)
 SCENE_RATE_HZ = 25.0  # /tf, /scene/dynamic, /points/fingers (and the Rerun scene): smooth enough for a disk turning ≤ 10°/s
-FORCE_SCALE_M_PER_N = 0.15  # drawn length of a contact-force arrow per newton
-MIN_TIP_DRAW_DIAMETER_M = 0.06  # finger tips are drawn at least this big (the real tip is 2 cm)
 
 WORLD_FRAME, DISK_FRAME, DISK_PLAN_FRAME = "world", "disk", "disk_plan"
 
@@ -72,7 +71,8 @@ ERROR_FIELDS = tuple(STATE_NAMES) + ("phi_deg", "theta1_deg", "theta2_deg", "fin
                                      "finger2_position_mm")
 CONTACT_FIELDS = ("F1x", "F1y", "F2x", "F2y") + tuple(
     f"finger{i}_{q}" for i in (1, 2)
-    for q in ("normal_N", "tangential_N", "tangential_abs_N", "mu_normal_N", "in_contact", "penetration_mm"))
+    for q in ("normal_N", "tangential_N", "tangential_abs_N", "mu_normal_N", "friction_limit_N", "in_contact",
+              "penetration_mm"))
 INPUT_FIELDS = ("u1x", "u1y", "u2x", "u2y")
 
 NUMERIC_SCHEMAS = {"graspgait.State": STATE_FIELDS, "graspgait.TrackingError": ERROR_FIELDS,
@@ -81,9 +81,11 @@ NUMERIC_TOPICS = {"/plan/state": "graspgait.State", "/sim/state": "graspgait.Sta
                   "/tracking_error": "graspgait.TrackingError", "/plan/contact": "graspgait.Contact",
                   "/sim/contact": "graspgait.Contact", "/input": "graspgait.Input"}
 SCENE_TOPICS = {"/tf": "foxglove.FrameTransforms", "/scene/dynamic": "foxglove.SceneUpdate",
-                "/points/fingers": "foxglove.PointCloud"}
-STATIC_TOPICS = {"/scene/static": "foxglove.SceneUpdate", "/points/disk": "foxglove.PointCloud",
-                 "/points/disk_plan": "foxglove.PointCloud", "/points/workspace": "foxglove.PointCloud"}
+                "/points/fingers": "foxglove.PointCloud", "/points/disk": "foxglove.PointCloud",
+                "/points/disk_plan": "foxglove.PointCloud"}
+STATIC_TOPICS = {"/scene/static": "foxglove.SceneUpdate", "/points/workspace": "foxglove.PointCloud"}
+FEEDBACK_TOPICS = {"/feedback": "graspgait.Input"}
+"""Only when the replay has a feedback-force series (`replay.u_feedback`, not all zero)."""
 EVENT_TOPICS = {"/events": "foxglove.Log"}
 TOPICS = {**NUMERIC_TOPICS, **SCENE_TOPICS, **STATIC_TOPICS, **EVENT_TOPICS}
 
@@ -171,11 +173,12 @@ def _state_table(x: np.ndarray, phase: np.ndarray) -> np.ndarray:
 
 
 def _contact_table(force: np.ndarray, theta: np.ndarray, in_contact: np.ndarray, pen_m: np.ndarray,
-                   mu: float) -> np.ndarray:
+                   mu: float, limit: float | None) -> np.ndarray:
     normal, tang = contact_components(force, theta)
     cols = [force]
     for i in (0, 1):
-        cols += [normal[:, i:i + 1], tang[:, i:i + 1], np.abs(tang[:, i:i + 1]), mu * normal[:, i:i + 1],
+        lim = np.full((len(normal), 1), np.nan) if limit is None else limit * np.maximum(normal[:, i:i + 1], 0.0)
+        cols += [normal[:, i:i + 1], tang[:, i:i + 1], np.abs(tang[:, i:i + 1]), mu * normal[:, i:i + 1], lim,
                  in_contact[:, i:i + 1].astype(float), 1e3 * pen_m[:, i:i + 1]]
     return np.hstack(cols)
 
@@ -190,101 +193,101 @@ def numeric_tables(plan: Plan, replay: Replay, idx: np.ndarray) -> dict[str, np.
     err = xs - xp
     fe_mm = 1e3 * np.linalg.norm(replay.finger_pos_sim[idx] - replay.finger_pos_plan[idx], axis=-1)
     mu = task.friction_coefficient
-    return {
+    limit = scene.friction_limit_coefficient(plan)
+    out = {
         "/plan/state": _state_table(xp, mode),
         "/sim/state": _state_table(xs, mode),
         "/tracking_error": np.column_stack([err, np.degrees(err[:, [PHI] + THETA_COLS]), fe_mm]),
         "/plan/contact": _contact_table(replay.contact_force_plan[idx], xp[:, THETA_COLS], planned_contact,
-                                        np.zeros((idx.size, 2)), mu),
+                                        np.zeros((idx.size, 2)), mu, limit),
         "/sim/contact": _contact_table(replay.contact_force_sim[idx], xs[:, THETA_COLS], replay.in_contact[idx],
-                                       replay.penetration_m[idx], mu),
+                                       replay.penetration_m[idx], mu, limit),
         "/input": np.asarray(replay.u, float)[idx],
     }
+    fb = scene.feedback_force(replay)
+    if fb is not None:
+        out["/feedback"] = fb[idx]
+    return out
 
 
 # --- scene ----------------------------------------------------------------------------------------
-_C_DISK, _C_MARK = palette.DISK, palette.DISK_MARK
 _GHOST_ALPHA = palette.GHOST_ALPHA
-_C_GHOST_MARK = palette.with_alpha(_C_MARK, _GHOST_ALPHA)
+_C_GHOST_MARK = palette.with_alpha(palette.DISK_MARK, _GHOST_ALPHA)
 _C_FINGER = (palette.FINGER[1], palette.FINGER[2])
 _C_WORKSPACE = tuple(palette.with_alpha(c, palette.WORKSPACE_ALPHA) for c in _C_FINGER)
-_C_FORCE = palette.CONTACT_FORCE
+_C_RIM = palette.mix(palette.DISK, palette.NEUTRAL, 0.6)
 
 
 def _set_color(c, rgba) -> None:
     c.r, c.g, c.b, c.a = rgba
 
 
-def _set_yaw(q, yaw: float) -> None:
-    q.x, q.y, q.z, q.w = 0.0, 0.0, math.sin(yaw / 2), math.cos(yaw / 2)
-
-
 def _set_ts(ts, ns: int) -> None:
     ts.seconds, ts.nanos = divmod(int(ns), 1_000_000_000)
 
 
-def _tip_diameter(plan: Plan) -> float:
-    return max(2 * plan.task.tip_radius_m, MIN_TIP_DRAW_DIAMETER_M)
+def _identity(pose) -> None:
+    """An explicit zero position and identity orientation (every pose in the file has a unit quaternion)."""
+    pose.position.SetInParent()
+    pose.orientation.x = pose.orientation.y = pose.orientation.z = 0.0
+    pose.orientation.w = 1.0
 
 
-def _add_spoke(entity, radius_m: float, z_m: float, color) -> None:
-    """A line from the disk axis to its rim along the disk frame's x axis: shows the rotation."""
-    mark = entity.lines.add(type=LinePrimitive.LINE_LIST, thickness=0.03, scale_invariant=False)
-    mark.pose.orientation.w = 1.0
-    for px, py in ((0.0, 0.0), (radius_m, 0.0)):
-        p = mark.points.add()
-        p.x, p.y, p.z = px, py, z_m
-    _set_color(mark.color, color)
+def _add_line(entity, points_xy, z_m: float, color, thickness: float, kind=LinePrimitive.LINE_STRIP,
+              scale_invariant: bool = False) -> None:
+    line = entity.lines.add(type=kind, thickness=thickness, scale_invariant=scale_invariant)
+    _identity(line.pose)
+    for x, y in points_xy:
+        p = line.points.add()
+        p.x, p.y, p.z = float(x), float(y), z_m
+    _set_color(line.color, color)
+
+
+def _add_triangles(entity, triangles_xy: np.ndarray, z_m: float, color) -> None:
+    tri = entity.triangles.add()
+    _identity(tri.pose)
+    for x, y in np.asarray(triangles_xy, float).reshape(-1, 2):
+        p = tri.points.add()
+        p.x, p.y, p.z = float(x), float(y), z_m
+    _set_color(tri.color, color)
 
 
 def _static_scene(plan: Plan) -> SceneUpdate:
+    """The disk (a smooth fan in the disk frame: face, rim, mark), the plan's ghost mark, the cones."""
     task = plan.task
-    R, a = task.disk_radius_m, task.workspace_half_angle_rad
+    R = task.disk_radius_m
     su = SceneUpdate()
     disk = su.entities.add(id="disk", frame_id=DISK_FRAME, frame_locked=True)
-    cyl = disk.cylinders.add()
-    cyl.pose.position.z = -0.03
-    cyl.pose.orientation.w = 1.0
-    cyl.size.x = cyl.size.y = 2 * R
-    cyl.size.z = 0.06
-    cyl.bottom_scale = cyl.top_scale = 1.0
-    _set_color(cyl.color, _C_DISK)
-    _add_spoke(disk, R, 0.002, _C_MARK)
-    _add_spoke(su.entities.add(id="disk_plan_mark", frame_id=DISK_PLAN_FRAME, frame_locked=True), R, 0.004,
-               _C_GHOST_MARK)
+    rim = geometry.rim_xy(R)
+    fan = np.stack([np.zeros_like(rim), rim, np.roll(rim, -1, axis=0)], axis=1)
+    _add_triangles(disk, fan, 0.0, palette.DISK)
+    _add_line(disk, np.vstack([rim, rim[:1]]), 0.001, _C_RIM, 0.012 * R)
+    _add_line(disk, [(0.0, 0.0), (R, 0.0)], 0.002, palette.DISK_MARK, 0.03 * R, LinePrimitive.LINE_LIST)
+    _add_line(su.entities.add(id="disk_plan_mark", frame_id=DISK_PLAN_FRAME, frame_locked=True),
+              [(0.0, 0.0), (R, 0.0)], 0.004, _C_GHOST_MARK, 0.012 * R, LinePrimitive.LINE_LIST)
     ws = su.entities.add(id="workspace_cones", frame_id=WORLD_FRAME, frame_locked=True)
-    r_out = 1.35 * R
-    for i, centre in enumerate((0.0, math.pi)):
-        tri = ws.triangles.add()
-        tri.pose.orientation.w = 1.0
-        ang = np.linspace(centre - a, centre + a, 13)
-        for a0, a1 in zip(ang[:-1], ang[1:]):
-            for px, py in ((0.0, 0.0), (r_out * math.cos(a0), r_out * math.sin(a0)),
-                           (r_out * math.cos(a1), r_out * math.sin(a1))):
-                p = tri.points.add()
-                p.x, p.y, p.z = px, py, 0.001
-        _set_color(tri.color, _C_WORKSPACE[i])
-        edge = ws.lines.add(type=LinePrimitive.LINE_LIST, thickness=2.0, scale_invariant=True)
-        edge.pose.orientation.w = 1.0
-        for e in (centre - a, centre + a):
-            for rr_ in (0.0, r_out):
-                p = edge.points.add()
-                p.x, p.y, p.z = rr_ * math.cos(e), rr_ * math.sin(e), 0.001
-        _set_color(edge.color, palette.with_alpha(_C_WORKSPACE[i], palette.EDGE_ALPHA))
-        txt = ws.texts.add(billboard=True, font_size=14.0, scale_invariant=True,
-                           text=f"finger {i + 1} workspace (±{math.degrees(a):.0f}°)")
-        txt.pose.position.x, txt.pose.position.y = (r_out + 0.1) * math.cos(centre), 0.0
-        txt.pose.orientation.w = 1.0
-        _set_color(txt.color, (0.2, 0.2, 0.2, 1.0))
+    for k, i in enumerate(FINGERS):
+        _add_triangles(ws, geometry.cone_fan_triangles_xy(task, i), -0.001, _C_WORKSPACE[k])
+        for edge in geometry.cone_edges_xy(task, i):
+            _add_line(ws, edge, -0.0005, palette.with_alpha(_C_FINGER[k], palette.EDGE_ALPHA), 2.0,
+                      LinePrimitive.LINE_LIST, scale_invariant=True)
+        txt = ws.texts.add(billboard=True, font_size=13.0, scale_invariant=True,
+                           text=f"finger {i} workspace (±{math.degrees(task.workspace_half_angle_rad):.0f}°)")
+        _identity(txt.pose)
+        txt.pose.position.x, txt.pose.position.y = geometry.cone_label_xy(task, i)
+        _set_color(txt.color, palette.mix(_C_FINGER[k], (0, 0, 0, 1), 0.35))
     return su
 
 
 def _point_cloud(frame: str, xyz: np.ndarray, rgba: np.ndarray, ns: int = 0) -> PointCloud:
-    """A foxglove.PointCloud of float32 x, y, z and uint8 red, green, blue, alpha (16-byte stride)."""
+    """A foxglove.PointCloud of float32 x, y, z and uint8 red, green, blue, alpha (16-byte stride).
+
+    Separate red/green/blue/alpha fields: Foxglove colours such a cloud by them by default
+    ("RGBA (separate fields)"), and Rerun's MCAP importer reads them as the points' colours.
+    """
     pc = PointCloud(frame_id=frame, point_stride=16)
     _set_ts(pc.timestamp, ns)
-    pc.pose.position.SetInParent()  # an explicit zero translation: Rerun's importer needs it present
-    pc.pose.orientation.w = 1.0
+    _identity(pc.pose)  # an explicit zero translation: Rerun's importer needs it present
     for j, name in enumerate("xyz"):
         pc.fields.add(name=name, offset=4 * j, type=PackedElementField.FLOAT32)
     for j, name in enumerate(("red", "green", "blue", "alpha")):
@@ -301,36 +304,42 @@ def _pack_points(xyz: np.ndarray, rgba: np.ndarray) -> bytes:
     return rec.tobytes()
 
 
-def _static_clouds(plan: Plan) -> dict[str, PointCloud]:
-    task = plan.task
-    R, a = task.disk_radius_m, task.workspace_half_angle_rad
-    ang = np.linspace(0, 2 * math.pi, 96, endpoint=False)
-    rim = np.column_stack([R * np.cos(ang), R * np.sin(ang), np.zeros_like(ang)])
+def _disk_clouds(plan: Plan) -> dict[str, PointCloud]:
+    """/points/disk (rim and mark) and /points/disk_plan (the planned mark), in the disk frames."""
+    R = plan.task.disk_radius_m
+    rim = geometry.rim_xy(R)
+    rim = np.column_stack([rim, np.zeros(len(rim))])
     rr_ = np.linspace(0.0, R, 21)
     mark = np.column_stack([rr_, np.zeros_like(rr_), np.full_like(rr_, 0.002)])
     disk_xyz = np.vstack([rim, mark])
-    disk_rgba = np.vstack([np.tile(_C_DISK, (rim.shape[0], 1)), np.tile(_C_MARK, (mark.shape[0], 1))])
-    ws_pts, ws_rgba = [], []
-    r_out = np.linspace(0.0, 1.35 * R, 28)
-    for i, centre in enumerate((0.0, math.pi)):
-        for e in (centre - a, centre + a):
-            ws_pts.append(np.column_stack([r_out * math.cos(e), r_out * math.sin(e), np.zeros_like(r_out)]))
-            ws_rgba.append(np.tile(palette.with_alpha(_C_WORKSPACE[i], palette.EDGE_ALPHA), (r_out.size, 1)))
+    disk_rgba = np.vstack([np.tile(_C_RIM, (rim.shape[0], 1)), np.tile(palette.DISK_MARK, (mark.shape[0], 1))])
     return {"/points/disk": _point_cloud(DISK_FRAME, disk_xyz, disk_rgba),
-            "/points/disk_plan": _point_cloud(DISK_PLAN_FRAME, mark, np.tile(_C_GHOST_MARK, (mark.shape[0], 1))),
-            "/points/workspace": _point_cloud(WORLD_FRAME, np.vstack(ws_pts), np.vstack(ws_rgba))}
+            "/points/disk_plan": _point_cloud(DISK_PLAN_FRAME, mark, np.tile(_C_GHOST_MARK, (mark.shape[0], 1)))}
+
+
+def _static_clouds(plan: Plan) -> dict[str, PointCloud]:
+    task = plan.task
+    ws_pts, ws_rgba = [], []
+    r_out = np.linspace(0.0, 1.0, 28)[:, None]
+    for k, i in enumerate(FINGERS):
+        for (x0, y0), (x1, y1) in geometry.cone_edges_xy(task, i):
+            ws_pts.append(np.column_stack([x0 + r_out * (x1 - x0), y0 + r_out * (y1 - y0), np.zeros_like(r_out)]))
+            ws_rgba.append(np.tile(palette.with_alpha(_C_FINGER[k], palette.EDGE_ALPHA), (r_out.size, 1)))
+    return {"/points/workspace": _point_cloud(WORLD_FRAME, np.vstack(ws_pts), np.vstack(ws_rgba))}
 
 
 def _scene_payloads(plan: Plan, replay: Replay, idx: np.ndarray, t_ns: np.ndarray) -> dict[str, list[bytes]]:
-    """Serialised /tf, /scene/dynamic and /points/fingers messages at the samples `idx`."""
+    """Serialised /tf, /scene/dynamic and point-cloud messages at the samples `idx`."""
     task = plan.task
     R = task.disk_radius_m
-    phi_s, phi_p = replay.x_sim[idx, 0], replay.x_plan[idx, 0]
+    phi_s, phi_p = replay.x_sim[idx, PHI], replay.x_plan[idx, PHI]
     pos_s, pos_p = replay.finger_pos_sim[idx], replay.finger_pos_plan[idx]
-    f_s = replay.contact_force_sim[idx].reshape(-1, 2, 2)
-    f_p = replay.contact_force_plan[idx].reshape(-1, 2, 2)
+    scale = scene.force_scale_m_per_N(plan, replay)
+    f_s = replay.contact_force_sim[idx].reshape(-1, 2, 2) * scale
+    f_p = replay.contact_force_plan[idx].reshape(-1, 2, 2) * scale
     th_s, th_p = replay.x_sim[idx][:, THETA_COLS], replay.x_plan[idx][:, THETA_COLS]
-    d = _tip_diameter(plan)
+    d = 2 * geometry.tip_draw_radius_m(task)
+    fb = scene.feedback_force(replay)
 
     # /tf template
     tf = FrameTransforms()
@@ -339,42 +348,54 @@ def _scene_payloads(plan: Plan, replay: Replay, idx: np.ndarray, t_ns: np.ndarra
     for tr in (tr_s, tr_p):
         tr.translation.SetInParent()
         tr.rotation.SetInParent()
-    # /scene/dynamic template: 4 spheres (2 sim, 2 ghost), 4 arrows (sim, plan × 2 fingers)
+    # /scene/dynamic template: 4 spheres (2 sim, 2 ghost), 4 arrows (sim, plan x 2 fingers) [+ 2 feedback]
     su = SceneUpdate()
     ent_s = su.entities.add(id="fingers_sim", frame_id=WORLD_FRAME)
     ent_p = su.entities.add(id="fingers_plan", frame_id=WORLD_FRAME)
     ent_f = su.entities.add(id="contact_forces", frame_id=WORLD_FRAME)
+    ents = [ent_s, ent_p, ent_f]
     spheres = []
     for ent, alpha in ((ent_s, 1.0), (ent_p, _GHOST_ALPHA)):
-        for i in (0, 1):
+        for k in (0, 1):
             sp = ent.spheres.add()
             sp.size.x = sp.size.y = sp.size.z = d
-            sp.pose.orientation.w = 1.0
-            _set_color(sp.color, _C_FINGER[i][:3] + (alpha,))
+            _identity(sp.pose)
+            _set_color(sp.color, _C_FINGER[k][:3] + (alpha,))
             spheres.append(sp)
-    arrows = []
-    for alpha in (1.0, _GHOST_ALPHA):
-        for i in (0, 1):
-            ar = ent_f.arrows.add(shaft_diameter=0.025, head_diameter=0.06)
-            _set_color(ar.color, palette.with_alpha(_C_FORCE, alpha))
-            arrows.append(ar)
-    ents = (ent_s, ent_p, ent_f)
-    # force arrows end at the contact point (on the rim) and point along the force
+    # a dark outline round each simulated tip: it reads against the disk and its own cone alike
+    outline = geometry.ring_xy(np.zeros(2), 0.5 * d, 24)
+    outlines = []
+    for k in (0, 1):
+        _add_line(ent_s, outline, 0.5 * d, palette.NEUTRAL, 2.0, scale_invariant=True)
+        outlines.append(ent_s.lines[-1])
+    heads = [geometry.contact_points_xy(R, th_s), geometry.contact_points_xy(R, th_p)]
+    vecs = [f_s, f_p]
+    colours = [palette.CONTACT_FORCE, palette.with_alpha(palette.CONTACT_FORCE, _GHOST_ALPHA)]
+    z_arrow = [0.05 * R, 0.04 * R]
+    arrow_ents = [ent_f, ent_f]
+    if fb is not None:
+        ent_fb = su.entities.add(id="feedback_forces", frame_id=WORLD_FRAME)
+        ents.append(ent_fb)
+        v_fb = fb[idx].reshape(-1, 2, 2) * scale
+        heads.append(pos_s + v_fb)  # the feedback force acts on the finger: the arrow ends at its tip
+        vecs.append(v_fb)
+        colours.append(palette.FEEDBACK_FORCE)
+        z_arrow.append(0.06 * R)
+        arrow_ents.append(ent_fb)
+    arrows, poses, shown, zs = [], [], [], []
+    for ent, head, vec, colour, z in zip(arrow_ents, heads, vecs, colours, z_arrow):
+        pose = geometry.arrow_poses(head, vec)
+        for k in (0, 1):
+            ar = ent.arrows.add(shaft_diameter=0.025 * R, head_diameter=0.06 * R)
+            _identity(ar.pose)
+            _set_color(ar.color, colour)
+            arrows.append((ar, colour[3]))
+            poses.append({key: val[:, k] for key, val in pose.items()})
+            zs.append(z)
     n = idx.size
     all_pos = np.concatenate([pos_s, pos_p], 1)  # (n, 4, 2)
-    all_f = np.concatenate([f_s, f_p], 1)
-    all_th = np.concatenate([th_s, th_p], 1)
-    contact_pt = R * np.stack([np.cos(all_th), np.sin(all_th)], -1)
-    mag = np.linalg.norm(all_f, axis=-1)
-    length = mag * FORCE_SCALE_M_PER_N
-    head = np.minimum(0.3 * length, 0.08)
-    tail = contact_pt - all_f * FORCE_SCALE_M_PER_N
-    yaw = np.arctan2(all_f[..., 1], all_f[..., 0])
-    qz, qw = np.sin(yaw / 2), np.cos(yaw / 2)
-    shown = mag > 1e-6
     qz_s, qw_s = np.sin(phi_s / 2), np.cos(phi_s / 2)  # yaw quaternion of the disk frames
     qz_p, qw_p = np.sin(phi_p / 2), np.cos(phi_p / 2)
-    base_alpha = [1.0, 1.0, _GHOST_ALPHA, _GHOST_ALPHA]
 
     tf_out, su_out, pc_out = [], [], []
     rgba = np.array([_C_FINGER[0], _C_FINGER[1], _C_FINGER[0][:3] + (_GHOST_ALPHA,),
@@ -387,6 +408,8 @@ def _scene_payloads(plan: Plan, replay: Replay, idx: np.ndarray, t_ns: np.ndarra
     rec["c"] = np.clip(np.rint(rgba * 255), 0, 255)
     pc_data = rec.tobytes()
     width = 4 * 16
+    disk_clouds = _disk_clouds(plan)
+    disk_out = {topic: [] for topic in disk_clouds}
     for k in range(n):
         ns = int(t_ns[k])
         sec, nsec = divmod(ns, 1_000_000_000)
@@ -398,21 +421,29 @@ def _scene_payloads(plan: Plan, replay: Replay, idx: np.ndarray, t_ns: np.ndarra
             ent.timestamp.seconds, ent.timestamp.nanos = sec, nsec
         for j in range(4):
             p = spheres[j].pose.position
-            p.x, p.y = all_pos[k, j, 0], all_pos[k, j, 1]
-            ar = arrows[j]
-            if shown[k, j]:
-                ar.pose.position.x, ar.pose.position.y, ar.pose.position.z = tail[k, j, 0], tail[k, j, 1], 0.05
-                ar.pose.orientation.z, ar.pose.orientation.w = qz[k, j], qw[k, j]
-                ar.shaft_length, ar.head_length = length[k, j] - head[k, j], head[k, j]
-                ar.color.a = base_alpha[j]
-            else:
+            p.x, p.y, p.z = all_pos[k, j, 0], all_pos[k, j, 1], 0.5 * d  # resting on the disk's face
+        for j in (0, 1):
+            outlines[j].pose.position.x, outlines[j].pose.position.y = all_pos[k, j, 0], all_pos[k, j, 1]
+        for (ar, alpha), pose, z in zip(arrows, poses, zs):
+            length = pose["length"][k]
+            q = pose["quaternion"][k]
+            ar.pose.position.x, ar.pose.position.y, ar.pose.position.z = pose["tail"][k, 0], pose["tail"][k, 1], z
+            ar.pose.orientation.z, ar.pose.orientation.w = q[2], q[3]
+            if length > 1e-9:
+                head = min(0.3 * length, 0.08 * R)
+                ar.shaft_length, ar.head_length = length - head, head
+                ar.color.a = alpha
+            else:  # no force: an invisible arrow (still a valid pose)
                 ar.shaft_length = ar.head_length = 0.0
                 ar.color.a = 0.0
         su_out.append(su.SerializeToString())
         pc.timestamp.seconds, pc.timestamp.nanos = sec, nsec
         pc.data = pc_data[k * width:(k + 1) * width]
         pc_out.append(pc.SerializeToString())
-    return {"/tf": tf_out, "/scene/dynamic": su_out, "/points/fingers": pc_out}
+        for topic, cloud in disk_clouds.items():  # re-stamped: Foxglove places a cloud by the /tf at its stamp
+            cloud.timestamp.seconds, cloud.timestamp.nanos = sec, nsec
+            disk_out[topic].append(cloud.SerializeToString())
+    return {"/tf": tf_out, "/scene/dynamic": su_out, "/points/fingers": pc_out, **disk_out}
 
 
 _LOG_LEVEL = {INFO: Log.INFO, WARNING: Log.WARNING, ERROR: Log.ERROR}
@@ -458,11 +489,14 @@ def write_mcap(plan: Plan, replay: Replay, path: str | os.PathLike, *, rate_hz: 
     logs = _event_logs(plan, replay, report)
     payloads["/events"] = (np.array([ns for ns, _ in logs], np.int64), [lg.SerializeToString() for _, lg in logs])
 
+    topics = dict(TOPICS)
+    if "/feedback" in payloads:
+        topics.update(FEEDBACK_TOPICS)
     schemas: dict[str, bytes] = {}
     numeric_data = _numeric_schema_data()
     fox = {"foxglove.FrameTransforms": FrameTransforms, "foxglove.SceneUpdate": SceneUpdate,
            "foxglove.PointCloud": PointCloud, "foxglove.Log": Log}
-    for name in sorted(set(TOPICS.values())):
+    for name in sorted(set(topics.values())):
         schemas[name] = numeric_data if name in NUMERIC_SCHEMAS else \
             build_file_descriptor_set(fox[name]).SerializeToString()
     task = plan.task
@@ -476,7 +510,7 @@ def write_mcap(plan: Plan, replay: Replay, path: str | os.PathLike, *, rate_hz: 
         "task": json.dumps(task.to_dict(), sort_keys=True),
     }
     # merge every topic into one time-ordered stream (stable: topic order breaks ties)
-    order_topics = list(TOPICS)
+    order_topics = list(topics)
     all_t = np.concatenate([payloads[tp][0] for tp in order_topics])
     all_rank = np.concatenate([np.full(payloads[tp][0].size, r) for r, tp in enumerate(order_topics)])
     all_seq = np.concatenate([np.arange(payloads[tp][0].size) for tp in order_topics])
@@ -484,7 +518,7 @@ def write_mcap(plan: Plan, replay: Replay, path: str | os.PathLike, *, rate_hz: 
     for tp in order_topics:
         datas += payloads[tp][1]
     order = np.lexsort((all_rank, all_t))
-    data = mcap_bytes(schemas, {tp: TOPICS[tp] for tp in order_topics}, metadata,
+    data = mcap_bytes(schemas, {tp: topics[tp] for tp in order_topics}, metadata,
                              channel=all_rank[order] + 1, log_time=all_t[order], sequence=all_seq[order],
                              payloads=[datas[i] for i in order.tolist()])
     atomic_write_bytes(path, data)
