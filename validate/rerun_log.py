@@ -117,9 +117,11 @@ def _deterministic_id(*parts: str) -> uuid.UUID:
 
 
 def _recording_id(plan: Plan, replay: Replay) -> str:
-    """A recording id derived from the data, so identical runs carry the same id."""
+    """A recording id derived from the logged data, so identical runs carry the same id."""
     h = hashlib.sha256()
-    for a in (replay.t, replay.x_sim, replay.x_plan, np.asarray(plan.switch_times, float)):
+    ip = logged_indices(replay, LOG_RATE_HZ)
+    for a in (replay.t[ip], replay.x_sim[ip], replay.x_plan[ip], replay.contact_force_sim[ip],
+              np.asarray(plan.switch_times, float)):
         h.update(np.ascontiguousarray(a, float).tobytes())
     return str(uuid.UUID(bytes=h.digest()[:16], version=5))
 

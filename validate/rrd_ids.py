@@ -33,6 +33,7 @@ import hashlib
 import struct
 
 import lz4.block
+import xxhash
 import numpy as np
 import pyarrow as pa
 
@@ -133,45 +134,9 @@ def _store_key(store_id: bytes) -> tuple[int, bytes]:
     return int(_field(f, 1) or 0), bytes(_field(f, 2) or b"")
 
 
-# --- xxHash32 (the footer checksum) -------------------------------------------------------------------
-_P1, _P2, _P3, _P4, _P5 = 2654435761, 2246822519, 3266489917, 668265263, 374761393
-_M32 = 0xFFFFFFFF
-
-
-def _rotl(x: int, r: int) -> int:
-    return ((x << r) | (x >> (32 - r))) & _M32
-
-
 def xxh32(data: bytes, seed: int = 0) -> int:
-    """The 32-bit xxHash of `data` (reference algorithm; ~10 ms for the 80 kB footer of a run)."""
-    n, i = len(data), 0
-    if n >= 16:
-        v = [(seed + _P1 + _P2) & _M32, (seed + _P2) & _M32, seed & _M32, (seed - _P1) & _M32]
-        stripes = n // 16
-        words = struct.unpack_from(f"<{stripes * 4}I", data, 0)
-        v1, v2, v3, v4 = v
-        for k in range(0, stripes * 4, 4):
-            v1 = _rotl((v1 + words[k] * _P2) & _M32, 13) * _P1 & _M32
-            v2 = _rotl((v2 + words[k + 1] * _P2) & _M32, 13) * _P1 & _M32
-            v3 = _rotl((v3 + words[k + 2] * _P2) & _M32, 13) * _P1 & _M32
-            v4 = _rotl((v4 + words[k + 3] * _P2) & _M32, 13) * _P1 & _M32
-        i = stripes * 16
-        h = (_rotl(v1, 1) + _rotl(v2, 7) + _rotl(v3, 12) + _rotl(v4, 18)) & _M32
-    else:
-        h = (seed + _P5) & _M32
-    h = (h + n) & _M32
-    while i + 4 <= n:
-        h = _rotl((h + struct.unpack_from("<I", data, i)[0] * _P3) & _M32, 17) * _P4 & _M32
-        i += 4
-    while i < n:
-        h = _rotl((h + data[i] * _P5) & _M32, 11) * _P1 & _M32
-        i += 1
-    h ^= h >> 15
-    h = h * _P2 & _M32
-    h ^= h >> 13
-    h = h * _P3 & _M32
-    h ^= h >> 16
-    return h
+    """The 32-bit xxHash of `data` (the footer checksum)."""
+    return xxhash.xxh32_intdigest(data, seed)
 
 
 # --- the stream --------------------------------------------------------------------------------------
