@@ -154,8 +154,8 @@ def write_video(report: Report, path: str | os.PathLike, *, width: int = DEFAULT
                 progress: Callable[[int, int], None] | None = None) -> Path:
     """Render the replay of `report` to an H.264 MP4 at `path` (written atomically).
 
-    The video runs from 0 to the end of the replay (the plan's duration plus the settling window in
-    which the last landing is observed) at `fps` frames per second.
+    The video runs from 0 to the last sample of the replay's time series (the plan's duration) at
+    `fps` frames per second.
 
     Args:
         report: the Report of a replay (carries plan and replay).
