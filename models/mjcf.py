@@ -21,6 +21,7 @@ Conventions the replay relies on:
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import mujoco
@@ -389,8 +390,6 @@ def scene_xml(task: Task = Task(), model_file: str = XML_PATH.name) -> str:
     """The viewer scene of `task`: includes `model_file` (the model of the same task) and adds lights, a
     floor, cameras that frame disk, fingers and cones, the workspace cones (visual only) and a 1080p
     offscreen buffer."""
-    import math
-
     R = task.disk_radius_m
     content_r = geometry.cone_draw_radius_m(task)
     extent = SCENE_EXTENT_PER_CONTENT_RADIUS * content_r
