@@ -16,8 +16,10 @@ Constraint sets:
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import math
+import threading
 from typing import Callable
 
 import casadi as ca
@@ -27,7 +29,7 @@ from graspgait.models.state import (CONE_AXIS_RAD, CONTACT_FORCE_NAMES, FINGER, 
                                     PHI_DOT, STATE_NAMES, normal_tangential, other, polar_to_world)
 from graspgait.models.task import MAX_SWITCHES, Task
 from graspgait.planner.dynamics import finger_disk_rhs, sticking_contact_force
-from graspgait.planner.ocp import OCPResult, Problem, Transcription
+from graspgait.planner.ocp import HS_EXPORT_REFINE, OCPResult, Problem, Transcription
 from graspgait.planner.planfile import Plan
 
 CONSTRAINT_SETS = ("realistic", "paper")
@@ -39,6 +41,18 @@ keeps the first sub-problems from trading feasibility for cost (measured on the 
 converges in 10 outer / 475 Newton steps, ~10 s; ALGENCAN's default rule, 50, reaches the same plan in
 1 700 Newton steps, ~36 s; without slack variables, 830)."""
 MIN_PHASE_FRACTION = 0.02  # each phase lasts at least this fraction of the duration
+
+TASK_PARAMETERS = ("disk_radius_m", "disk_inertia_kgm2", "finger1_mass_kg", "finger2_mass_kg", "tip_radius_m",
+                   "workspace_half_angle_rad", "friction_coefficient", "min_normal_force_N", "rotation_rad",
+                   "duration_s", "clearance_m")
+"""Task constants the NLP takes as parameters (finger_mass_kg as one parameter per finger)."""
+MARGIN_PARAMETERS = ("liftoff_normal_force_N", "unload_fraction", "contact_hold_factor", "friction_margin")
+"""PlannerOptions margins the NLP takes as parameters: changing them needs no new transcription."""
+SENSITIVITY_FIELDS = ("duration_s", "rotation_rad", "disk_inertia_kgm2", "friction_coefficient",
+                      "min_normal_force_N", "workspace_half_angle_rad")
+"""Task fields whose cost sensitivity dJ/d(field) a plan records."""
+SOLVER_CACHE_SIZE = 16
+"""Transcribed NLPs (with their built solvers) kept per process, most recently used first."""
 
 
 class InfeasibleTaskError(ValueError):
@@ -146,28 +160,55 @@ def initial_state(task: Task) -> np.ndarray:
     return x0
 
 
-def _interior(tau: np.ndarray, bound: np.ndarray) -> np.ndarray:
-    """A bound only strictly inside the phase: at the switches the landing/lift-off conditions hold,
-    and an active bound there as well would make the active constraints linearly dependent."""
-    return np.where((tau > 0) & (tau < 1), bound, -np.inf)
+class _SymbolicTask:
+    """The task's constants as NLP parameters, with `Task`'s attribute names (what the dynamics read)."""
+
+    def __init__(self, p: dict):
+        self.disk_radius_m, self.disk_inertia_kgm2 = p["disk_radius_m"], p["disk_inertia_kgm2"]
+        self.finger_mass_kg = (p["finger1_mass_kg"], p["finger2_mass_kg"])
+        self.tip_radius_m = p["tip_radius_m"]
+        self.workspace_half_angle_rad = p["workspace_half_angle_rad"]
+        self.friction_coefficient, self.min_normal_force_N = p["friction_coefficient"], p["min_normal_force_N"]
+        self.rotation_rad, self.duration_s, self.clearance_m = p["rotation_rad"], p["duration_s"], p["clearance_m"]
+
+    @property
+    def contact_radius_m(self):
+        return self.disk_radius_m + self.tip_radius_m
+
+
+def parameter_values(task: Task, options: PlannerOptions) -> dict[str, float]:
+    """The NLP parameters' values for a task and planner options (TASK_PARAMETERS, MARGIN_PARAMETERS)."""
+    v = {name: getattr(task, name) for name in TASK_PARAMETERS if hasattr(task, name)}
+    v["finger1_mass_kg"], v["finger2_mass_kg"] = task.finger_mass_kg
+    v.update({name: getattr(options, name) for name in MARGIN_PARAMETERS})
+    return {name: float(v[name]) for name in TASK_PARAMETERS + MARGIN_PARAMETERS}
 
 
 def build_problem(task: Task, options: PlannerOptions = PlannerOptions()) -> Problem:
-    """The grasp-gait variational problem for `task` (paper §4), on the general planner."""
+    """The grasp-gait variational problem for `task` (paper §4), on the general planner.
+
+    Every task constant and margin is a parameter of the problem (set to `task`'s and `options`'
+    values), so its transcription serves every task with the same switch count, grid, transcription
+    and constraint set.
+    """
     if options.constraints not in CONSTRAINT_SETS:
         raise ValueError(f"unknown constraint set {options.constraints!r}; use one of {CONSTRAINT_SETS}")
     realistic = options.constraints == "realistic"
-    R, Rc, alpha = task.disk_radius_m, task.contact_radius_m, task.workspace_half_angle_rad
-    mu, fmin, clear = task.friction_coefficient * options.friction_margin, task.min_normal_force_N, task.clearance_m
+    values = parameter_values(task, options)
+    ocp = Problem(STATE_NAMES, INPUT_NAMES, CONTACT_FORCE_NAMES, t_initial=0.0)
+    prm = {name: ocp.parameter(name, v) for name, v in values.items()}
+    st = _SymbolicTask(prm)
+    ocp.t_final = st.duration_s
+    ocp.min_phase_duration = MIN_PHASE_FRACTION * st.duration_s
+    R, Rc, alpha = st.disk_radius_m, st.contact_radius_m, st.workspace_half_angle_rad
+    mu, fmin, clear = st.friction_coefficient * prm["friction_margin"], st.min_normal_force_N, st.clearance_m
 
     def dynamics(x, u, z):  # eqs. 17–18 with the contact force z the sticking contact determines
-        return finger_disk_rhs(task, x, u, z)
+        return finger_disk_rhs(st, x, u, z)
 
     def energy(x, u, z):  # eq. 21
         return 0.5 * ca.sumsqr(u)
 
-    ocp = Problem(STATE_NAMES, INPUT_NAMES, CONTACT_FORCE_NAMES, t_initial=0.0, t_final=task.duration_s,
-                  min_phase_duration=MIN_PHASE_FRACTION * task.duration_s)
     guesses, switch_guess = _guess(task)
     for j, mode in enumerate(task.modes):
         c = task.contact_finger(j)
@@ -176,7 +217,7 @@ def build_problem(task: Task, options: PlannerOptions = PlannerOptions()) -> Pro
         # The contact force is the one that keeps the contact finger sticking, r̈ = 0 and (R+ρ)θ̈ = Rφ̈
         # (its position and velocity levels are imposed where it lands); the free finger exerts none
         # (eq. 25). Derived rather than free, the forces cost the NLP no variables or equality rows.
-        ph.set_outputs(lambda x, u, c=c: sticking_contact_force(task, x, u, c))
+        ph.set_outputs(lambda x, u, c=c: sticking_contact_force(st, x, u, c))
         if j > 0:  # the landing finger arrives at the rim with matched velocity: no impact (paper §4.1)
             ph.subject_to_start("landing_radius", lambda p, c=c: p[f"r{c}"] - Rc)
             ph.subject_to_start("landing_radial_speed", lambda p, c=c: p[f"r{c}_dot"])
@@ -185,44 +226,97 @@ def build_problem(task: Task, options: PlannerOptions = PlannerOptions()) -> Pro
             ph.bound(f"theta{i}", CONE_AXIS_RAD[i] - alpha, CONE_AXIS_RAD[i] + alpha)
         if realistic:
             lifts = j < task.n_switches  # the contact finger lifts off at this phase's end
-            f_lift = min(options.liftoff_normal_force_N, fmin)
-            w = options.unload_fraction
+            # unloaded toward lift-off over the last unload_fraction of the phase (to f_lift <= f_min;
+            # where f_lift = f_min the ramp has zero height)
+            f_lift = ca.fmin(prm["liftoff_normal_force_N"], fmin)
+            w = prm["unload_fraction"]
 
             def cone(p, c=c, lifts=lifts):
                 fn_, ft = normal_tangential(p[f"theta{c}"], p[f"F{c}x"], p[f"F{c}y"])
-                lower = fmin
-                if lifts and f_lift < fmin:  # unload toward lift-off
-                    lower = f_lift + (fmin - f_lift) * ca.fmin(1, (1 - p.tau) / w)
-                hold = options.contact_hold_factor * task.finger_mass_kg[c - 1] * p[f"r{c}"] * p[f"theta{c}_dot"] ** 2
+                lower = f_lift + (fmin - f_lift) * ca.fmin(1, (1 - p.tau) / w) if lifts else fmin
+                hold = prm["contact_hold_factor"] * st.finger_mass_kg[c - 1] * p[f"r{c}"] * p[f"theta{c}_dot"] ** 2
                 return ca.vertcat(lower - fn_, ft - mu * fn_, -ft - mu * fn_, hold - fn_)
             ph.subject_to_path("contact_force_cone", cone, kind="<=")
             # clear of the disk mid-phase; the bound and its slope vanish at the switches, where the
-            # finger leaves or lands with zero radial speed
-            ph.bound(f"r{fr}", lambda tau: _interior(tau, Rc + clear * (4 * tau * (1 - tau)) ** 2))
+            # finger leaves or lands with zero radial speed (so it is left out there)
+            ph.bound(f"r{fr}", lambda tau: Rc + clear * ca.DM((4 * tau * (1 - tau)) ** 2), interior=True)
         else:
-            ph.bound(f"r{fr}", lambda tau: _interior(tau, np.full_like(tau, Rc)))
+            ph.bound(f"r{fr}", Rc, interior=True)
         ph.set_guess(guesses[j])
     ocp.link_phases()
-    x0 = initial_state(task)
+    x0 = ca.SX(ca.DM(initial_state(task)))
+    for i in FINGERS:
+        x0[FINGER[i].r] = Rc
     ocp.subject_to_initial(lambda x: x - x0, name="initial_state")
     # At the end the last phase's contact finger already sits on the rim with matched velocity (its
     # landing conditions and the sticking accelerations imply it), so only φ, φ̇ and the free finger's
     # landing remain; constraining the rest again would make the equalities linearly dependent.
     f_last = FINGER[other(task.contact_finger(task.n_switches))]
     final_idx = [PHI, PHI_DOT, f_last.r, f_last.r_dot, f_last.theta_dot]
-    xf = np.array([task.rotation_rad, 0, Rc, 0, 0], float)
+    xf = ca.vertcat(st.rotation_rad, 0, Rc, 0, 0)
     ocp.subject_to_final(lambda x: x[final_idx] - xf, name="final_state")
     ocp.set_switch_guess(switch_guess)
     return ocp
 
 
+_NLPS: "collections.OrderedDict[tuple, object]" = collections.OrderedDict()
+_NLPS_LOCK = threading.Lock()
+
+
+def structure_key(task: Task, options: PlannerOptions) -> tuple:
+    """What decides the NLP's structure (the rest are parameter values): switch count, grid,
+    transcription, constraint set."""
+    return (task.n_switches, options.elements, Transcription(options.transcription).value, options.constraints)
+
+
+def transcribed(task: Task, options: PlannerOptions, progress: Callable[[str], None] | None = None):
+    """(NLP for task's structure, whether it was reused): built once per structure and process."""
+    key = structure_key(task, options)
+    with _NLPS_LOCK:
+        nlp = _NLPS.get(key)
+        if nlp is not None:
+            _NLPS.move_to_end(key)
+            return nlp, True
+    nlp = build_problem(task, options).transcribe(options.transcription, progress=progress)
+    with _NLPS_LOCK:
+        _NLPS[key] = nlp
+        while len(_NLPS) > SOLVER_CACHE_SIZE:
+            _NLPS.popitem(last=False)
+    return nlp, False
+
+
+def clear_solver_cache() -> None:
+    """Forget the transcribed NLPs and solvers of this process (the disk cache is kept)."""
+    with _NLPS_LOCK:
+        _NLPS.clear()
+
+
+# solver statistics that say how this process got its solver, not how the plan was made: left out of
+# plan.json so the same task gives the same file whether the kernels were compiled, loaded or neither
+_PROCESS_STATS = ("assembly", "compiled", "kernel_cache", "nlp_reused")
+
+
+def planner_record(options: PlannerOptions) -> dict:
+    """Every planner option that shaped a plan, for plan.json's "planner" block."""
+    d = dataclasses.asdict(options)
+    d["solver_options"] = {str(k): v for k, v in options.solver_options}
+    d["transcription"] = Transcription(options.transcription).value
+    d["min_phase_fraction"] = MIN_PHASE_FRACTION
+    d["export_points_per_element"] = HS_EXPORT_REFINE if d["transcription"] == "hermite-simpson" else 1
+    return d
+
+
 def to_plan(task: Task, res: OCPResult, options: PlannerOptions) -> Plan:
     """Convert a solved (or failed) OCP result into a Plan (knots in time order per phase)."""
-    solver = dict(res.stats)
+    solver = {k: v for k, v in res.stats.items() if k not in _PROCESS_STATS}
     solver["constraints"] = options.constraints
+    if res.worst:
+        solver["worst_violation"] = dict(res.worst)
+    sens = {f: res.sensitivity[f] for f in SENSITIVITY_FIELDS if f in res.sensitivity}
     return Plan(status=res.status, message=res.message, task=task, switch_times=res.switch_times,
                 t=res.t, phase=res.phase, x=res.x, u=res.u, contact_force=res.z, cost=res.cost,
-                solver=solver, u_interpolation="linear", max_violation=res.max_violation)
+                solver=solver, u_interpolation="linear", max_violation=res.max_violation,
+                sensitivity=sens, planner=planner_record(options))
 
 
 def planning_task(task: Task, options: PlannerOptions) -> Task:
@@ -236,8 +330,13 @@ def _solver_options(options: PlannerOptions) -> dict:
     return base
 
 
-def plan_grasp_gait(task: Task = Task(), options: PlannerOptions = PlannerOptions()) -> Plan:
+def plan_grasp_gait(task: Task = Task(), options: PlannerOptions = PlannerOptions(), *,
+                    progress: Callable[[str], None] | None = None) -> Plan:
     """Plan the grasp gait for `task` with exactly task.n_switches switches.
+
+    The NLP of the task's structure (`structure_key`) is transcribed once per process and its solver
+    reused; its compiled kernels come from the disk cache (`graspgait.planner.cache`), compiled on
+    first use (`progress` is told).
 
     Raises:
         InfeasibleTaskError: the rotation is out of reach with task.n_switches switches.
@@ -247,8 +346,13 @@ def plan_grasp_gait(task: Task = Task(), options: PlannerOptions = PlannerOption
     """
     task = planning_task(task, options)
     check_reachable(task)
-    nlp = build_problem(task, options).transcribe(options.transcription)
-    res = nlp.solve(options.solver, _solver_options(options) or None)
+    nlp, reused = transcribed(task, options, progress)
+    pv = np.array(list(parameter_values(task, options).values()))
+    guesses, switch_guess = _guess(task)
+    w0 = nlp.initial_guess(guesses, switch_guess, p=pv)
+    res = nlp.solve(options.solver, _solver_options(options) or None, w0=w0, p=pv)
+    res.stats["build_time_s"] = 0.0 if reused else nlp.build_time_s
+    res.stats["nlp_reused"] = reused
     return to_plan(task, res, options)
 
 
@@ -262,7 +366,8 @@ def plan(task: Task = Task(), options: PlannerOptions | None = None, *, switches
         switches: None for task.n_switches; an integer count; or "auto" for the fewest switches that
             give a plan. "auto" rules out counts whose gait cannot reach the rotation without solving,
             then solves from the first reachable count on, at most AUTO_EXTRA_COUNTS more after it.
-        progress: called with one line per switch count tried ("auto") — library code does not print.
+        progress: called with one line per switch count tried ("auto"), and when the planner's kernels
+            are compiled for a new structure (seconds, once) — library code does not print.
 
     Raises:
         InfeasibleTaskError: the rotation is out of reach (with the given count, or with any count).
@@ -273,11 +378,11 @@ def plan(task: Task = Task(), options: PlannerOptions | None = None, *, switches
     """
     options = options or PlannerOptions()
     if switches is None:
-        return plan_grasp_gait(task, options)
+        return plan_grasp_gait(task, options, progress=progress)
     if switches != "auto":
         if isinstance(switches, bool) or not isinstance(switches, int):
             raise ValueError(f"switches must be an integer >= 0, 'auto' or None, got {switches!r}")
-        return plan_grasp_gait(task.replace(n_switches=switches), options)
+        return plan_grasp_gait(task.replace(n_switches=switches), options, progress=progress)
     say = progress or (lambda _m: None)
     tried: list[str] = []
     planned = planning_task(task, options)
@@ -291,7 +396,7 @@ def plan(task: Task = Task(), options: PlannerOptions | None = None, *, switches
         say(tried[-1])
     result = None
     for n in range(first, min(first + AUTO_EXTRA_COUNTS, MAX_SWITCHES) + 1):
-        result = plan_grasp_gait(task.replace(n_switches=n), options)
+        result = plan_grasp_gait(task.replace(n_switches=n), options, progress=progress)
         tried.append(f"{n} switches: {'solved' if result.ok else result.message}")
         say(tried[-1])
         if result.ok:

@@ -15,12 +15,27 @@ Hermite–Simpson collocation (cubic states, quadratic inputs; the default, far 
 Usage reads like the paper::
 
     ocp = Problem(state_names, input_names, algebraic_names, t_initial=0.0, t_final=10.0)
+    m = ocp.parameter("mass_kg", 1.0)              # a constant the NLP takes as a parameter
     p = ocp.add_phase("D1", dynamics=f, cost=L, elements=30)
     p.subject_to_path("contact", lambda pt: ..., kind="==")
     p.subject_to_path("friction", lambda pt: ..., kind="<=")
-    ocp.link_phases()
+    ocp.link_phases()                              # or link_phases(reset=lambda j, x_minus: x_plus)
     ocp.subject_to_initial(lambda x: x - x0); ocp.subject_to_final(lambda x: ...)
     result = ocp.solve()
+
+Constraints hold because of their values: phases that are linked share the decision variables of the
+switch knot (every state component the reset map leaves unchanged), variable bounds meeting at a shared
+point are intersected, and a constraint row is left out only where an identical row (the same
+expression of the same variables and parameters) is already imposed at that point.
+
+Transcription (`NLP`): every constraint block and the cost are small CasADi kernels — one per phase and
+constraint, evaluated per point or per element — each differentiated once; the NLP's functions, their
+Jacobian and the Hessian of the Lagrangian are assembled from the kernels through constant index
+tables. Problem constants declared with `Problem.parameter` are NLP parameters, so one transcription and
+one solver serve every problem of the same structure; the assembled functions can be compiled to C and
+cached on disk (`graspgait.planner.cache`). The optimal cost's derivative with respect to every parameter
+comes from the multipliers (`OCPResult.sensitivity`). `assembly="flat"` builds the same NLP as one flat
+expression graph differentiated by CasADi (the reference the kernel assembly is tested against).
 
 Nothing here knows about fingers or contact; `planner.grasp` builds the grasp gait on it.
 """
@@ -29,6 +44,8 @@ from __future__ import annotations
 
 import dataclasses
 import enum
+import hashlib
+import logging
 import time
 from typing import Callable, Sequence
 
@@ -37,11 +54,28 @@ import numpy as np
 
 from graspgait.planner.interp import hermite_basis, sample_knots
 
+log = logging.getLogger(__name__)
 
 # Hermite–Simpson elements are exported (and their state bounds checked) at this many equal
 # sub-intervals: piecewise-linear u through them reproduces the quadratic inputs well enough that
 # re-integrating the exported u(t) lands within a few thousandths of a degree of the plan.
 HS_EXPORT_REFINE = 8
+
+# A converged solve whose constraints are violated by more than this (SI units) is reported FAILED.
+SOLVED_VIOLATION_TOL = 1e-6
+
+IPOPT_DEFAULTS = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
+                  "ipopt.tol": 1e-9, "ipopt.constr_viol_tol": 1e-10, "ipopt.max_iter": 500,
+                  "ipopt.mu_strategy": "adaptive"}
+"""IPOPT settings of every solve (tolerances tight enough for sensitivities from the multipliers)."""
+
+# Compiling costs seconds once per structure (then milliseconds to load); an NLP smaller than this
+# solves in tens of milliseconds uncompiled, so it is compiled only when asked explicitly.
+COMPILE_MIN_VARIABLES = 1000
+
+# MUMPS fill-reducing ordering by problem size, chosen by measurement (README, Performance): IPOPT's
+# automatic choice up to this many decision variables, QAMD (ICNTL(7) = 6) from there on.
+QAMD_MIN_VARIABLES = 4500
 
 
 class Status(enum.Enum):
@@ -94,6 +128,7 @@ class Point:
 
 
 PointFn = Callable[[Point], ca.SX]
+Bound = "float | ca.SX | Callable[[np.ndarray], np.ndarray | ca.SX]"
 
 
 @dataclasses.dataclass
@@ -115,7 +150,7 @@ class Phase:
         self.path: list[_Constraint] = []
         self.start: list[_Constraint] = []
         self.end: list[_Constraint] = []
-        self.bounds: dict[str, tuple[float, float]] = {}
+        self.bounds: dict[str, tuple] = {}
         self.state_bounds: dict[str, tuple] = {}
         self.guess: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray]] | None = None
         self.outputs: Callable | None = None
@@ -148,20 +183,25 @@ class Phase:
         self.end.append(_Constraint(name, fn, _check_kind(kind)))
         return self
 
-    def bound(self, name: str, lower: float | Callable = -np.inf, upper: float | Callable = np.inf) -> "Phase":
+    def bound(self, name: str, lower: Bound = -np.inf, upper: Bound = np.inf, interior: bool = False) -> "Phase":
         """Simple bounds on a named variable in this phase (lower == upper fixes an input).
 
-        For a state, lower/upper may also be functions of the phase fraction tau (array -> array); state
+        A bound is a number, a CasADi expression of the problem's parameters, or (states only) a
+        function of the phase fraction tau (array (n,) -> numbers or a CasADi expression (n,)). State
         bounds become variable bounds at the collocation points (cheap for the solver) and, for
-        Hermite–Simpson, constant bounds also bound each element's cubic (through its Bézier points).
+        Hermite–Simpson, bounds that do not depend on tau also bound each element's cubic (through its
+        Bézier points). With interior=True a state bound leaves out the phase's first and last points
+        (where boundary conditions hold instead).
         """
         kind, _ = self.problem._names.get(name, (None, None))
         if kind is None:
             raise ProblemError(f"bound: unknown variable {name!r}")
         if kind == "x":
-            self.state_bounds[name] = (lower, upper)
+            self.state_bounds[name] = (lower, upper, interior)
         else:
-            self.bounds[name] = (float(lower), float(upper))
+            if callable(lower) or callable(upper):
+                raise ProblemError(f"bound {name!r}: only state bounds may depend on tau")
+            self.bounds[name] = (lower, upper)
         return self
 
     def set_guess(self, fn: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray]]) -> "Phase":
@@ -181,9 +221,11 @@ class OCPResult:
     """Solution (or last iterate) of a multi-phase problem, as plain numpy arrays.
 
     Attributes:
-        status, message: how the solve ended and why.
-        t: (K,) s, point times (knots, and element midpoints for Hermite–Simpson), phase by phase;
-            each switch time appears twice (end of one phase, start of the next).
+        status, message: how the solve ended and why (on failure: the worst violated constraint, its
+            phase, time and size).
+        t: (K,) s, point times (knots, and element midpoints for Hermite–Simpson), phase by phase,
+            non-decreasing; each switch time appears twice (end of one phase, start of the next), both
+            rows carrying exactly the switch time.
         s: (K,) the independent variable of §3.2 at the same points.
         phase: (K,) int, phase index of each point.
         x, u, z: (K, nx), (K, nu), (K, nz) state, input and algebraic values.
@@ -191,6 +233,10 @@ class OCPResult:
         cost: objective value.
         max_violation: largest violation of any constraint or bound at the returned point.
         stats: solver name, iterations, build/solve seconds, transcription, elements per phase, ...
+        sensitivity: d(cost)/d(parameter) at the solution for every parameter of the problem, from the
+            multipliers (empty when the solve did not converge or the solver gives no multipliers).
+        worst: where the worst violation is: {"constraint", "phase", "phase_index", "time_s",
+            "violation"} (empty when nothing is violated).
     """
 
     status: Status
@@ -208,6 +254,8 @@ class OCPResult:
     state_names: tuple[str, ...]
     input_names: tuple[str, ...]
     algebraic_names: tuple[str, ...]
+    sensitivity: dict = dataclasses.field(default_factory=dict)
+    worst: dict = dataclasses.field(default_factory=dict)
 
     def sample(self, name: str, t: np.ndarray | float) -> np.ndarray:
         """Named column at time(s) t, s, interpolated linearly between points."""
@@ -221,7 +269,7 @@ class Problem:
     """A multi-phase variational problem with free switch times (paper Problem 1.1 and §3.2)."""
 
     def __init__(self, state_names: Sequence[str], input_names: Sequence[str], algebraic_names: Sequence[str] = (),
-                 t_initial: float = 0.0, t_final: float = 1.0, min_phase_duration: float = 0.0):
+                 t_initial: float = 0.0, t_final: float | ca.SX = 1.0, min_phase_duration: float | ca.SX = 0.0):
         self.state_names, self.input_names = tuple(state_names), tuple(input_names)
         self.algebraic_names = tuple(algebraic_names)
         self._names = {n: ("x", i) for i, n in enumerate(self.state_names)}
@@ -229,13 +277,16 @@ class Problem:
         self._names.update({n: ("z", i) for i, n in enumerate(self.algebraic_names)})
         if len(self._names) != len(self.state_names) + len(self.input_names) + len(self.algebraic_names):
             raise ProblemError("state, input and algebraic names must be distinct")
-        if not t_final > t_initial:
-            raise ProblemError(f"t_final ({t_final}) must exceed t_initial ({t_initial})")
-        self.t_initial, self.t_final, self.min_phase_duration = float(t_initial), float(t_final), float(min_phase_duration)
+        self.parameter_names: list[str] = []
+        self._param_syms: list[ca.SX] = []
+        self._param_values: list[float] = []
+        self.t_initial = float(t_initial)
+        self.t_final, self.min_phase_duration = t_final, min_phase_duration
         self.phases: list[Phase] = []
         self.initial: list[_Constraint] = []
         self.final: list[_Constraint] = []
         self.linked = False
+        self.reset: Callable[[int, ca.SX], ca.SX] | None = None
         self.switch_guess: np.ndarray | None = None
 
     @property
@@ -250,15 +301,68 @@ class Problem:
     def nz(self) -> int:
         return len(self.algebraic_names)
 
+    # --- parameters ---------------------------------------------------------------------------------
+    def parameter(self, name: str, value: float) -> ca.SX:
+        """Declare a problem constant that the NLP takes as a parameter; returns its symbol.
+
+        Use the symbol wherever the constant enters (dynamics, constraints, bounds, t_final): the
+        transcription is then the same for every value, and the result carries d(cost)/d(parameter).
+        """
+        if name in self.parameter_names:
+            raise ProblemError(f"parameter {name!r} declared twice")
+        sym = ca.SX.sym(name)
+        self.parameter_names.append(name)
+        self._param_syms.append(sym)
+        self._param_values.append(float(value))
+        return sym
+
+    @property
+    def p(self) -> ca.SX:
+        """(n_p,) the parameter symbols, in declaration order."""
+        return ca.vertcat(*self._param_syms) if self._param_syms else ca.SX(0, 1)
+
+    @property
+    def parameter_values(self) -> np.ndarray:
+        return np.asarray(self._param_values, float)
+
+    def set_parameter_values(self, values: Sequence[float] | dict) -> "Problem":
+        """Set the parameters' values (a sequence in declaration order, or {name: value})."""
+        if isinstance(values, dict):
+            unknown = set(values) - set(self.parameter_names)
+            if unknown:
+                raise ProblemError(f"unknown parameters {sorted(unknown)}")
+            for k, v in values.items():
+                self._param_values[self.parameter_names.index(k)] = float(v)
+        else:
+            v = [float(a) for a in values]
+            if len(v) != len(self._param_values):
+                raise ProblemError(f"{len(v)} parameter values for {len(self._param_values)} parameters")
+            self._param_values = v
+        return self
+
+    def value(self, expr) -> float:
+        """Numeric value of a number or a parameter expression at the current parameter values."""
+        if isinstance(expr, (int, float, np.floating)):
+            return float(expr)
+        f = ca.Function("value", [self.p], [ca.SX(expr)])
+        return float(f(self.parameter_values))
+
+    # --- phases and conditions ----------------------------------------------------------------------
     def add_phase(self, name: str, dynamics: Callable, cost: Callable | None = None, elements: int = 30) -> Phase:
         """Append phase D_j with ẋ = dynamics(x, u, z) and running cost cost(x, u, z) (None: no cost)."""
         ph = Phase(self, name, dynamics, cost, elements)
         self.phases.append(ph)
         return ph
 
-    def link_phases(self) -> "Problem":
-        """Continuity of the whole state across every switch (no impact: x(t_i⁻) = x(t_i⁺))."""
-        self.linked = True
+    def link_phases(self, reset: Callable[[int, ca.SX], ca.SX] | None = None) -> "Problem":
+        """Join consecutive phases at their switch: x(t_i⁺) = reset(i, x(t_i⁻)) (default: continuity).
+
+        `reset(j, x_minus)` returns the state at the start of phase j+1 from the state at the end of
+        phase j as a CasADi expression (e.g. a plastic impact that zeroes one velocity component).
+        Components it leaves unchanged are one decision variable shared by both phases; the others are
+        variables of their own, tied to the reset by equality rows.
+        """
+        self.linked, self.reset = True, reset
         return self
 
     def subject_to_initial(self, fn: Callable[[ca.SX], ca.SX], name: str = "initial") -> "Problem":
@@ -276,9 +380,21 @@ class Problem:
         return self
 
     # ------------------------------------------------------------------------------------------------
-    def transcribe(self, transcription: Transcription | str = Transcription.HERMITE_SIMPSON) -> "NLP":
-        """Build the nonlinear program (eq. 10 in s-time) for this problem."""
-        return NLP(self, Transcription(transcription))
+    def transcribe(self, transcription: Transcription | str = Transcription.HERMITE_SIMPSON,
+                   assembly: str = "kernels", compile: bool | None = None,
+                   progress: Callable[[str], None] | None = None) -> "NLP":
+        """Build the nonlinear program (eq. 10 in s-time) for this problem.
+
+        Args:
+            transcription: "hermite-simpson" (default) or "trapezoid".
+            assembly: "kernels" (default: per-point/per-element kernels assembled through index
+                tables) or "flat" (one expression graph differentiated by CasADi; the reference).
+            compile: compile the kernel assembly to C and cache it on disk; None: when the NLP has
+                at least COMPILE_MIN_VARIABLES variables, unless the environment says not to (see
+                `graspgait.planner.cache`). Without a C compiler the uncompiled kernels are used.
+            progress: called with a line when something slow happens (the first compile).
+        """
+        return NLP(self, Transcription(transcription), assembly=assembly, compile=compile, progress=progress)
 
     def solve(self, transcription: Transcription | str = Transcription.HERMITE_SIMPSON, solver: str = "ipopt",
               options: dict | None = None) -> OCPResult:
@@ -286,239 +402,732 @@ class Problem:
         return self.transcribe(transcription).solve(solver, options)
 
 
-class NLP:
-    """The transcribed problem: decision vector, objective and constraints as CasADi SX, with bounds."""
+# ====================================================================================================
+# Transcription
+# ====================================================================================================
 
-    def __init__(self, problem: Problem, transcription: Transcription):
+@dataclasses.dataclass
+class _Group:
+    """A block of constraint rows (and cost) produced by one kernel at many instances.
+
+    The kernel is fn(v[nv], p[np], c[nc]) -> (rows[nr], cost[1]); instance i reads v = w[widx[i]] and
+    the constants c[i]; keep[i, r] says whether its row r is imposed.
+    """
+
+    name: str  # e.g. "D1.collocation" (phase.constraint), "initial_state", "phase_duration"
+    phase: int | None  # phase index (None: not tied to one phase)
+    fn: ca.Function
+    widx: np.ndarray  # (n, nv) int, indices into w
+    c: np.ndarray  # (n, nc) float
+    keep: np.ndarray  # (n, nr) bool
+    eq: np.ndarray  # (nr,) bool, equality rows (else <= 0)
+    tau: np.ndarray  # (n,) phase fraction of each instance (for diagnostics)
+    points: list | None = None  # (n,) global point id of each instance, for point constraints
+    has_cost: bool = False
+
+    @property
+    def n(self) -> int:
+        return self.widx.shape[0]
+
+    @property
+    def nr(self) -> int:
+        return self.eq.size
+
+
+def _sx(value) -> ca.SX:
+    return value if isinstance(value, ca.SX) else ca.SX(ca.DM(value))
+
+
+def _is_inf(value, sign: float) -> bool:
+    """Whether a bound is the number ±inf (a parameter expression never is)."""
+    return isinstance(value, (int, float, np.floating)) and value == sign * np.inf
+
+
+class NLP:
+    """The transcribed problem: variables, kernel groups, bounds; solvers built once and reused.
+
+    Attributes:
+        nw, ng, np: number of decision variables, constraint rows, parameters.
+        key: hash of everything that defines the NLP's functions (kernels, index tables, rows kept).
+        build_time_s: seconds spent transcribing.
+    """
+
+    def __init__(self, problem: Problem, transcription: Transcription, assembly: str = "kernels",
+                 compile: bool | None = None, progress: Callable[[str], None] | None = None):
         t0 = time.perf_counter()
         if not problem.phases:
             raise ProblemError("the problem has no phases")
-        self.problem, self.transcription = problem, transcription
-        P = len(problem.phases)
-        nx, nu, nz = problem.nx, problem.nu, problem.nz
-        hs = transcription is Transcription.HERMITE_SIMPSON
-        xs, us, zs = ca.SX.sym("x", nx), ca.SX.sym("u", nu), ca.SX.sym("z", nz)
-        tau_s, dur_s = ca.SX.sym("tau"), ca.SX.sym("dur")
+        if assembly not in ("kernels", "flat"):
+            raise ProblemError(f"unknown assembly {assembly!r}; use 'kernels' or 'flat'")
+        self.problem, self.transcription, self.assembly = problem, transcription, assembly
+        self._progress = progress
+        self._compile = compile
+        self.p_sym = problem.p
+        self.np = self.p_sym.numel()
+        self._layout()
+        self._groups: list[_Group] = []
+        self._build_groups()
+        self._dedup_boundary_rows()
+        self._index_rows()
+        self._bounds_functions()
+        self.key = self._content_key()
+        self._functions: dict | None = None
+        self._solvers: dict = {}
+        self.compiled = False
+        self.cache_event = "none"
+        self.build_time_s = time.perf_counter() - t0
+        self.setup_time_s = 0.0
 
-        self._w: list[ca.SX] = []  # decision variable blocks
-        self._lbw: list[np.ndarray] = []
-        self._ubw: list[np.ndarray] = []
-        self._w0: list[np.ndarray] = []
-        self._g: list[ca.SX] = []
-        self._lbg: list[np.ndarray] = []
-        self._ubg: list[np.ndarray] = []
-        self.constraint_names: list[tuple[str, int]] = []  # (name, count) blocks, for diagnostics
+    # --- layout -------------------------------------------------------------------------------------
+    def _layout(self):
+        """Decision-variable indices: switch times, then per phase and point x (new components), u, z.
 
+        A linked phase's first point shares the previous phase's last-point variables for every state
+        component the reset leaves unchanged.
+        """
+        pr = self.problem
+        P, nx, nu, nz = len(pr.phases), pr.nx, pr.nu, pr.nz
+        hs = self.transcription is Transcription.HERMITE_SIMPSON
         N = P - 1
-        T = ca.SX.sym("t_switch", N)
-        if problem.switch_guess is not None and len(problem.switch_guess) != N:
-            raise ProblemError(f"switch guess has {len(problem.switch_guess)} times for {N} switches")
-        T_guess = problem.switch_guess if problem.switch_guess is not None else \
-            problem.t_initial + (problem.t_final - problem.t_initial) * np.arange(1, P) / P
-        self._add_var(T, np.full(N, problem.t_initial), np.full(N, problem.t_final), T_guess)
-        self.T = T
-        bounds_t = ca.vertcat(problem.t_initial, T, problem.t_final)
-        gap = bounds_t[1:] - bounds_t[:-1]
-        self._add_con("phase_duration", gap, problem.min_phase_duration, np.inf)
+        if pr.switch_guess is not None and len(pr.switch_guess) != N:
+            raise ProblemError(f"switch guess has {len(pr.switch_guess)} times for {N} switches")
+        nxt = [0]
 
-        self.points = []  # per phase: dict of symbolic point matrices and their tau and s
-        cost = 0
-        h_s = None
-        for j, ph in enumerate(problem.phases):
-            n = ph.elements
-            h_s = 1.0 / (P * n)
-            dur = bounds_t[j + 1] - bounds_t[j]
-            dtds = P * dur  # paper §3.2: dt/ds = (N+1)(t_{j+1} - t_j)
-            f = ca.Function("F", [xs, us, zs], [ph.dynamics(xs, us, zs)])
-            Lf = ca.Function("L", [xs, us, zs], [ph.cost(xs, us, zs) if ph.cost else ca.SX(0)])
-            # knot and midpoint variables, stored as (dim, n_points) matrices
-            if hs:
-                npts = 2 * n + 1  # knot, midpoint, knot, ..., interleaved in time order
+        def alloc(k):
+            out = np.arange(nxt[0], nxt[0] + k)
+            nxt[0] += k
+            return out
+
+        self.T_idx = alloc(N)
+        # the reset map: which components are the identity (shared), as a function of x_minus
+        xs = ca.SX.sym("x_minus", nx)
+        self._reset_fns, self._reset_new = [], []
+        for j in range(N):
+            if pr.linked and pr.reset is not None:
+                xp = ca.vec(_sx(pr.reset(j, xs)))
+                if xp.numel() != nx:
+                    raise ProblemError(f"reset({j}, x) must return {nx} components, got {xp.numel()}")
+                same = [ca.is_equal(xp[i], xs[i], 0) for i in range(nx)]
+                new = [i for i in range(nx) if not same[i]]
+                self._reset_fns.append(ca.Function(f"reset_{j}", [xs, self.p_sym], [xp[new] if new else ca.SX(0, 1)]))
             else:
-                npts = n + 1
-            tau = np.linspace(0.0, 1.0, npts)
-            X = ca.SX.sym(f"X{j}", nx, npts)
-            U = ca.SX.sym(f"U{j}", nu, npts)
-            zfun = None
-            if ph.outputs is not None and any(problem._names[b][0] == "z" for b in ph.bounds):
+                new = list(range(nx)) if not pr.linked else []
+                self._reset_fns.append(None)
+            self._reset_new.append(new)
+        self.xi, self.ui, self.zi, self.tau, self.npts = [], [], [], [], []
+        self.point_id = []  # per phase: (npts,) global point id (a shared switch knot has one id)
+        pid = 0
+        for j, ph in enumerate(pr.phases):
+            n = ph.elements
+            npts = 2 * n + 1 if hs else n + 1
+            X = np.empty((nx, npts), int)
+            U = np.empty((nu, npts), int)
+            Zf = ph.outputs is None
+            Z = np.empty((nz, npts), int) if Zf else None
+            ids = np.empty(npts, int)
+            for k in range(npts):
+                if k == 0 and j > 0:
+                    X[:, 0] = self.xi[j - 1][:, -1]
+                    new = self._reset_new[j - 1]
+                    if new:
+                        X[new, 0] = alloc(len(new))
+                    ids[0] = self.point_id[j - 1][-1] if len(new) < nx else pid
+                    if len(new) == nx:
+                        pid += 1
+                else:
+                    X[:, k] = alloc(nx)
+                    ids[k] = pid
+                    pid += 1
+                U[:, k] = alloc(nu)
+                if Zf:
+                    Z[:, k] = alloc(nz)
+            if ph.outputs is not None and any(pr._names[b][0] == "z" for b in ph.bounds):
                 raise ProblemError(f"phase {ph.name!r}: its algebraic variables are outputs; bound them "
                                    f"with path constraints instead")
-            if ph.outputs is not None:
-                zfun = ca.Function("z", [xs, us], [ph.outputs(xs, us)])
-                Z = zfun.map(npts)(X, U)
-            else:
-                Z = ca.SX.sym(f"Z{j}", nz, npts)
-            xg, ug, zg = self._phase_guess(ph, tau)
-            lbu, ubu, lbz, ubz = self._phase_bounds(ph)
-            lbx, ubx = self._state_bounds(ph, j, tau)
-            for k in range(npts):  # variables interleaved per point keep the KKT matrix banded
-                self._add_var(X[:, k], lbx[k], ubx[k], xg[k])
-                self._add_var(U[:, k], lbu, ubu, ug[k])
-                if zfun is None:
-                    self._add_var(Z[:, k], lbz, ubz, zg[k])
-            Fm = f.map(npts)(X, U, Z)
-            G = dtds * Fm  # dx/ds
-            Lm = dtds * Lf.map(npts)(X, U, Z)
+            self.xi.append(X)
+            self.ui.append(U)
+            self.zi.append(Z)
+            self.tau.append(np.linspace(0.0, 1.0, npts))
+            self.npts.append(npts)
+            self.point_id.append(ids)
+        self.nw = nxt[0]
+
+    # --- kernels ------------------------------------------------------------------------------------
+    def _time_vars(self, j: int) -> list[int]:
+        """The switch-time variables phase j reads: its start (j > 0) and its end (before the last)."""
+        pr = self.problem
+        P = len(pr.phases)
+        tv = []
+        if j > 0:
+            tv.append(j - 1)
+        if j < P - 1:
+            tv.append(j)
+        return tv
+
+    def _phase_times(self, j: int, tsym: ca.SX, tv: list[int]):
+        pr = self.problem
+        P = len(pr.phases)
+        get = {i: tsym[k] for k, i in enumerate(tv)}
+        start = get[j - 1] if j > 0 else _sx(pr.t_initial)
+        end = get[j] if j < P - 1 else _sx(pr.t_final)
+        return start, end
+
+    def _point_block(self, j: int, tag: str):
+        """(v segment, x, u, z) symbols of one point of phase j (z derived when the phase has outputs)."""
+        pr = self.problem
+        ph = pr.phases[j]
+        x, u = ca.SX.sym(f"x{tag}", pr.nx), ca.SX.sym(f"u{tag}", pr.nu)
+        if ph.outputs is None:
+            zf = ca.SX.sym(f"z{tag}", pr.nz)
+            z, seg = zf, [x, u, zf]
+        else:
+            z, seg = ca.vec(_sx(ph.outputs(x, u))), [x, u]
+        return seg, x, u, z
+
+    def _point_widx(self, j: int, k: np.ndarray) -> np.ndarray:
+        """(len(k), n_point_vars) w indices of points k of phase j, in _point_block order."""
+        parts = [self.xi[j][:, k].T, self.ui[j][:, k].T]
+        if self.zi[j] is not None:
+            parts.append(self.zi[j][:, k].T)
+        return np.hstack(parts)
+
+    def _add_group(self, name, phase, fn, widx, c, keep, eq, tau, points=None, has_cost=False):
+        widx = np.asarray(widx, int).reshape(len(tau), -1)
+        c = np.asarray(c, float).reshape(len(tau), -1)
+        eq = np.asarray(eq, bool).ravel()
+        keep = np.ones((len(tau), eq.size), bool) if keep is None else np.asarray(keep, bool)
+        if eq.size == 0 and not has_cost:
+            return
+        self._groups.append(_Group(name, phase, fn, widx, c, keep, eq, np.asarray(tau, float), points, has_cost))
+
+    def _build_groups(self):
+        pr = self.problem
+        P, nx = len(pr.phases), pr.nx
+        hs = self.transcription is Transcription.HERMITE_SIMPSON
+        p = self.p_sym
+        tau_s = ca.SX.sym("tau")
+        N = P - 1
+        # phase durations: t_{j+1} - t_j >= min_phase_duration
+        if N > 0:
+            Ts = ca.SX.sym("T", N)
+            bt = ca.vertcat(_sx(pr.t_initial), Ts, _sx(pr.t_final))
+            rows = _sx(pr.min_phase_duration) - (bt[1:] - bt[:-1])
+            fn = ca.Function("phase_duration", [Ts, p, ca.SX(0, 1)], [rows, ca.SX(0)])
+            self._add_group("phase_duration", None, fn, self.T_idx[None, :], np.zeros((1, 0)), None,
+                            np.zeros(P, bool), [0.0])
+        self.f_phase, self.z_phase = [], []
+        for j, ph in enumerate(pr.phases):
+            n, npts, tau = ph.elements, self.npts[j], self.tau[j]
+            h_s = 1.0 / (P * n)
+            tv = self._time_vars(j)
+            tsym = ca.SX.sym("t", len(tv))
+            t_start, t_end = self._phase_times(j, tsym, tv)
+            dur = t_end - t_start
+            dtds = P * dur  # paper §3.2: dt/ds = (N+1)(t_{j+1} - t_j)
+            tcols = np.broadcast_to(self.T_idx[tv], (npts, len(tv))) if tv else np.zeros((npts, 0), int)
+            # numeric helpers for export: z and ẋ at points from (x, u, free z, p)
+            seg, x, u, z = self._point_block(j, "")
+            F = ca.vec(_sx(ph.dynamics(x, u, z)))
+            self.f_phase.append(ca.Function(f"xdot_{j}", [x, u, seg[2] if len(seg) == 3 else ca.SX(0, 1), p], [F]))
+            self.z_phase.append(ca.Function(f"z_{j}", [x, u, seg[2] if len(seg) == 3 else ca.SX(0, 1), p], [z]))
+
+            def point_terms(tag):
+                seg, x, u, z = self._point_block(j, tag)
+                F = ca.vec(_sx(ph.dynamics(x, u, z)))
+                L = _sx(ph.cost(x, u, z)) if ph.cost else ca.SX(0)
+                return seg, x, u, z, F, L
+
+            # collocation (and cost) per element
+            k0 = np.arange(0, npts - 1, 2 if hs else 1)
             if hs:
-                knot, mid, nxt = list(range(0, npts - 1, 2)), list(range(1, npts, 2)), list(range(2, npts, 2))
-                Xk, Xm, Xk1 = X[:, knot], X[:, mid], X[:, nxt]
-                Gk, Gm, Gk1 = G[:, knot], G[:, mid], G[:, nxt]
-                self._add_con(f"{ph.name}.collocation_mid", ca.vec(Xm - (Xk + Xk1) / 2 - h_s / 8 * (Gk - Gk1)), 0, 0)
-                self._add_con(f"{ph.name}.collocation", ca.vec(Xk1 - Xk - h_s / 6 * (Gk + 4 * Gm + Gk1)), 0, 0)
-                Lk, Lmid, Lk1 = Lm[:, knot], Lm[:, mid], Lm[:, nxt]
-                cost = cost + ca.sum2(h_s / 6 * (Lk + 4 * Lmid + Lk1))
+                sa, xa, _, _, Fa, La = point_terms("k")
+                sm, xm, _, _, Fm, Lm = point_terms("m")
+                sb, xb, _, _, Fb, Lb = point_terms("k1")
+                Ga, Gm, Gb = dtds * Fa, dtds * Fm, dtds * Fb
+                rows = ca.vertcat(xm - (xa + xb) / 2 - h_s / 8 * (Ga - Gb), xb - xa - h_s / 6 * (Ga + 4 * Gm + Gb))
+                cost = h_s / 6 * dtds * (La + 4 * Lm + Lb)
+                v = ca.vertcat(*sa, *sm, *sb, tsym)
+                widx = np.hstack([self._point_widx(j, k0), self._point_widx(j, k0 + 1), self._point_widx(j, k0 + 2),
+                                  tcols[:n]])
             else:
-                self._add_con(f"{ph.name}.defect", ca.vec(X[:, 1:] - X[:, :-1] - h_s / 2 * (G[:, 1:] + G[:, :-1])), 0, 0)
-                cost = cost + ca.sum2(h_s / 2 * (Lm[:, 1:] + Lm[:, :-1]))
-            # path constraints at every point
-            z_pt = zs if zfun is None else zfun(xs, us)
-            pt_sym = Point(xs, us, z_pt, f(xs, us, z_pt), tau_s, dur_s, problem._names)
+                sa, xa, _, _, Fa, La = point_terms("k")
+                sb, xb, _, _, Fb, Lb = point_terms("k1")
+                rows = xb - xa - h_s / 2 * dtds * (Fa + Fb)
+                cost = h_s / 2 * dtds * (La + Lb)
+                v = ca.vertcat(*sa, *sb, tsym)
+                widx = np.hstack([self._point_widx(j, k0), self._point_widx(j, k0 + 1), tcols[:n]])
+            fn = ca.Function(f"{ph.name}_collocation_{j}", [v, p, ca.SX(0, 1)], [rows, cost])
+            self._add_group(f"{ph.name}.collocation", j, fn, widx, np.zeros((n, 0)), None, np.ones(rows.numel(), bool),
+                            tau[k0], has_cost=ph.cost is not None)
+            # Bézier control points of each element's cubic within its tau-independent state bounds
             if hs and ph.state_bounds:
-                # A cubic lies within the convex hull of its Bézier control points, so a constant bound
-                # that holds at them holds along the whole element (the exported sub-points included),
+                # A cubic lies within the convex hull of its Bézier control points, so a bound that
+                # holds at them holds along the whole element (the exported sub-points included),
                 # where two knots on a bound would otherwise let the cubic bulge past it.
-                P1 = X[:, knot] + h_s / 3 * G[:, knot]
-                P2 = X[:, nxt] - h_s / 3 * G[:, nxt]
-                for name, (lo, hi) in ph.state_bounds.items():
-                    i = problem._names[name][1]
-                    for side, b, sign in (("lower", lo, -1.0), ("upper", hi, 1.0)):
-                        if not callable(b) and np.isfinite(b):
-                            self._add_kind(f"{ph.name}.{name}_{side}@bezier",
-                                           sign * (ca.horzcat(P1[i, :], P2[i, :]) - b), "<=")
-            prev_names = {c.name for c in problem.phases[j - 1].path} if j > 0 and problem.linked else set()
+                sa, xa, _, _, Fa, _ = point_terms("k")
+                sb, xb, _, _, Fb, _ = point_terms("k1")
+                P1, P2 = xa + h_s / 3 * dtds * Fa, xb - h_s / 3 * dtds * Fb
+                rows = []
+                for name, (lo, hi, _interior) in ph.state_bounds.items():
+                    i = pr._names[name][1]
+                    for b, sign in ((lo, -1.0), (hi, 1.0)):
+                        if not callable(b) and not _is_inf(b, sign):
+                            rows += [sign * (P1[i] - _sx(b)), sign * (P2[i] - _sx(b))]
+                if rows:
+                    v = ca.vertcat(*sa, *sb, tsym)
+                    fn = ca.Function(f"{ph.name}_bezier_{j}", [v, p, ca.SX(0, 1)], [ca.vertcat(*rows), ca.SX(0)])
+                    widx = np.hstack([self._point_widx(j, k0), self._point_widx(j, k0 + 2), tcols[:n]])
+                    self._add_group(f"{ph.name}.state_bounds@bezier", j, fn, widx, np.zeros((n, 0)), None,
+                                    np.zeros(len(rows), bool), tau[k0])
+            # point constraints: path (at the points it selects), start, end
+            seg, x, u, z, F, _ = point_terms("")
+            pt = Point(x, u, z, F, tau_s, dur, pr._names)
+            v = ca.vertcat(*seg, tsym)
+            allk = np.arange(npts)
             for c in ph.path:
-                expr = ca.vec(c.fn(pt_sym))
-                cf = ca.Function("c", [xs, us, zs, tau_s, dur_s], [expr])
-                lo, hi = 0, npts
-                if c.interior:
-                    lo, hi = 1, npts - 1
-                elif c.name in prev_names and not (ca.depends_on(expr, us) or ca.depends_on(expr, zs)):
-                    lo = 1  # a state-only constraint already holds at the previous phase's last point
-                idx = [k for k in range(lo, hi) if c.when is None or bool(c.when(tau[k:k + 1])[0])]
-                if not idx:
+                expr = ca.vec(_sx(c.fn(pt)))
+                lo, hi = (1, npts - 1) if c.interior else (0, npts)
+                k = np.array([k for k in range(lo, hi) if c.when is None or bool(c.when(tau[k:k + 1])[0])], int)
+                if k.size == 0 or expr.numel() == 0:
                     continue
-                vals = cf.map(len(idx))(X[:, idx], U[:, idx], Z[:, idx], ca.DM(tau[idx]).T,
-                                        ca.repmat(dur, 1, len(idx)))
-                self._add_kind(f"{ph.name}.{c.name}", ca.vec(vals), c.kind)
+                fn = ca.Function(f"{ph.name}_{c.name}_{j}", [v, p, tau_s], [expr, ca.SX(0)])
+                self._add_group(f"{ph.name}.{c.name}", j, fn, np.hstack([self._point_widx(j, k), tcols[k]]),
+                                tau[k][:, None], None, np.full(expr.numel(), c.kind == "=="), tau[k],
+                                points=list(self.point_id[j][k]))
             for cons, k in ((ph.start, 0), (ph.end, npts - 1)):
                 for c in cons:
-                    cf = ca.Function("c", [xs, us, zs, tau_s, dur_s], [ca.vec(c.fn(pt_sym))])
-                    self._add_kind(f"{ph.name}.{c.name}", cf(X[:, k], U[:, k], Z[:, k], tau[k], dur), c.kind)
-            s0 = j / P
-            self.points.append(dict(X=X, U=U, Z=Z, tau=tau, s=s0 + tau / P, j=j, f=f, n=n))
-            if j == 0:
-                for c in problem.initial:
-                    self._add_kind(c.name, ca.vec(c.fn(Point(X[:, 0], U[:, 0], Z[:, 0], None, 0, dur, problem._names))), "==")
-        if problem.linked:
-            for j in range(P - 1):
-                a, b = self.points[j]["X"][:, -1], self.points[j + 1]["X"][:, 0]
-                self._add_con(f"link_{j}_{j + 1}", a - b, 0, 0)
-        last = self.points[-1]
-        for c in problem.final:
-            self._add_kind(c.name, ca.vec(c.fn(Point(last["X"][:, -1], None, None, None, 1, None, problem._names))), "==")
+                    expr = ca.vec(_sx(c.fn(pt)))
+                    fn = ca.Function(f"{ph.name}_{c.name}_{j}", [v, p, tau_s], [expr, ca.SX(0)])
+                    self._add_group(f"{ph.name}.{c.name}", j, fn, np.hstack([self._point_widx(j, [k]), tcols[[k]]]),
+                                    [[tau[k]]], None, np.full(expr.numel(), c.kind == "=="), [tau[k]],
+                                    points=[self.point_id[j][k]])
+            del allk
+        # boundary conditions on the first and last state
+        xs = ca.SX.sym("x", nx)
+        for cons, j, k in ((pr.initial, 0, 0), (pr.final, P - 1, self.npts[-1] - 1)):
+            for c in cons:
+                expr = ca.vec(_sx(c.fn(Point(xs, None, None, None, float(k > 0), None, pr._names))))
+                fn = ca.Function(f"{c.name}", [xs, p, ca.SX(0, 1)], [expr, ca.SX(0)])
+                self._add_group(c.name, j, fn, self.xi[j][:, k][None, :], np.zeros((1, 0)), None,
+                                np.full(expr.numel(), c.kind == "=="), [self.tau[j][k]],
+                                points=[self.point_id[j][k]])
+        # reset maps: x_plus (components the reset changes) = reset(x_minus)
+        for j, new in enumerate(self._reset_new):
+            if not new or not pr.linked:
+                continue
+            xm, xp = ca.SX.sym("xm", nx), ca.SX.sym("xp", len(new))
+            fn = ca.Function(f"link_{j}_{j + 1}", [ca.vertcat(xm, xp), p, ca.SX(0, 1)],
+                             [xp - self._reset_fns[j](xm, p), ca.SX(0)])
+            widx = np.concatenate([self.xi[j][:, -1], self.xi[j + 1][new, 0]])[None, :]
+            self._add_group(f"link_{j}_{j + 1}", j + 1, fn, widx, np.zeros((1, 0)), None, np.ones(len(new), bool),
+                            [0.0], points=[self.point_id[j + 1][0]])
 
-        self.w = ca.vertcat(*self._w)
-        self.g = ca.vertcat(*self._g)
-        self.f = cost
-        self.lbw, self.ubw = np.concatenate(self._lbw), np.concatenate(self._ubw)
-        self.w0 = np.concatenate(self._w0)
-        self.lbg, self.ubg = np.concatenate(self._lbg), np.concatenate(self._ubg)
-        # one function maps the decision vector to every point's values, for unpacking results
-        outs = [T] + [ca.horzcat(p["X"].T, p["U"].T, p["Z"].T) for p in self.points]
-        self._unpack = ca.Function("unpack", [self.w], outs)
-        self.build_time_s = time.perf_counter() - t0
+    def _dedup_boundary_rows(self):
+        """Leave out a point-constraint row where an identical row already holds at that point.
 
-    # --- construction helpers -----------------------------------------------------------------------
-    def _add_var(self, sym, lb, ub, x0):
-        self._w.append(ca.vec(sym))
-        n = sym.numel()
-        self._lbw.append(np.broadcast_to(np.asarray(lb, float), (n,)).copy())
-        self._ubw.append(np.broadcast_to(np.asarray(ub, float), (n,)).copy())
-        self._w0.append(np.broadcast_to(np.asarray(x0, float), (n,)).copy())
+        Rows are compared as expressions of the NLP's own variables and parameters: the point's
+        instances of every point constraint are evaluated symbolically, common subexpressions are
+        merged, and a row that is the very same expression as an earlier one (an equality, or an
+        inequality of the same kind) is dropped. Only points where constraints of different sources
+        meet (phase boundaries) are compared.
+        """
+        by_point: dict[int, list] = {}
+        for gi, g in enumerate(self._groups):
+            if g.points is None:
+                continue
+            for i, pid in enumerate(g.points):
+                by_point.setdefault(pid, []).append((gi, i))
+        w = ca.SX.sym("w", self.nw)
+        for pid, insts in by_point.items():
+            if len(insts) < 2:
+                continue
+            exprs, meta = [], []
+            for gi, i in insts:
+                g = self._groups[gi]
+                rows, _ = g.fn(w[g.widx[i].tolist()], self.p_sym, ca.DM(g.c[i].reshape(-1, 1)))
+                for r in range(g.nr):
+                    if g.keep[i, r]:
+                        exprs.append(rows[r])
+                        meta.append((gi, i, r, bool(g.eq[r])))
+            merged = ca.cse(ca.vertcat(*exprs))
+            kept: list[int] = []
+            # equalities first, so an inequality identical to an equality row is the one dropped
+            order = sorted(range(len(meta)), key=lambda m: (not meta[m][3], m))
+            for m in order:
+                gi, i, r, eq = meta[m]
+                dup = any(ca.is_equal(merged[m], merged[o], 0) and (meta[o][3] or not eq) for o in kept)
+                if dup:
+                    self._groups[gi].keep[i, r] = False
+                else:
+                    kept.append(m)
 
-    def _add_con(self, name, expr, lb, ub):
-        expr = ca.vec(expr)
-        n = expr.numel()
-        if n == 0:
-            return
-        self._g.append(expr)
-        self._lbg.append(np.full(n, lb, float))
-        self._ubg.append(np.full(n, ub, float))
-        self.constraint_names.append((name, n))
+    def _index_rows(self):
+        """Global row numbers of every kept (group, instance, row), and lbg/ubg."""
+        r0 = 0
+        lbg, ubg = [], []
+        self._rows = []  # per group: (n, nr) global row or -1
+        for g in self._groups:
+            pos = -np.ones((g.n, g.nr), int)
+            k = int(g.keep.sum())
+            pos[g.keep] = np.arange(r0, r0 + k)
+            r0 += k
+            eqm = np.broadcast_to(g.eq, g.keep.shape)[g.keep]
+            lbg.append(np.where(eqm, 0.0, -np.inf))
+            ubg.append(np.zeros(k))
+            self._rows.append(pos)
+        self.ng = r0
+        self.lbg = np.concatenate(lbg) if lbg else np.zeros(0)
+        self.ubg = np.concatenate(ubg) if ubg else np.zeros(0)
 
-    def _add_kind(self, name, expr, kind):
-        self._add_con(name, expr, 0.0 if kind == "==" else -np.inf, 0.0)
+    def _bounds_functions(self):
+        """lbw(p), ubw(p) and their Jacobians in p; guesses' index tables."""
+        pr = self.problem
+        lb = [None] * self.nw
+        ub = [None] * self.nw
+        inf = float("inf")
 
-    def _phase_guess(self, ph: Phase, tau: np.ndarray):
-        p = self.problem
-        if ph.guess is None:
-            return np.zeros((tau.size, p.nx)), np.zeros((tau.size, p.nu)), np.zeros((tau.size, p.nz))
-        x, u, z = ph.guess(tau)
-        return (np.asarray(x, float).reshape(tau.size, p.nx), np.asarray(u, float).reshape(tau.size, p.nu),
-                np.asarray(z, float).reshape(tau.size, p.nz))
+        def meet(cur, new, hi: bool):
+            """Intersect two bounds on one variable (a shared switch knot is bounded by both phases)."""
+            if cur is None or _is_inf(cur, 1 if hi else -1):
+                return new
+            if _is_inf(new, 1 if hi else -1):
+                return cur
+            if isinstance(cur, (int, float)) and isinstance(new, (int, float)):
+                return min(cur, new) if hi else max(cur, new)
+            a, b = _sx(cur), _sx(new)
+            if ca.is_equal(a, b, 50):
+                return cur
+            return ca.fmin(a, b) if hi else ca.fmax(a, b)
 
-    def _state_bounds(self, ph: Phase, j: int, tau: np.ndarray):
-        """(npts, nx) lower and upper state bounds at the phase's points."""
-        p = self.problem
-        lb, ub = np.full((tau.size, p.nx), -np.inf), np.full((tau.size, p.nx), np.inf)
-        prev = p.phases[j - 1].state_bounds if j > 0 and p.linked else {}
-        for name, (lo, hi) in ph.state_bounds.items():
-            i = p._names[name][1]
-            lb[:, i] = np.broadcast_to(np.asarray(lo(tau) if callable(lo) else lo, float), tau.shape)
-            ub[:, i] = np.broadcast_to(np.asarray(hi(tau) if callable(hi) else hi, float), tau.shape)
-            if name in prev:  # already bounded at the previous phase's last point, the same variable value
-                lb[0, i], ub[0, i] = -np.inf, np.inf
-        return lb, ub
+        for i in self.T_idx:
+            lb[i], ub[i] = pr.t_initial, pr.t_final
+        for j, ph in enumerate(pr.phases):
+            tau = self.tau[j]
+            npts = tau.size
+            for kind, idx in (("u", self.ui[j]), ("z", self.zi[j])):
+                if idx is None:
+                    continue
+                for name, (lo, hi) in ph.bounds.items():
+                    kk, i = pr._names[name]
+                    if kk != kind:
+                        continue
+                    for k in range(npts):
+                        lb[idx[i, k]] = meet(lb[idx[i, k]], lo, False)
+                        ub[idx[i, k]] = meet(ub[idx[i, k]], hi, True)
+            for name, (lo, hi, interior) in ph.state_bounds.items():
+                i = pr._names[name][1]
+                ks = np.arange(1, npts - 1) if interior else np.arange(npts)
+                for b, hi_side in ((lo, False), (hi, True)):
+                    if callable(b):
+                        vals = b(tau[ks])
+                        vals = [vals[q] for q in range(len(ks))] if isinstance(vals, (ca.SX, ca.DM)) else \
+                            [float(v) for v in np.broadcast_to(np.asarray(vals, float), ks.shape)]
+                        vals = [float(v) if isinstance(v, ca.DM) else v for v in vals]
+                    else:
+                        vals = [b] * len(ks)
+                    for k, val in zip(ks, vals):
+                        wi = self.xi[j][i, k]
+                        if hi_side:
+                            ub[wi] = meet(ub[wi], val, True)
+                        else:
+                            lb[wi] = meet(lb[wi], val, False)
+        def column(vals, missing):
+            """An SX column: numbers in one constant, parameter expressions put in place."""
+            num = np.array([missing if v is None else (float(v) if isinstance(v, (int, float)) else 0.0) for v in vals])
+            col = ca.SX(ca.DM(num))
+            for i, v in enumerate(vals):
+                if v is not None and not isinstance(v, (int, float)):
+                    col[i] = _sx(v)
+            return col
 
-    def _phase_bounds(self, ph: Phase):
-        p = self.problem
-        lbu, ubu = np.full(p.nu, -np.inf), np.full(p.nu, np.inf)
-        lbz, ubz = np.full(p.nz, -np.inf), np.full(p.nz, np.inf)
-        for name, (lo, hi) in ph.bounds.items():
-            kind, i = p._names[name]
-            (lbu if kind == "u" else lbz)[i] = lo
-            (ubu if kind == "u" else ubz)[i] = hi
-        return lbu, ubu, lbz, ubz
+        lbe, ube = column(lb, -inf), column(ub, inf)
+        p = self.p_sym
+        self._bounds_fn = ca.Function("bounds", [p], [lbe, ube])
+        self._bounds_jac_fn = ca.Function("bounds_jac", [p], [ca.jacobian(lbe, p), ca.jacobian(ube, p)])
+        self._bounds_ser = self._bounds_fn.serialize()
 
-    # --- solving ------------------------------------------------------------------------------------
-    def max_violation(self, w: np.ndarray, g: np.ndarray) -> float:
-        """Largest violation of a constraint or variable bound at (w, g = g(w)), in the problem's units."""
-        v = np.concatenate([np.maximum(self.lbg - g, 0), np.maximum(g - self.ubg, 0),
-                            np.maximum(self.lbw - w, 0), np.maximum(w - self.ubw, 0)])
-        return float(v.max()) if v.size else 0.0
+    def _content_key(self) -> str:
+        """Hash of everything that defines the NLP's functions: kernels, index tables, rows kept."""
+        h = hashlib.sha256()
+        h.update(f"{self.transcription.value}|nw={self.nw}|np={self.np}|ng={self.ng}".encode())
+        for g in self._groups:
+            h.update(g.name.encode())
+            h.update(g.fn.serialize().encode())
+            for a in (g.widx, g.c, g.keep, g.eq):
+                h.update(np.ascontiguousarray(a).tobytes())
+        h.update(self._bounds_ser.encode())
+        return h.hexdigest()[:32]
 
-    def worst_constraint(self, g: np.ndarray) -> tuple[str, float]:
-        """(name, violation) of the constraint block that is violated most."""
-        viol = np.maximum(self.lbg - g, 0) + np.maximum(g - self.ubg, 0)
-        worst, name, i = -1.0, "", 0
-        for nm, n in self.constraint_names:
-            v = float(viol[i:i + n].max())
-            if v > worst:
-                worst, name = v, nm
-            i += n
-        return name, worst
+    # --- numeric problem data -----------------------------------------------------------------------
+    def parameter_vector(self, p: Sequence[float] | None = None) -> np.ndarray:
+        return self.problem.parameter_values if p is None else np.asarray(p, float).ravel()
+
+    def bounds(self, p: Sequence[float] | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """(lbw, ubw) at parameter values p (default: the problem's)."""
+        lb, ub = self._bounds_fn(self.parameter_vector(p))
+        return np.asarray(lb).ravel(), np.asarray(ub).ravel()
+
+    @property
+    def lbw(self) -> np.ndarray:
+        return self.bounds()[0]
+
+    @property
+    def ubw(self) -> np.ndarray:
+        return self.bounds()[1]
+
+    def initial_guess(self, phase_guesses: Sequence[Callable] | None = None,
+                      switch_guess: Sequence[float] | None = None, p: Sequence[float] | None = None) -> np.ndarray:
+        """The decision vector of a guess: per-phase functions of tau (default: the phases' own guesses)
+        and switch times (default: the problem's guess, else equal phases). At a shared switch knot the
+        earlier phase's guess of the state is used."""
+        pr = self.problem
+        P = len(pr.phases)
+        w0 = np.zeros(self.nw)
+        sg = switch_guess if switch_guess is not None else pr.switch_guess
+        t0, tf = pr.t_initial, pr.value(pr.t_final) if p is None else self._value_at(pr.t_final, p)
+        w0[self.T_idx] = np.asarray(sg, float) if sg is not None else t0 + (tf - t0) * np.arange(1, P) / P
+        for j, ph in enumerate(pr.phases):
+            fn = phase_guesses[j] if phase_guesses is not None else ph.guess
+            tau = self.tau[j]
+            if fn is None:
+                xg, ug, zg = np.zeros((tau.size, pr.nx)), np.zeros((tau.size, pr.nu)), np.zeros((tau.size, pr.nz))
+            else:
+                xg, ug, zg = fn(tau)
+            xg = np.asarray(xg, float).reshape(tau.size, pr.nx)
+            ug = np.asarray(ug, float).reshape(tau.size, pr.nu)
+            zg = np.asarray(zg, float).reshape(tau.size, pr.nz)
+            X = self.xi[j]
+            start = 0
+            if j > 0:  # the shared components keep the previous phase's guess
+                new = self._reset_new[j - 1]
+                w0[X[new, 0]] = xg[0, new]
+                start = 1
+            w0[X[:, start:].T.ravel()] = xg[start:].ravel()
+            w0[self.ui[j].T.ravel()] = ug.ravel()
+            if self.zi[j] is not None:
+                w0[self.zi[j].T.ravel()] = zg.ravel()
+        return w0
+
+    @property
+    def w0(self) -> np.ndarray:
+        return self.initial_guess()
+
+    def _value_at(self, expr, p) -> float:
+        if isinstance(expr, (int, float, np.floating)):
+            return float(expr)
+        return float(ca.Function("v", [self.p_sym], [_sx(expr)])(np.asarray(p, float)))
+
+    # --- assembled functions ------------------------------------------------------------------------
+    def _assemble(self) -> dict:
+        """The NLP's functions assembled from the kernels (MX graphs over mapped SX kernels).
+
+        Returns {"nlp": (x, p) -> (f, g), "grad_f", "jac_g", "hess_l" (IPOPT's signatures),
+        "adj1_nlp": its reverse derivative (gives lam_p, hence the sensitivities)}.
+        """
+        w, p = ca.MX.sym("x", self.nw), ca.MX.sym("p", self.np)
+        lam_f, lam_g = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", self.ng)
+        lam_ext = ca.vertcat(lam_g, ca.DM([0.0]))  # index ng reads a zero (rows left out)
+        g_parts, f_terms = [], []
+        J_rows, J_cols, J_src, J_parts = [], [], [], []
+        H_rows, H_cols, H_src, H_w, H_parts = [], [], [], [], []
+        G_rows, G_src, G_parts = [], [], []
+        A_rows, A_src, A_parts, Ap_parts = [], [], [], []
+        offs = {"J": 0, "H": 0, "G": 0, "A": 0}
+        for gi, (g, pos) in enumerate(zip(self._groups, self._rows)):
+            n, nv = g.widx.shape
+            V = ca.reshape(w[g.widx.ravel().tolist()], nv, n) if nv else ca.MX(0, n)
+            C = ca.DM(g.c.T) if g.c.shape[1] else ca.DM(0, n)
+            vs, cs = ca.SX.sym("v", nv), ca.SX.sym("c", g.c.shape[1])
+            rows, cost = g.fn(vs, self.p_sym, cs)
+            lam, sig = ca.SX.sym("lam", g.nr), ca.SX.sym("sigma")
+            lag = sig * cost + ca.dot(lam, rows)
+            R, L = g.fn.map(n)(V, p, C)
+            flat_pos = pos.ravel()  # instance-major (n, nr)
+            keep = flat_pos >= 0
+            if keep.any():
+                Rv = ca.vec(R)  # column-major (nr, n): entry i*nr + r
+                g_parts.append(Rv[np.flatnonzero(keep).tolist()])
+            if g.has_cost:
+                f_terms.append(ca.sum2(L))
+            Lam = ca.reshape(lam_ext[np.where(keep, flat_pos, self.ng).tolist()], g.nr, n)
+            # Jacobian of the rows
+            Jl = ca.jacobian(rows, vs)
+            sp = Jl.sparsity()
+            if sp.nnz():
+                jf = ca.Function(f"k{gi}_jac", [vs, self.p_sym, cs], [ca.vertcat(*Jl.nonzeros())])
+                Jm = jf.map(n)(V, p, C)
+                rr, cc = np.array(sp.get_triplet())
+                for i in range(n):
+                    gr = pos[i, rr]
+                    ok = gr >= 0
+                    J_rows.append(gr[ok])
+                    J_cols.append(g.widx[i, cc[ok]])
+                    J_src.append(offs["J"] + i * sp.nnz() + np.flatnonzero(ok))
+                offs["J"] += n * sp.nnz()
+                J_parts.append(ca.vec(Jm))
+            # Hessian of the Lagrangian (lower triangle of the kernel's)
+            Hl = ca.tril(ca.hessian(lag, vs)[0])
+            sp = Hl.sparsity()
+            if sp.nnz():
+                hf = ca.Function(f"k{gi}_hess", [vs, self.p_sym, cs, lam, sig], [ca.vertcat(*Hl.nonzeros())])
+                Hm = hf.map(n)(V, p, C, Lam, lam_f)
+                rr, cc = np.array(sp.get_triplet())
+                for i in range(n):
+                    ga, gb = g.widx[i, rr], g.widx[i, cc]
+                    H_rows.append(np.minimum(ga, gb))
+                    H_cols.append(np.maximum(ga, gb))
+                    H_w.append(np.where((rr != cc) & (ga == gb), 2.0, 1.0))
+                    H_src.append(offs["H"] + i * sp.nnz() + np.arange(sp.nnz()))
+                offs["H"] += n * sp.nnz()
+                H_parts.append(ca.vec(Hm))
+            # gradient of the cost
+            if g.has_cost:
+                Gl = ca.gradient(cost, vs)
+                sp = Gl.sparsity()
+                gf = ca.Function(f"k{gi}_grad", [vs, self.p_sym, cs], [ca.vertcat(*Gl.nonzeros())])
+                Gm = gf.map(n)(V, p, C)
+                rr = np.array(sp.get_triplet()[0])
+                for i in range(n):
+                    G_rows.append(g.widx[i, rr])
+                    G_src.append(offs["G"] + i * sp.nnz() + np.arange(sp.nnz()))
+                offs["G"] += n * sp.nnz()
+                G_parts.append(ca.vec(Gm))
+            # reverse derivative of the Lagrangian: in w (scattered) and in p (summed)
+            gw, gp = ca.gradient(lag, vs), ca.gradient(lag, self.p_sym)
+            sp = gw.sparsity()
+            af = ca.Function(f"k{gi}_adj", [vs, self.p_sym, cs, lam, sig], [ca.vertcat(*gw.nonzeros()) if sp.nnz() else ca.SX(0, 1), gp])
+            Aw, Ap = af.map(n)(V, p, C, Lam, lam_f)
+            if sp.nnz():
+                rr = np.array(sp.get_triplet()[0])
+                for i in range(n):
+                    A_rows.append(g.widx[i, rr])
+                    A_src.append(offs["A"] + i * sp.nnz() + np.arange(sp.nnz()))
+                offs["A"] += n * sp.nnz()
+                A_parts.append(ca.vec(Aw))
+            Ap_parts.append(ca.sum2(Ap))
+
+        def scatter(rows, cols, src, weights, parts, nrow, ncol, total):
+            """Sum contributions into a sparse matrix: a constant 0/1 (or weighted) matrix times them."""
+            rows, cols, src = (np.concatenate(a) if a else np.zeros(0, int) for a in (rows, cols, src))
+            wts = np.concatenate(weights) if weights else np.ones(src.size)
+            if rows.size == 0:
+                return ca.MX(nrow, ncol)
+            key = cols.astype(np.int64) * nrow + rows
+            uniq, inv = np.unique(key, return_inverse=True)  # sorted by column, then row: CCS order
+            sp = ca.Sparsity.triplet(nrow, ncol, (uniq % nrow).tolist(), (uniq // nrow).tolist())
+            A = ca.DM(ca.Sparsity.triplet(uniq.size, total, inv.tolist(), src.tolist()), wts.tolist())
+            return ca.MX(sp, ca.mtimes(A, ca.vertcat(*parts)))
+
+        f = ca.sum1(ca.vertcat(*f_terms)) if f_terms else ca.MX(0)
+        g = ca.vertcat(*g_parts) if g_parts else ca.MX(0, 1)
+        J = scatter(J_rows, J_cols, J_src, None, J_parts, self.ng, self.nw, offs["J"])
+        H = scatter(H_rows, H_cols, H_src, H_w, H_parts, self.nw, self.nw, offs["H"])
+        G = ca.densify(scatter(G_rows, [np.zeros_like(r) for r in G_rows], G_src, None, G_parts, self.nw, 1, offs["G"]))
+        adj_x = ca.densify(scatter(A_rows, [np.zeros_like(r) for r in A_rows], A_src, None, A_parts, self.nw, 1,
+                                   offs["A"]))
+        adj_p = ca.densify(ca.sum2(ca.horzcat(*Ap_parts))) if Ap_parts else ca.MX(self.np, 1)
+        out_f, out_g = ca.MX.sym("out_f"), ca.MX.sym("out_g", self.ng)
+        name = "gg_nlp"
+        return {
+            name: ca.Function(name, [w, p], [f, g], ["x", "p"], ["f", "g"]),
+            "gg_grad_f": ca.Function("gg_grad_f", [w, p], [f, G], ["x", "p"], ["f", "grad_f_x"]),
+            "gg_jac_g": ca.Function("gg_jac_g", [w, p], [g, J], ["x", "p"], ["g", "jac_g_x"]),
+            "gg_hess_l": ca.Function("gg_hess_l", [w, p, lam_f, lam_g], [H],
+                                     ["x", "p", "lam_f", "lam_g"], ["triu_hess_gamma_x_x"]),
+            # the reverse derivative CasADi looks for beside an external "gg_nlp" (adj1_<name>)
+            "adj1_" + name: ca.Function("adj1_" + name, [w, p, out_f, out_g, lam_f, lam_g], [adj_x, adj_p],
+                                        ["x", "p", "out_f", "out_g", "adj_f", "adj_g"], ["adj_x", "adj_p"]),
+        }
+
+    def flat_functions(self) -> tuple[ca.SX, ca.SX, ca.SX, ca.SX]:
+        """(w, p, f, g) as one flat SX graph: every kernel instance inlined (the reference assembly)."""
+        w, p = ca.SX.sym("w", self.nw), self.p_sym
+        fs, gs = [], []
+        for g in self._groups:
+            n, nv = g.widx.shape
+            V = ca.reshape(w[g.widx.ravel().tolist()], nv, n) if nv else ca.SX(0, n)
+            C = ca.DM(g.c.T) if g.c.shape[1] else ca.DM(0, n)
+            R, L = g.fn.map(n)(V, p, C)
+            keep = self._rows[self._groups.index(g)].ravel() >= 0
+            if keep.any():
+                gs.append(ca.vec(R)[np.flatnonzero(keep).tolist()])
+            if g.has_cost:
+                fs.append(ca.sum2(L))
+        f = ca.sum1(ca.vertcat(*fs)) if fs else ca.SX(0)
+        return w, p, f, (ca.vertcat(*gs) if gs else ca.SX(0, 1))
+
+    def functions(self) -> dict:
+        """The assembled functions, compiled and cached on disk where possible (see planner.cache)."""
+        if self._functions is not None:
+            return self._functions
+        from graspgait.planner import cache
+
+        t0 = time.perf_counter()
+        fns = None
+        if cache.compile_enabled(self._compile) and (self._compile or self.nw >= COMPILE_MIN_VARIABLES):
+            fns, self.cache_event = cache.load_or_compile(self.key, self._assemble, self._progress,
+                                                          describe=self.describe())
+            self.compiled = fns is not None
+        if fns is None:
+            fns = self._assemble()
+        self._functions = fns
+        self.setup_time_s += time.perf_counter() - t0
+        return fns
+
+    def describe(self) -> dict:
+        """A readable summary of the NLP's structure (for the cache's index)."""
+        pr = self.problem
+        return {"transcription": self.transcription.value, "phases": [ph.name for ph in pr.phases],
+                "elements_per_phase": [ph.elements for ph in pr.phases], "n_variables": self.nw,
+                "n_constraints": self.ng, "n_parameters": self.np, "parameters": list(pr.parameter_names)}
+
+    # --- solvers ------------------------------------------------------------------------------------
+    def ipopt_options(self, options: dict | None = None) -> dict:
+        opts = dict(IPOPT_DEFAULTS)
+        if self.nw >= QAMD_MIN_VARIABLES:
+            opts["ipopt.mumps_pivot_order"] = 6
+        opts.update(options or {})
+        return opts
 
     def ipopt_solver(self, options: dict | None = None) -> ca.Function:
-        opts = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
-                "ipopt.tol": 1e-9, "ipopt.constr_viol_tol": 1e-10, "ipopt.max_iter": 500,
-                "ipopt.mu_strategy": "adaptive"}
-        opts.update(options or {})
-        return ca.nlpsol("ocp", "ipopt", {"x": self.w, "f": self.f, "g": self.g}, opts)
-
-    def solve(self, solver: str = "ipopt", options: dict | None = None, w0: np.ndarray | None = None) -> OCPResult:
-        """Solve from the built-in guess (or `w0`) and return the result (the last iterate on failure)."""
-        w0 = self.w0 if w0 is None else w0
+        """IPOPT on this NLP, built once per option set and reused for every parameter value."""
+        opts = self.ipopt_options(options)
+        key = repr(sorted(opts.items()))
+        if key in self._solvers:
+            return self._solvers[key]
         t0 = time.perf_counter()
+        if self.assembly == "flat":
+            w, p, f, g = self.flat_functions()
+            S = ca.nlpsol("ocp", "ipopt", {"x": w, "p": p, "f": f, "g": g}, opts)
+        else:
+            fns = self.functions()
+            S = ca.nlpsol("ocp", "ipopt", fns["gg_nlp"], {**opts, "grad_f": fns["gg_grad_f"],
+                                                          "jac_g": fns["gg_jac_g"], "hess_lag": fns["gg_hess_l"]})
+        self.setup_time_s += time.perf_counter() - t0
+        self._solvers[key] = S
+        return S
+
+    def solve(self, solver: str = "ipopt", options: dict | None = None, w0: np.ndarray | None = None,
+              p: Sequence[float] | None = None) -> OCPResult:
+        """Solve from the built-in guess (or `w0`) at parameter values `p` (default: the problem's);
+        return the result (the last iterate on failure)."""
+        pv = self.parameter_vector(p)
+        w0 = self.initial_guess(p=pv) if w0 is None else np.asarray(w0, float)
+        lbw, ubw = self.bounds(pv)
+        setup0 = self.setup_time_s
+        t0 = time.perf_counter()
+        lam_g = lam_x = lam_p = None
         if solver == "ipopt":
             S = self.ipopt_solver(options)
-            t_setup = time.perf_counter() - t0
             t1 = time.perf_counter()
-            sol = S(x0=w0, lbx=self.lbw, ubx=self.ubw, lbg=self.lbg, ubg=self.ubg)
+            sol = S(x0=w0, p=pv, lbx=lbw, ubx=ubw, lbg=self.lbg, ubg=self.ubg)
             solve_s = time.perf_counter() - t1
             st = S.stats()
             w = np.asarray(sol["x"]).ravel()
             g = np.asarray(sol["g"]).ravel()
             f = float(sol["f"])
+            lam_g, lam_x = np.asarray(sol["lam_g"]).ravel(), np.asarray(sol["lam_x"]).ravel()
+            lam_p = np.asarray(sol["lam_p"]).ravel()
             rs = st.get("return_status", "")
             iters = int(st.get("iter_count", -1))
             status = {"Solve_Succeeded": Status.SOLVED, "Solved_To_Acceptable_Level": Status.SOLVED,
@@ -536,79 +1145,177 @@ class NLP:
             # Paper §2: inequalities become equalities through slack variables, g_i(w) − s_i = 0 with
             # lbg_i <= s_i <= ubg_i (bounds kept by projection), so every augmented-Lagrangian term is
             # a smooth quadratic.
+            wsym, psym, fexpr, gexpr = self.flat_functions()
             ineq = self.lbg != self.ubg
             eq_rows, in_rows = np.flatnonzero(~ineq).tolist(), np.flatnonzero(ineq).tolist()
             slack = ca.SX.sym("s", len(in_rows))
-            g_all = ca.Function("g_all", [self.w], [self.g])
-            s0 = np.clip(np.asarray(g_all(w0)).ravel()[in_rows], self.lbg[in_rows], self.ubg[in_rows])
-            g2 = ca.vertcat(self.g[eq_rows] - self.lbg[eq_rows], self.g[in_rows] - slack)
-            S = AugLagSolver({"x": ca.vertcat(self.w, slack), "f": self.f, "g": g2}, dict(options or {}))
-            t_setup = time.perf_counter() - t0
-            r = S.solve(np.concatenate([w0, s0]), np.concatenate([self.lbw, self.lbg[in_rows]]),
-                        np.concatenate([self.ubw, self.ubg[in_rows]]), np.zeros(g2.numel()), np.zeros(g2.numel()))
-            n = self.w.numel()
+            g_all = ca.Function("g_all", [wsym, psym], [gexpr])
+            s0 = np.clip(np.asarray(g_all(w0, pv)).ravel()[in_rows], self.lbg[in_rows], self.ubg[in_rows])
+            g2 = ca.vertcat(gexpr[eq_rows] - self.lbg[eq_rows], gexpr[in_rows] - slack)
+            S = AugLagSolver({"x": ca.vertcat(wsym, slack), "p": psym, "f": fexpr, "g": g2}, dict(options or {}))
+            self.setup_time_s += time.perf_counter() - t0
+            r = S.solve(np.concatenate([w0, s0]), np.concatenate([lbw, self.lbg[in_rows]]),
+                        np.concatenate([ubw, self.ubg[in_rows]]), np.zeros(g2.numel()), np.zeros(g2.numel()), p=pv)
+            n = self.nw
             w, f, solve_s = r.x[:n], r.f, r.solve_time_s
-            g = np.asarray(g_all(w)).ravel()
+            g = np.asarray(g_all(w, pv)).ravel()
             status = {"solved": Status.SOLVED, "max_iterations": Status.MAX_ITERATIONS}.get(r.status, Status.FAILED)
             message = f"augmented Lagrangian: {r.message}"
             iters = r.outer_iterations
             extra = {"newton_iterations": r.newton_iterations}
         else:
             raise ProblemError(f"unknown solver {solver!r}; use 'ipopt' or 'auglag'")
-        viol = self.max_violation(w, g)
-        if status is Status.SOLVED and viol > 1e-6:
+        viol, worst = self.violations(w, g, pv)
+        if status is Status.SOLVED and viol > SOLVED_VIOLATION_TOL:
             status = Status.FAILED
-            name, v = self.worst_constraint(g)
-            message += f"; constraint {name} violated by {v:.2e}"
-        elif status is not Status.SOLVED:
-            name, v = self.worst_constraint(g)
-            message += f"; worst constraint {name} violated by {v:.2e}"
+            message += f"; {self.describe_violation(worst)}"
+        elif status is not Status.SOLVED and worst:
+            message += f"; worst {self.describe_violation(worst)}"
+        sens = {}
+        if status is Status.SOLVED and lam_p is not None:
+            sens = self.sensitivity(lam_p, lam_x, pv)
         stats = {"name": solver, "status": status.value, "message": message, "iterations": iters,
-                 "solve_time_s": solve_s, "setup_time_s": t_setup, "build_time_s": self.build_time_s,
+                 "solve_time_s": solve_s, "setup_time_s": self.setup_time_s - setup0, "build_time_s": self.build_time_s,
                  "transcription": self.transcription.value,
                  "elements_per_phase": [ph.elements for ph in self.problem.phases],
-                 "n_variables": int(self.w.numel()), "n_constraints": int(self.g.numel()),
-                 "max_constraint_violation": viol, **extra}
-        return self.result(w, f, viol, status, message, stats)
+                 "n_variables": int(self.nw), "n_constraints": int(self.ng),
+                 "max_constraint_violation": viol, "assembly": self.assembly,
+                 "compiled": bool(self.compiled), "kernel_cache": self.cache_event, **extra}
+        return self.result(w, f, viol, status, message, stats, pv=pv, sensitivity=sens, worst=worst)
 
-    def result(self, w, f, viol, status, message, stats, refine: int | None = None) -> OCPResult:
+    # --- sensitivities and diagnostics --------------------------------------------------------------
+    def sensitivity(self, lam_p: np.ndarray, lam_x: np.ndarray, p: np.ndarray) -> dict:
+        """d(cost)/d(parameter) at a solution: −lam_p (CasADi's multiplier of the parameters: the
+        parameters' share through the objective and constraint rows) plus their share through the
+        active variable bounds (d cost/d bound = −lam_x on the active side)."""
+        dlb, dub = (np.asarray(ca.DM(m).full()) for m in self._bounds_jac_fn(p))
+        active = np.where(lam_x > 0, 0, 1)  # lam_x > 0: upper bound active; < 0: lower
+        dbound = np.where(active[:, None] == 0, dub, dlb)
+        d = -lam_p - dbound.T @ lam_x
+        return {name: float(v) for name, v in zip(self.problem.parameter_names, d)}
+
+    def violations(self, w: np.ndarray, g: np.ndarray, p: np.ndarray | None = None) -> tuple[float, dict]:
+        """(largest violation of a row or variable bound at (w, g = g(w)), where it is) in SI units.
+
+        Where: {"constraint": name, "phase": phase name, "phase_index", "time_s", "violation"}.
+        """
+        lbw, ubw = self.bounds(p)
+        vg = np.maximum(self.lbg - g, 0) + np.maximum(g - self.ubg, 0)
+        vw = np.maximum(lbw - w, 0) + np.maximum(w - ubw, 0)
+        best_g = float(vg.max()) if vg.size else 0.0
+        best_w = float(vw.max()) if vw.size else 0.0
+        v = max(best_g, best_w)
+        if not v > 0:
+            return 0.0, {}
+        if best_g >= best_w:
+            gi, i, r = self._row_origin(int(np.argmax(vg)))
+            grp = self._groups[gi]
+            name, j, tau = grp.name + (f"[{r}]" if grp.nr > 1 else ""), grp.phase, float(grp.tau[i])
+        else:
+            name, j, tau = self._variable_origin(int(np.argmax(vw)))
+        if j is None:
+            j, tau = 0, 0.0
+        bt = self._boundary_times(w, p)
+        t = float(bt[j] + tau * (bt[j + 1] - bt[j]))
+        return v, {"constraint": name, "phase": self.problem.phases[j].name, "phase_index": int(j),
+                   "time_s": t, "violation": v}
+
+    @staticmethod
+    def describe_violation(worst: dict) -> str:
+        if not worst:
+            return "no constraint violated"
+        return (f"constraint {worst['constraint']} violated by {worst['violation']:.2e} at t = "
+                f"{worst['time_s']:.4g} s (phase {worst['phase_index']}, {worst['phase']})")
+
+    def max_violation(self, w: np.ndarray, g: np.ndarray) -> float:
+        """Largest violation of a constraint or variable bound at (w, g = g(w)), in the problem's units."""
+        return self.violations(w, g)[0]
+
+    def _row_origin(self, row: int) -> tuple[int, int, int]:
+        for gi, pos in enumerate(self._rows):
+            hit = np.argwhere(pos == row)
+            if hit.size:
+                return gi, int(hit[0, 0]), int(hit[0, 1])
+        raise IndexError(row)
+
+    def _variable_origin(self, wi: int) -> tuple[str, int | None, float]:
+        pr = self.problem
+        if wi in self.T_idx:
+            k = int(np.flatnonzero(self.T_idx == wi)[0])
+            return f"switch_time[{k}]", k, 1.0
+        for j in range(len(pr.phases)):
+            for kind, idx, names in (("x", self.xi[j], pr.state_names), ("u", self.ui[j], pr.input_names),
+                                     ("z", self.zi[j], pr.algebraic_names)):
+                if idx is None:
+                    continue
+                hit = np.argwhere(idx == wi)
+                if hit.size:
+                    i, k = int(hit[0, 0]), int(hit[0, 1])
+                    return f"{pr.phases[j].name}.{names[i]} bound", j, float(self.tau[j][k])
+        raise IndexError(wi)
+
+    def _boundary_times(self, w: np.ndarray, p) -> np.ndarray:
+        pr = self.problem
+        tf = self._value_at(pr.t_final, self.parameter_vector(p))
+        return np.concatenate([[pr.t_initial], w[self.T_idx], [tf]])
+
+    # --- results ------------------------------------------------------------------------------------
+    def point_values(self, w: np.ndarray, p: Sequence[float] | None = None) -> list[np.ndarray]:
+        """Per phase (npts, nx + nu + nz) values at the transcription's points."""
+        pv = self.parameter_vector(p)
+        out = []
+        for j in range(len(self.problem.phases)):
+            X, U = w[self.xi[j]], w[self.ui[j]]
+            Zf = w[self.zi[j]] if self.zi[j] is not None else np.zeros((0, X.shape[1]))
+            Z = np.asarray(self.z_phase[j].map(X.shape[1])(X, U, Zf, pv))
+            out.append(np.vstack([X, U, Z]).T)
+        return out
+
+    def result(self, w, f, viol, status, message, stats, refine: int | None = None, pv=None,
+               sensitivity: dict | None = None, worst: dict | None = None) -> OCPResult:
         """Unpack a decision vector into an OCPResult.
 
-        Hermite–Simpson points are exported `refine` per element (default 4): states from each element's
-        cubic, inputs and algebraic variables from its quadratic, so that piecewise-linear interpolation
-        between exported points reproduces the transcription's inputs closely. Trapezoid points are the
-        knots (its inputs are piecewise linear already).
+        Hermite–Simpson points are exported `refine` per element (default HS_EXPORT_REFINE): states from
+        each element's cubic, inputs and algebraic variables from its quadratic, so that piecewise-linear
+        interpolation between exported points reproduces the transcription's inputs closely. Trapezoid
+        points are the knots (its inputs are piecewise linear already). The first and last point of a
+        phase carry exactly its switch times, and times never decrease.
         """
-        outs = self._unpack(w)
-        T = np.asarray(outs[0]).ravel()
+        pv = self.parameter_vector(pv)
+        w = np.asarray(w, float)
+        T = w[self.T_idx].copy()
         p = self.problem
         nx, nu = p.nx, p.nu
         hs = self.transcription is Transcription.HERMITE_SIMPSON
         refine = (HS_EXPORT_REFINE if hs else 1) if refine is None else refine
-        bt = np.concatenate([[p.t_initial], T, [p.t_final]])
+        bt = self._boundary_times(w, pv)
         ts, ss, ph_idx, rows = [], [], [], []
-        for j, (pts, val) in enumerate(zip(self.points, outs[1:])):
-            val = np.asarray(val)
-            tau = pts["tau"]
+        P = len(self.problem.phases)
+        for j, val in enumerate(self.point_values(w, pv)):
+            tau = self.tau[j]
             if hs and refine != 2:
-                val, tau = self._refine_hs(pts, val, bt[j + 1] - bt[j], refine)
-            ts.append(bt[j] + tau * (bt[j + 1] - bt[j]))
-            ss.append(j / len(self.points) + tau / len(self.points))
+                val, tau = self._refine_hs(j, val, bt[j + 1] - bt[j], refine, pv)
+            t = np.minimum(bt[j] + tau * (bt[j + 1] - bt[j]), bt[j + 1])
+            t[0], t[-1] = bt[j], bt[j + 1]  # the two rows of a switch carry exactly the switch time
+            ts.append(t)
+            ss.append(j / P + tau / P)
             ph_idx.append(np.full(tau.size, j))
             rows.append(val)
         allv = np.vstack(rows)
         return OCPResult(status=status, message=message, t=np.concatenate(ts), s=np.concatenate(ss),
                          phase=np.concatenate(ph_idx), x=allv[:, :nx], u=allv[:, nx:nx + nu], z=allv[:, nx + nu:],
-                         switch_times=T, cost=f, max_violation=viol, stats=stats, state_names=p.state_names,
-                         input_names=p.input_names, algebraic_names=p.algebraic_names)
+                         switch_times=T, cost=float(f), max_violation=viol, stats=stats, state_names=p.state_names,
+                         input_names=p.input_names, algebraic_names=p.algebraic_names,
+                         sensitivity=dict(sensitivity or {}), worst=dict(worst or {}))
 
-    def _refine_hs(self, pts: dict, val: np.ndarray, duration: float, refine: int):
+    def _refine_hs(self, j: int, val: np.ndarray, duration: float, refine: int, pv: np.ndarray):
         """Resample one Hermite–Simpson phase at `refine` equal sub-intervals per element."""
         p = self.problem
         nx, nu = p.nx, p.nu
-        n = pts["n"]
+        n = p.phases[j].elements
         X, U, Z = val[:, :nx], val[:, nx:nx + nu], val[:, nx + nu:]
-        Xd = np.asarray(pts["f"].map(X.shape[0])(X.T, U.T, Z.T)).T * duration  # dx/dτ
+        Zf = Z if self.zi[j] is not None else np.zeros((X.shape[0], 0))
+        Xd = np.asarray(self.f_phase[j].map(X.shape[0])(X.T, U.T, Zf.T, pv)).T * duration  # dx/dτ
         k, m, k1 = np.arange(0, 2 * n, 2), np.arange(1, 2 * n, 2), np.arange(2, 2 * n + 1, 2)
         sig = np.arange(refine) / refine  # fraction within an element, excluding its end
         h = 1.0 / n  # element length in τ

@@ -45,6 +45,9 @@ class Plan:
         solver: solver statistics (name, status, iterations, solve_time_s, transcription, ...).
         u_interpolation: "linear" or "zoh", how u(t) is defined between knots of a phase.
         max_violation: largest constraint violation of the NLP at the returned point (SI units).
+        sensitivity: {task field: dJ/d(field)} at the plan (from the NLP's multipliers; empty when the
+            solve did not converge).
+        planner: every planner option that shaped the plan (transcription, grid, solver, margins, ...).
     """
 
     status: Status
@@ -60,6 +63,8 @@ class Plan:
     solver: dict
     u_interpolation: str = "linear"
     max_violation: float = float("nan")
+    sensitivity: dict = dataclasses.field(default_factory=dict)
+    planner: dict = dataclasses.field(default_factory=dict)
 
     state_names = STATE_NAMES
     input_names = INPUT_NAMES
@@ -116,6 +121,8 @@ def to_json_dict(plan: Plan) -> dict[str, Any]:
         "cost": float(plan.cost),
         "max_constraint_violation": float(plan.max_violation),
         "solver": plan.solver,
+        "sensitivity": {k: float(v) for k, v in plan.sensitivity.items()},
+        "planner": plan.planner,
     }
 
 
@@ -197,7 +204,16 @@ def from_json_dict(d: Any) -> Plan:
     return Plan(status=status, message=str(d.get("message", "")), task=task, switch_times=sw, t=t,
                      phase=phase.astype(int), x=x, u=u, contact_force=f, cost=float(cost), solver=solver,
                      u_interpolation=d["u_interpolation"],
-                     max_violation=float(d.get("max_constraint_violation", float("nan"))))
+                     max_violation=float(d.get("max_constraint_violation", float("nan"))),
+                     sensitivity=_number_map(d.get("sensitivity")),
+                     planner=d["planner"] if isinstance(d.get("planner"), dict) else {})
+
+
+def _number_map(v: Any) -> dict:
+    """An optional {name: number} block; anything else reads as empty."""
+    if not isinstance(v, dict):
+        return {}
+    return {str(k): float(x) for k, x in v.items() if isinstance(x, (int, float)) and not isinstance(x, bool)}
 
 
 def load_plan(path: str | os.PathLike) -> Plan:

@@ -124,7 +124,7 @@ def test_auto_switches_only_solves_counts_the_reach_test_admits(monkeypatch, rot
     disagree: alpha = 11.881188118811881 died with a traceback)."""
     solved: list[int] = []
 
-    def fake_solve(task, options):
+    def fake_solve(task, options, **_kw):
         grasp.check_reachable(grasp.planning_task(task, options))  # must not raise
         solved.append(task.n_switches)
         return dataclass_plan_stub(task)
