@@ -1,50 +1,198 @@
-"""`graspgait bench`: planning time per transcription and grid, replay throughput, and run stages.
+"""`graspgait bench`: planning time per transcription and grid, fresh-process planning (old path, cold
+and warm kernel cache), in-process solver reuse, replay throughput, and run stages.
 
-Every figure is a median over repeated runs (these machines are shared and noisy); none is asserted
-by a test.
+Every figure is a median over repeated runs (these machines are shared and noisy) and every comparison
+is made inside one run; none is asserted by a test. The "old path" is the planner without its kernels:
+one flat expression graph differentiated by CasADi, built afresh in every process
+(GRASPGAIT_ASSEMBLY=flat, GRASPGAIT_COMPILE=0).
 """
 
 from __future__ import annotations
 
+import dataclasses
+import json
+import os
+import platform
 import statistics
+import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
 from typing import Callable
 
+import numpy as np
+
 from graspgait.models.task import Task
-from graspgait.planner.grasp import PlannerOptions, build_problem
+from graspgait.planner.grasp import PlannerOptions, clear_solver_cache, plan_grasp_gait
 
 TRANSCRIPTIONS = ("hermite-simpson", "trapezoid")
+MUMPS_ORDERS = {"auto": 7, "qamd": 6, "amd": 0, "metis": 5}
+"""MUMPS fill-reducing orderings compared on every Hermite–Simpson grid (ICNTL(7) values)."""
+REUSE_TASKS = 10  # tasks of one structure planned in one process for the reuse figure
 
 
-def bench_plan(transcription: str, elements: int, runs: int = 5, task: Task = Task()) -> dict:
-    """Median build (transcription + solver setup with derivatives) and IPOPT solve time, s."""
-    build, solve, iters = [], [], []
+def machine_info() -> dict:
+    """The machine, Python and library versions a benchmark ran on."""
+    import casadi
+    import mujoco
+
+    from graspgait import __version__
+    from graspgait.planner import cache
+
+    cpu = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    cc = cache.compiler()
+    cc_version = None
+    if cc:
+        try:
+            cc_version = subprocess.run([cc, "--version"], capture_output=True, text=True, timeout=10).stdout.splitlines()[0]
+        except (OSError, subprocess.SubprocessError, IndexError):
+            cc_version = None
+    versions = {"graspgait": __version__, "casadi": casadi.__version__, "numpy": np.__version__,
+                "mujoco": mujoco.__version__}
+    for mod in ("rerun", "mcap"):
+        try:
+            versions[mod] = __import__(mod).__version__
+        except (ImportError, AttributeError):
+            pass
+    return {"platform": platform.platform(), "cpu": cpu, "cpu_count": os.cpu_count(),
+            "python": platform.python_version(), "python_implementation": platform.python_implementation(),
+            "versions": versions, "compiler": cc, "compiler_version": cc_version,
+            "compiler_flags": list(cache.CFLAGS)}
+
+
+def _solve_once(task: Task, opts: PlannerOptions, solver_options: tuple = ()):
+    """(build s, solve s, iterations) of one plan from a fresh in-process state (disk cache as it is)."""
+    clear_solver_cache()
+    o = dataclasses.replace(opts, solver_options=solver_options)
+    t0 = time.perf_counter()
+    plan = plan_grasp_gait(task, o)
+    total = time.perf_counter() - t0
+    if not plan.ok:
+        raise RuntimeError(f"bench solve failed: {plan.message}")
+    solve = plan.solver["solve_time_s"]
+    return total - solve, solve, plan.solver["iterations"], plan
+
+
+def bench_plan(transcription: str, elements: int, runs: int = 5, task: Task = Task(),
+               orders: bool = True) -> dict:
+    """Median build (transcription + solver set-up, kernels loaded from the disk cache) and IPOPT solve
+    time, s, beside the old flat-graph path; for Hermite–Simpson also per MUMPS ordering."""
+    opts = PlannerOptions(transcription=transcription, elements=elements)
+    t0 = time.perf_counter()
+    _solve_once(task, opts)  # fills the disk cache (compiles if it must)
+    first_s = time.perf_counter() - t0
+    build, solve, iters, fbuild, fsolve = [], [], [], [], []
     for _ in range(runs):
+        b, s, it, _p = _solve_once(task, opts)
+        build.append(b)
+        solve.append(s)
+        iters.append(it)
+        os.environ["GRASPGAIT_ASSEMBLY"] = "flat"
+        try:
+            b, s, _it, _p = _solve_once(task, opts)
+        finally:
+            os.environ.pop("GRASPGAIT_ASSEMBLY", None)
+        fbuild.append(b)
+        fsolve.append(s)
+    med = statistics.median
+    row = {"transcription": transcription, "elements_per_phase": elements,
+           "build_s_median": med(build), "solve_s_median": med(solve),
+           "iterations": int(med(iters)), "runs": runs,
+           "flat_build_s_median": med(fbuild), "flat_solve_s_median": med(fsolve),
+           "first_plan_s": first_s, "n_variables": _p.solver["n_variables"]}
+    if orders and transcription == "hermite-simpson":
+        row["mumps_order_solve_s_median"] = {}
+        for name, code in MUMPS_ORDERS.items():
+            ts = [_solve_once(task, opts, (("ipopt.mumps_pivot_order", code),))[1] for _ in range(runs)]
+            row["mumps_order_solve_s_median"][name] = med(ts)
+    return row
+
+
+def _fresh_plan(args: list[str], env: dict) -> float:
+    """Wall seconds of one `graspgait plan` in a fresh process."""
+    with tempfile.TemporaryDirectory() as d:
+        cmd = [sys.executable, "-m", "graspgait.pipeline.cli", "plan", "--out", str(Path(d) / "plan.json"), *args]
         t0 = time.perf_counter()
-        nlp = build_problem(task, PlannerOptions(transcription=transcription, elements=elements)).transcribe(
-            transcription)
-        solver = nlp.ipopt_solver()
-        t1 = time.perf_counter()
-        sol = solver(x0=nlp.w0, lbx=nlp.lbw, ubx=nlp.ubw, lbg=nlp.lbg, ubg=nlp.ubg)
-        t2 = time.perf_counter()
-        st = solver.stats()
-        if not st["success"]:
-            raise RuntimeError(f"bench solve failed: {st['return_status']}")
-        build.append(t1 - t0)
-        solve.append(t2 - t1)
-        iters.append(int(st["iter_count"]))
-        del sol
-    return {"transcription": transcription, "elements_per_phase": elements,
-            "build_s_median": statistics.median(build), "solve_s_median": statistics.median(solve),
-            "iterations": int(statistics.median(iters)), "runs": runs}
+        r = subprocess.run(cmd, env={**os.environ, **env}, capture_output=True, text=True)
+        wall = time.perf_counter() - t0
+    if r.returncode != 0:
+        raise RuntimeError(f"bench: {' '.join(cmd[3:])} exited {r.returncode}: {r.stderr.strip()[-300:]}")
+    return wall
+
+
+def bench_process(runs: int = 5, args: tuple[str, ...] = ()) -> dict:
+    """`graspgait plan` wall time in fresh processes: the old flat-graph path, a cold kernel cache (the
+    compile included), a warm one, and the kernels without a compiler; runs interleaved."""
+    with tempfile.TemporaryDirectory() as cache_dir:
+        base = {"GRASPGAIT_CACHE": cache_dir}
+        old = {**base, "GRASPGAIT_ASSEMBLY": "flat", "GRASPGAIT_COMPILE": "0"}
+        nocc = {**base, "GRASPGAIT_COMPILE": "0"}
+        cold, warm, flat, uncompiled = [], [], [], []
+        for _ in range(runs):
+            for f in Path(cache_dir).iterdir():
+                f.unlink()
+            cold.append(_fresh_plan(list(args), base))
+            warm.append(_fresh_plan(list(args), base))
+            flat.append(_fresh_plan(list(args), old))
+            uncompiled.append(_fresh_plan(list(args), nocc))
+    med = statistics.median
+    return {"args": list(args), "old_path_s_median": med(flat), "cold_cache_s_median": med(cold),
+            "warm_cache_s_median": med(warm), "uncompiled_kernels_s_median": med(uncompiled),
+            "warm_to_old_ratio": med(warm) / med(flat), "uncompiled_to_old_ratio": med(uncompiled) / med(flat),
+            "runs": runs}
+
+
+def random_tasks(n: int, seed: int = 0) -> list[Task]:
+    """Tasks of the default structure (two switches): α 14–20°, rotation 45–65°, duration 8–12 s,
+    inertia 0.7–1.5 kg·m², μ 0.8–1.2, f_min 0.3–0.7 N (each reachable with two switches)."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for _ in range(n):
+        out.append(Task(workspace_half_angle_rad=np.radians(rng.uniform(14, 20)),
+                        rotation_rad=np.radians(rng.uniform(45, 65)), duration_s=rng.uniform(8, 12),
+                        disk_inertia_kgm2=rng.uniform(0.7, 1.5), friction_coefficient=rng.uniform(0.8, 1.2),
+                        min_normal_force_N=rng.uniform(0.3, 0.7)))
+    return out
+
+
+def _reuse_child(n_tasks: int) -> None:
+    """In this process: plan `n_tasks` random tasks of one structure; print per-task seconds as JSON."""
+    out = []
+    for task in random_tasks(n_tasks):
+        t0 = time.perf_counter()
+        p = plan_grasp_gait(task)
+        out.append({"s": time.perf_counter() - t0, "ok": p.ok, "iterations": p.solver["iterations"]})
+    print(json.dumps(out))
+
+
+def bench_reuse(n_tasks: int = REUSE_TASKS) -> dict:
+    """Per-task cost of planning many tasks of one structure in one (fresh) process: the first (which
+    transcribes, and compiles or loads the kernels) against the later ones (solver reused)."""
+    res = {}
+    with tempfile.TemporaryDirectory() as cache_dir:
+        for label in ("cold_cache", "warm_cache"):
+            r = subprocess.run([sys.executable, "-c", f"from graspgait.pipeline.bench import _reuse_child; "
+                                f"_reuse_child({n_tasks})"], env={**os.environ, "GRASPGAIT_CACHE": cache_dir},
+                               capture_output=True, text=True)
+            if r.returncode != 0:
+                raise RuntimeError(f"bench reuse child failed: {r.stderr.strip()[-300:]}")
+            rows = json.loads(r.stdout.strip().splitlines()[-1])
+            first, later = rows[0]["s"], statistics.median(x["s"] for x in rows[1:])
+            res[label] = {"first_s": first, "later_s_median": later, "later_to_first_ratio": later / first,
+                          "solved": sum(x["ok"] for x in rows), "tasks": len(rows)}
+    return res
 
 
 def bench_solvers(runs: int = 5, task: Task = Task()) -> dict:
     """IPOPT beside the paper's augmented Lagrangian on the default problem: median solve s, iterations."""
-    from graspgait.planner.grasp import plan_grasp_gait
-
     out = {}
     for solver in ("ipopt", "auglag"):
         times, stats = [], None
@@ -65,10 +213,10 @@ def bench_replay(runs: int = 5) -> tuple[dict, dict]:
 
     replay_s is the MuJoCo replay with its metrics (`replay` + `compute_report`); logging_s is writing
     sim.mcap and session.rrd; figure_s (matplotlib) is reported apart; the bare baseline is a Python loop
-    of mj_step over the same trajectory on the same model.
+    of mj_step over the same trajectory on the same model. The plan stage is in-process (its solver
+    reused after the first run).
     """
     from graspgait.models.mjcf import compile_model
-    from graspgait.planner.grasp import plan_grasp_gait
     from graspgait.planner.planfile import save_plan
     from graspgait.validate.figure import write_figure5
     from graspgait.validate.logs import write_logs
@@ -111,24 +259,57 @@ def run_bench(runs: int = 5, elements: tuple[int, ...] = (30, 60, 120),
               progress: Callable[[str], None] | None = None) -> dict:
     """The benchmark object `graspgait bench --json` prints (docs/formats.md)."""
     say = progress or (lambda _m: None)
+    machine = machine_info()
     plan_rows = []
     for tr in TRANSCRIPTIONS:
         for n in elements:
-            say(f"bench: planning {tr} × {n} elements/phase, {runs} runs ...")
+            say(f"bench: planning {tr} × {n} elements/phase, {runs} runs (kernels and old path) ...")
             plan_rows.append(bench_plan(tr, n, runs))
+    say(f"bench: `graspgait plan` in fresh processes (old path, cold and warm cache), {runs} runs each ...")
+    process = bench_process(runs)
+    say(f"bench: {REUSE_TASKS} tasks of one structure in one process (cold and warm cache) ...")
+    reuse = bench_reuse()
     say(f"bench: IPOPT and augmented Lagrangian on the default task, {runs} runs each ...")
     solvers = bench_solvers(runs)
     say(f"bench: replay and run stages, {runs} runs ...")
     replay, stages = bench_replay(runs)
-    return {"plan": plan_rows, "solvers": solvers, "replay": replay, "run_stages_s": stages}
+    return {"plan": plan_rows, "solvers": solvers, "replay": replay, "run_stages_s": stages,
+            "plan_process": process, "reuse": reuse, "machine": machine}
 
 
 def format_table(res: dict) -> str:
     """A table a person reads at a glance."""
-    lines = [f"{'transcription':<16} {'elements':>8} {'build s':>9} {'solve s':>9} {'iters':>6} {'runs':>5}"]
+    m = res.get("machine", {})
+    lines = []
+    if m:
+        v = m["versions"]
+        lines.append(f"machine: {m['cpu']}, {m['cpu_count']} cores, {m['platform']}; Python {m['python']}; "
+                     + ", ".join(f"{k} {x}" for k, x in v.items()) + f"; compiler {m['compiler_version'] or 'none'}")
+        lines.append("")
+    lines.append(f"{'transcription':<16} {'elements':>8} {'build s':>9} {'solve s':>9} {'iters':>6} {'runs':>5}"
+                 f" {'old build s':>12} {'old solve s':>12}")
     for r in res["plan"]:
         lines.append(f"{r['transcription']:<16} {r['elements_per_phase']:>8} {r['build_s_median']:>9.3f} "
-                     f"{r['solve_s_median']:>9.3f} {r['iterations']:>6} {r['runs']:>5}")
+                     f"{r['solve_s_median']:>9.3f} {r['iterations']:>6} {r['runs']:>5} "
+                     f"{r.get('flat_build_s_median', float('nan')):>12.3f} {r.get('flat_solve_s_median', float('nan')):>12.3f}")
+    orders = [r for r in res["plan"] if "mumps_order_solve_s_median" in r]
+    if orders:
+        lines.append("")
+        lines.append("MUMPS ordering, solve s (Hermite–Simpson): " + "; ".join(
+            f"{r['elements_per_phase']} el.: " + ", ".join(f"{k} {v:.3f}" for k, v in r["mumps_order_solve_s_median"].items())
+            for r in orders))
+    pp = res.get("plan_process")
+    if pp:
+        lines.append("")
+        lines.append(f"`graspgait plan`, fresh process (median of {pp['runs']}): old path {pp['old_path_s_median']:.3f} s; "
+                     f"cold cache (compiles) {pp['cold_cache_s_median']:.3f} s; warm cache {pp['warm_cache_s_median']:.3f} s "
+                     f"({pp['warm_to_old_ratio']:.2f}× old); uncompiled kernels {pp['uncompiled_kernels_s_median']:.3f} s "
+                     f"({pp['uncompiled_to_old_ratio']:.2f}× old)")
+    ru = res.get("reuse")
+    if ru:
+        lines.append("one process, tasks of one structure: " + "; ".join(
+            f"{k.replace('_', ' ')}: first {v['first_s']:.3f} s, later {v['later_s_median']:.3f} s "
+            f"({v['later_to_first_ratio']:.2f}× first), {v['solved']}/{v['tasks']} solved" for k, v in ru.items()))
     lines.append("")
     for name, r in res["solvers"].items():
         newton = f", {r['newton_iterations']} Newton steps" if r.get("newton_iterations") else ""
@@ -144,3 +325,4 @@ def format_table(res: dict) -> str:
     st = res["run_stages_s"]
     lines.append("run stages (median s): " + ", ".join(f"{k} {v:.3f}" for k, v in st.items()))
     return "\n".join(lines)
+

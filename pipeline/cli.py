@@ -136,7 +136,9 @@ def do_plan(a, out_path: Path | None):
     if options.solver == "auglag":
         _say("augmented Lagrangian with Newton steps: about 10 s on the default task ...")
     try:
-        p = plan(task, options, switches=a.switches, progress=lambda m: _say(f"  tried {m}"))
+        # "auto" reports each switch count it tried; a first compile says what it does
+        p = plan(task, options, switches=a.switches,
+                 progress=lambda m: _say(f"  tried {m}" if m[:1].isdigit() else m))
     except InfeasibleTaskError as e:
         raise CliError(f"infeasible: {e}", EXIT_NO_PLAN)
     if not p.ok:
@@ -151,6 +153,9 @@ def do_plan(a, out_path: Path | None):
     print(f"plan: {s['status']} in {s['solve_time_s']:.3f} s ({s['iterations']} iterations, {s['name']}); "
           f"modes {'-'.join(p.modes)}; switch times {sw}; cost {p.cost:.6g} N²s; "
           f"max violation {p.max_violation:.1e}" + (f" -> {out_path}" if out_path is not None else ""))
+    if p.sensitivity:
+        print("sensitivity dJ/d(task field), N²s per unit: " +
+              ", ".join(f"{k} {v:+.4g}" for k, v in p.sensitivity.items()))
     return p
 
 
@@ -192,6 +197,29 @@ def do_bench(a) -> int:
     return EXIT_OK
 
 
+def do_cache(a) -> int:
+    """`graspgait cache info|clear`: the planner's compiled kernels on disk."""
+    from graspgait.planner import cache
+
+    if a.action == "clear":
+        n = cache.clear()
+        print(f"removed {n} compiled kernel librar{'y' if n == 1 else 'ies'} from {cache.cache_dir()}")
+        return EXIT_OK
+    d = cache.info()
+    print(f"folder: {d['folder']}  (set GRASPGAIT_CACHE to move it)")
+    print(f"compiler: {d['compiler'] or 'none found (the planner uses its uncompiled kernels)'}; "
+          f"compiling {'on' if d['compile_enabled'] else 'off (GRASPGAIT_COMPILE)'}")
+    print(f"{len(d['libraries'])} librar{'y' if len(d['libraries']) == 1 else 'ies'}, {d['bytes'] / 1e6:.1f} MB")
+    for e in d["libraries"]:
+        st = e["structure"]
+        what = (f"{'-'.join(st.get('phases', []))} {st.get('transcription', '?')} x "
+                f"{st.get('elements_per_phase', ['?'])[0]} elements/phase, {st.get('n_variables', '?')} variables")
+        stale = "" if e["current"] else "  (from another graspgait version: unused)"
+        print(f"  {e['key']}  {e['bytes'] / 1e6:5.1f} MB  compiled in {e['compile_s'] or float('nan'):.1f} s  "
+              f"{what}{stale}")
+    return EXIT_OK
+
+
 def build_parser() -> argparse.ArgumentParser:
     top = _Parser(prog="graspgait", description="Plan a two-finger grasp gait (Žefran & Kumar) and prove it "
                                                 "open loop in MuJoCo.")
@@ -214,6 +242,9 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--runs", type=int, default=5, help="solves per configuration, >= 5 for a median (default 5)")
     b.add_argument("--elements", type=int, nargs="+", default=[30, 60, 120], metavar="N",
                    help="elements per phase to benchmark (default 30 60 120)")
+    c = sub.add_parser("cache", help="the planner's compiled kernels on disk: info (default) or clear")
+    c.add_argument("action", nargs="?", choices=("info", "clear"), default="info",
+                   help="info: where the cache is and what it holds; clear: remove every compiled library")
     return top
 
 
@@ -247,6 +278,8 @@ def main(argv: list[str] | None = None) -> int:
             if a.runs < 1 or any(n < 2 for n in a.elements):
                 raise CliError("--runs must be >= 1 and --elements >= 2", EXIT_BAD_INPUT)
             return do_bench(a)
+        if a.command == "cache":
+            return do_cache(a)
     except CliError as e:
         print(f"error: {e}", file=sys.stderr)
         return e.code

@@ -19,6 +19,7 @@ from __future__ import annotations
 import collections
 import dataclasses
 import math
+import os
 import threading
 from typing import Callable
 
@@ -269,15 +270,24 @@ def structure_key(task: Task, options: PlannerOptions) -> tuple:
     return (task.n_switches, options.elements, Transcription(options.transcription).value, options.constraints)
 
 
+def _assembly() -> str:
+    """GRASPGAIT_ASSEMBLY=flat selects the reference flat-graph assembly (no kernels, no compiled
+    code: the planner as it was before its kernels), for `graspgait bench`; default "kernels"."""
+    v = os.environ.get("GRASPGAIT_ASSEMBLY", "kernels").strip().lower()
+    if v not in ("kernels", "flat"):
+        raise ValueError(f"GRASPGAIT_ASSEMBLY={v!r} is unknown; use 'kernels' or 'flat'")
+    return v
+
+
 def transcribed(task: Task, options: PlannerOptions, progress: Callable[[str], None] | None = None):
     """(NLP for task's structure, whether it was reused): built once per structure and process."""
-    key = structure_key(task, options)
+    key = structure_key(task, options) + (_assembly(),)
     with _NLPS_LOCK:
         nlp = _NLPS.get(key)
         if nlp is not None:
             _NLPS.move_to_end(key)
             return nlp, True
-    nlp = build_problem(task, options).transcribe(options.transcription, progress=progress)
+    nlp = build_problem(task, options).transcribe(options.transcription, assembly=_assembly(), progress=progress)
     with _NLPS_LOCK:
         _NLPS[key] = nlp
         while len(_NLPS) > SOLVER_CACHE_SIZE:
