@@ -1127,7 +1127,13 @@ class NLP:
             g = np.asarray(sol["g"]).ravel()
             f = float(sol["f"])
             lam_g, lam_x = np.asarray(sol["lam_g"]).ravel(), np.asarray(sol["lam_x"]).ravel()
-            lam_p = np.asarray(sol["lam_p"]).ravel()
+            if self.assembly == "kernels":
+                # the parameters' multipliers from the kernels' own reverse derivative (compiled or not:
+                # the same arithmetic, so every path gives the same sensitivities to the last bit)
+                adj_p = self.functions()["adj1_gg_nlp"](w, pv, f, g, 1.0, lam_g)[1]
+                lam_p = -np.asarray(adj_p).ravel()
+            else:
+                lam_p = np.asarray(sol["lam_p"]).ravel()
             rs = st.get("return_status", "")
             iters = int(st.get("iter_count", -1))
             status = {"Solve_Succeeded": Status.SOLVED, "Solved_To_Acceptable_Level": Status.SOLVED,

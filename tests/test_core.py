@@ -1,0 +1,221 @@
+"""The planner core on the grasp gait: sensitivities against finite differences, one solver per structure,
+compiled / uncompiled / cache-loaded plans identical, the compiler fall-back, the disk cache under two
+processes, failure diagnostics and the plan.json blocks this adds."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from graspgait.models.task import Task
+from graspgait.planner import cache
+from graspgait.planner.grasp import (SENSITIVITY_FIELDS, PlannerOptions, clear_solver_cache, plan_grasp_gait,
+                                     transcribed)
+from graspgait.planner.ocp import Status
+from graspgait.planner.planfile import from_json_dict, to_json_dict
+
+# Relative step of the central differences: J is smooth in each field while the active set stays put;
+# its truncation error is O(h²)·J''' ~ 1e-6 relative, and IPOPT's cost error (~1e-11 at tol 1e-9)
+# divided by the step (1e-3 × the field) stays below 1e-7, both far inside the 2 % the issue asks.
+FD_REL_STEP = 1e-3
+SENSITIVITY_RTOL = 0.02  # issue acceptance
+# Plans from different evaluation paths of the same NLP agree to round-off (issue acceptance).
+PATH_TOL = 1e-12
+
+
+def _timeless(plan) -> dict:
+    d = to_json_dict(plan)
+    d["solver"] = {k: v for k, v in d["solver"].items() if not k.endswith("_time_s") and not k.startswith("t_proc")}
+    return d
+
+
+def _assert_same_plan(a, b, tol=PATH_TOL):
+    for name in ("x", "u", "contact_force", "t", "switch_times"):
+        np.testing.assert_allclose(getattr(a, name), getattr(b, name), rtol=0, atol=tol, err_msg=name)
+    assert abs(a.cost - b.cost) <= tol
+    assert a.solver["iterations"] == b.solver["iterations"]
+
+
+def test_sensitivities_match_central_differences(default_plan):
+    """Each recorded dJ/d(field) is within 2 % of a central difference of the optimal cost."""
+    base = default_plan.task
+    assert set(default_plan.sensitivity) == set(SENSITIVITY_FIELDS)
+    for field in SENSITIVITY_FIELDS:
+        v = getattr(base, field)
+        h = FD_REL_STEP * abs(v)
+        jp = plan_grasp_gait(base.replace(**{field: v + h}))
+        jm = plan_grasp_gait(base.replace(**{field: v - h}))
+        assert jp.ok and jm.ok
+        fd = (jp.cost - jm.cost) / (2 * h)
+        got = default_plan.sensitivity[field]
+        assert abs(got - fd) <= SENSITIVITY_RTOL * abs(fd), f"{field}: {got} against {fd}"
+
+
+def test_one_solver_serves_every_task_of_a_structure():
+    """A reused solver gives the same plan as a freshly built one, and the switch rows are exact."""
+    rng = np.random.default_rng(11)
+    tasks = [Task(workspace_half_angle_rad=math.radians(rng.uniform(14, 20)),
+                  rotation_rad=math.radians(rng.uniform(45, 65)), duration_s=rng.uniform(8, 12),
+                  disk_inertia_kgm2=rng.uniform(0.7, 1.5), friction_coefficient=rng.uniform(0.8, 1.2),
+                  min_normal_force_N=rng.uniform(0.3, 0.7)) for _ in range(4)]
+    plan_grasp_gait(Task())
+    nlp, _ = transcribed(Task(), PlannerOptions())
+    reused = [plan_grasp_gait(t) for t in tasks]
+    assert transcribed(Task(), PlannerOptions())[0] is nlp, "no new transcription for the same structure"
+    assert all(p.solver["build_time_s"] == 0.0 for p in reused)
+    for task, p in zip(tasks, reused):
+        assert p.ok, p.message
+        for j, ts in enumerate(p.switch_times):  # the two rows of a switch carry exactly its time
+            k = np.flatnonzero(p.t == ts)
+            assert len(k) == 2 and p.phase[k[0]] == j and p.phase[k[1]] == j + 1
+        assert np.all(np.diff(p.t) >= 0)
+    clear_solver_cache()
+    _assert_same_plan(plan_grasp_gait(tasks[-1]), reused[-1])
+
+
+def test_compiled_uncompiled_and_cache_loaded_plans_are_identical(tmp_path, monkeypatch):
+    """The three evaluation paths of the same NLP give the same plan (and the same plan.json)."""
+    if cache.compiler() is None:
+        pytest.skip("no C compiler here: the uncompiled path is tested by the fall-back test")
+    monkeypatch.setenv("GRASPGAIT_CACHE", str(tmp_path))
+    said = []
+    clear_solver_cache()
+    compiled = plan_grasp_gait(Task(), progress=said.append)
+    assert transcribed(Task(), PlannerOptions())[0].cache_event == "compiled"
+    assert any("compiling" in m for m in said), "the first compile says what it does"
+    clear_solver_cache()
+    loaded = plan_grasp_gait(Task(), progress=said.append)
+    assert transcribed(Task(), PlannerOptions())[0].cache_event == "hit"
+    clear_solver_cache()
+    monkeypatch.setenv("GRASPGAIT_COMPILE", "0")
+    plain = plan_grasp_gait(Task())
+    assert not transcribed(Task(), PlannerOptions())[0].compiled
+    clear_solver_cache()
+    for other in (loaded, plain):
+        _assert_same_plan(compiled, other)
+        assert json.dumps(_timeless(compiled)) == json.dumps(_timeless(other))
+
+
+@pytest.mark.parametrize("compiler", ["missing", "broken"])
+def test_without_a_working_compiler_the_uncompiled_kernels_plan(tmp_path, monkeypatch, default_plan, compiler):
+    """No compiler (or one that fails): the planner silently uses its uncompiled kernels."""
+    if compiler == "missing":
+        monkeypatch.setenv("CC", str(tmp_path / "no-such-cc"))
+    else:
+        cc = tmp_path / "cc"
+        cc.write_text("#!/bin/sh\necho 'cc: internal error' >&2\nexit 1\n")
+        cc.chmod(0o755)
+        monkeypatch.setenv("CC", str(cc))
+    monkeypatch.setenv("GRASPGAIT_CACHE", str(tmp_path / "cache"))
+    clear_solver_cache()
+    try:
+        p = plan_grasp_gait(Task())
+        nlp = transcribed(Task(), PlannerOptions())[0]
+    finally:
+        clear_solver_cache()
+    assert not nlp.compiled
+    if compiler == "missing":
+        assert nlp.cache_event == "no-compiler"
+    else:
+        assert nlp.cache_event.startswith("failed") and "exited 1" in nlp.cache_event
+    assert p.ok
+    _assert_same_plan(p, default_plan)
+    assert not list((tmp_path / "cache").glob("*.so")), "nothing half-made is left in the cache"
+
+
+_SMALL_PROBLEM = textwrap.dedent("""
+    import sys
+    import casadi as ca
+    from graspgait.planner.ocp import Problem, Status
+    ocp = Problem(["p", "v"], ["u"], [], 0.0, 1.0)
+    ocp.add_phase("A", lambda x, u, z: ca.vertcat(x[1], u[0]), lambda x, u, z: 0.5 * u[0] ** 2, elements=8)
+    ocp.add_phase("B", lambda x, u, z: ca.vertcat(x[1], 2 * u[0]), lambda x, u, z: 0.5 * u[0] ** 2, elements=8)
+    ocp.link_phases()
+    ocp.subject_to_initial(lambda x: x)
+    ocp.subject_to_final(lambda x: x - ca.DM([1.0, 0.0]))
+    nlp = ocp.transcribe(compile=True)
+    r = nlp.solve()
+    print(nlp.cache_event, r.status.value, repr(r.cost))
+    sys.exit(0 if r.status is Status.SOLVED and nlp.compiled else 1)
+""")
+
+
+def test_two_processes_fill_the_cache_at_once(tmp_path):
+    """Two planners compiling the same structure into one empty cache both succeed and leave one
+    complete library (atomic renames), which a third process loads."""
+    if cache.compiler() is None:
+        pytest.skip("no C compiler here")
+    env = {**os.environ, "GRASPGAIT_CACHE": str(tmp_path)}
+    procs = [subprocess.Popen([sys.executable, "-c", _SMALL_PROBLEM], env=env, stdout=subprocess.PIPE,
+                              stderr=subprocess.PIPE, text=True) for _ in range(2)]
+    outs = [p.communicate(timeout=300) for p in procs]
+    for p, (out, err) in zip(procs, outs):
+        assert p.returncode == 0, err
+    libs = [f for f in tmp_path.iterdir() if not f.name.startswith(".")]
+    assert sorted(f.suffix for f in libs) == [".json", ".so"], libs
+    assert not [f for f in tmp_path.iterdir() if f.name.startswith(".")], "no temporary file is left"
+    third = subprocess.run([sys.executable, "-c", _SMALL_PROBLEM], env=env, capture_output=True, text=True)
+    assert third.returncode == 0 and third.stdout.split()[0] == "hit"
+    assert len({o.split()[2] for o, _ in outs} | {third.stdout.split()[2]}) == 1, "the same cost every time"
+
+
+def test_cache_info_and_clear_from_the_command_line(tmp_path):
+    if cache.compiler() is None:
+        pytest.skip("no C compiler here")
+    env = {**os.environ, "GRASPGAIT_CACHE": str(tmp_path)}
+    subprocess.run([sys.executable, "-c", _SMALL_PROBLEM], env=env, check=True, capture_output=True)
+    cli = [sys.executable, "-m", "graspgait.pipeline.cli", "cache"]
+    info = subprocess.run(cli + ["info"], env=env, capture_output=True, text=True)
+    assert info.returncode == 0 and str(tmp_path) in info.stdout and "1 library" in info.stdout
+    assert "A-B hermite-simpson" in info.stdout
+    clear = subprocess.run(cli + ["clear"], env=env, capture_output=True, text=True)
+    assert clear.returncode == 0 and "removed 1 compiled kernel library" in clear.stdout
+    assert not list(tmp_path.iterdir())
+
+
+def test_failed_grasp_solve_names_where_and_keeps_last_iterate(tmp_path):
+    """Stopped early, the plan says which constraint of which phase is violated when, and by how much;
+    it keeps the last iterate and plan.json records where."""
+    p = plan_grasp_gait(Task(), PlannerOptions(solver_options=(("ipopt.max_iter", 3),)))
+    assert p.status is Status.MAX_ITERATIONS and not p.ok
+    w = p.solver["worst_violation"]
+    assert w["phase"] in p.modes and w["violation"] > 1e-6 and 0.0 <= w["time_s"] <= p.task.duration_s
+    assert w["constraint"] in p.message and f"{w['violation']:.2e}" in p.message and "t =" in p.message
+    assert p.x.shape == (p.t.size, 10) and np.all(np.isfinite(p.x))
+    assert p.sensitivity == {}, "no sensitivities from an unconverged solve"
+    back = from_json_dict(json.loads(json.dumps(to_json_dict(p))))
+    assert back.solver["worst_violation"] == w and back.status is Status.MAX_ITERATIONS
+
+
+def test_plan_json_records_the_planner_options_and_sensitivities(default_plan):
+    d = to_json_dict(default_plan)
+    opts = PlannerOptions()
+    for name in ("transcription", "elements", "solver", "constraints", "liftoff_normal_force_N",
+                 "unload_fraction", "contact_hold_factor", "friction_margin"):
+        assert d["planner"][name] == getattr(opts, name)
+    assert d["planner"]["export_points_per_element"] == 8
+    assert set(d["sensitivity"]) == set(SENSITIVITY_FIELDS)
+    back = from_json_dict(json.loads(json.dumps(d)))
+    assert back.sensitivity == default_plan.sensitivity and back.planner == d["planner"]
+
+
+def test_cache_folder_follows_the_environment(monkeypatch, tmp_path):
+    monkeypatch.setenv("GRASPGAIT_CACHE", str(tmp_path / "here"))
+    assert cache.cache_dir() == tmp_path / "here"
+    monkeypatch.delenv("GRASPGAIT_CACHE")
+    if sys.platform.startswith("linux"):
+        monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
+        assert cache.cache_dir() == tmp_path / "xdg" / "graspgait"
+        monkeypatch.delenv("XDG_CACHE_HOME")
+        assert cache.cache_dir() == Path.home() / ".cache" / "graspgait"
+    monkeypatch.setenv("GRASPGAIT_COMPILE", "0")
+    assert not cache.compile_enabled()
+    assert cache.compile_enabled(True)
