@@ -6,7 +6,7 @@ needs the optional extra ``rockit`` (``pip install 'graspgait[rockit]'``, which 
 Both planners run in fresh processes, interleaved, in one run of this script: `graspgait plan
 --elements N` with a warm kernel cache (the cache is filled once before timing), and the same task
 posed in rockit as three free-time stages, each Radau collocation of degree 3 on N intervals, solved by
-IPOPT (MUMPS) with the same tolerances.
+IPOPT (MUMPS) with the same tolerances (and the monotone barrier rule, which suits rockit's NLP better).
 
 What differs between the two NLPs (rockit cannot pose the grasp gait identically):
 - controls: rockit's are piecewise constant per interval, graspgait's Hermite–Simpson inputs are
@@ -111,6 +111,9 @@ def rockit_child(elements: int) -> dict:
     ocp.subject_to(last[0].at_tf(ca.vertcat(xl[PHI], xl[PHI_DOT], xl[f_last.r], xl[f_last.r_dot],
                                            xl[f_last.theta_dot])) == ca.vertcat(task.rotation_rad, 0, Rc, 0, 0))
     ipopt = {k.split(".", 1)[1]: v for k, v in IPOPT_DEFAULTS.items() if k.startswith("ipopt.")}
+    # IPOPT's own barrier rule: on rockit's NLP the adaptive rule graspgait uses took 307 iterations at
+    # 60 intervals, the monotone one 89 (measured once each); rockit gets the better of the two
+    ipopt["mu_strategy"] = "monotone"
     ocp.solver("ipopt", {"expand": True, "print_time": False, "ipopt": ipopt})
     t1 = time.perf_counter()
     sol = ocp.solve_limited()  # rockit builds its NLP and IPOPT's derivative functions here, then solves
