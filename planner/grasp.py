@@ -30,7 +30,7 @@ from graspgait.models.state import (CONE_AXIS_RAD, CONTACT_FORCE_NAMES, FINGER, 
                                     PHI_DOT, STATE_NAMES, normal_tangential, other, polar_to_world)
 from graspgait.models.task import MAX_SWITCHES, Task
 from graspgait.planner.dynamics import finger_disk_rhs, sticking_contact_force
-from graspgait.planner.ocp import HS_EXPORT_REFINE, OCPResult, Problem, Transcription
+from graspgait.planner.ocp import HS_EXPORT_REFINE, OCPResult, Problem, Status, Transcription
 from graspgait.planner.planfile import Plan
 
 CONSTRAINT_SETS = ("realistic", "paper")
@@ -320,7 +320,7 @@ def to_plan(task: Task, res: OCPResult, options: PlannerOptions) -> Plan:
     """Convert a solved (or failed) OCP result into a Plan (knots in time order per phase)."""
     solver = {k: v for k, v in res.stats.items() if k not in _PROCESS_STATS}
     solver["constraints"] = options.constraints
-    if res.worst:
+    if res.worst and res.status is not Status.SOLVED:
         solver["worst_violation"] = dict(res.worst)
     sens = {f: res.sensitivity[f] for f in SENSITIVITY_FIELDS if f in res.sensitivity}
     return Plan(status=res.status, message=res.message, task=task, switch_times=res.switch_times,
