@@ -5,13 +5,25 @@ from __future__ import annotations
 
 import contextlib
 import os
+import re
 import secrets
 from pathlib import Path
 from typing import Iterator
 
 
+_TEMP_NAME = re.compile(r"^\.(?P<name>.+)\.[0-9a-f]{12}\.tmp$")
+
+
 def _temp_name(path: Path) -> Path:
     return path.with_name(f".{path.name}.{secrets.token_hex(6)}.tmp")
+
+
+def target_of(path: str | os.PathLike) -> Path:
+    """The file a temporary path of `atomic_path` stands for (`path` itself if it is not one), so that
+    a message about a failed write names the user's file, not ours."""
+    path = Path(path)
+    m = _TEMP_NAME.match(path.name)
+    return path.with_name(m.group("name")) if m else path
 
 
 @contextlib.contextmanager

@@ -9,7 +9,10 @@ reported switch times (3.22 s, 7.01 s).
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
+import numbers
+import typing
 from typing import Any, Mapping
 
 MAX_SWITCHES = 12  # the most switches `--switches auto` and the validator consider
@@ -19,13 +22,76 @@ rotation within this of a gait's geometric reach counts as reachable (the planne
 can be done)."""
 
 
+SIM_MIN_VALUE = 1e-15
+"""Smallest positive size, mass or time graspgait accepts: MuJoCo's mjMINVAL, below which the simulator
+treats a mass or inertia as zero (a task must be one MuJoCo can simulate)."""
+SIM_MAX_VALUE = 1e10
+"""Largest magnitude of any task number: MuJoCo's mjMAXVAL, beyond which the simulator flags a value as
+bad. Within [SIM_MIN_VALUE, SIM_MAX_VALUE] every product the planner and the replay form stays finite."""
+
+
 class TaskError(ValueError):
-    """A task field has a value the physics or the planner cannot accept."""
+    """A task field has a value the physics or the planner cannot accept.
+
+    Attributes:
+        field: the Task field at fault (e.g. "workspace_half_angle_rad"), or None.
+        value: the value given.
+        low, high: the allowed interval in the field's SI unit (None: unbounded on that side).
+        low_open, high_open: whether that bound itself is excluded.
+        why: a short reason for the bounds, or "".
+    """
+
+    def __init__(self, message: str, field: str | None = None, value: Any = None, *, low: float | None = None,
+                 high: float | None = None, low_open: bool = False, high_open: bool = False, why: str = ""):
+        super().__init__(message)
+        self.field, self.value = field, value
+        self.low, self.high, self.low_open, self.high_open, self.why = low, high, low_open, high_open, why
 
 
 def _check(cond: bool, field: str, value: Any, allowed: str) -> None:
     if not cond:
-        raise TaskError(f"task field {field}={value!r} is invalid: allowed {allowed}")
+        raise TaskError(f"task field {field}={value!r} is invalid: allowed {allowed}", field, value)
+
+
+def _interval_text(name: str, low, high, low_open: bool, high_open: bool, unit: str) -> str:
+    parts = []
+    if low is not None:
+        parts.append(f"{low:.4g} {'<' if low_open else '<='} ")
+    parts.append(name)
+    if high is not None:
+        parts.append(f" {'<' if high_open else '<='} {high:.4g}")
+    return "".join(parts) + (f" {unit}" if unit else "")
+
+
+def _check_range(field: str, value: float, *, low: float | None = None, high: float | None = None,
+                 low_open: bool = False, high_open: bool = False, unit: str = "", why: str = "") -> None:
+    """Raise TaskError unless low (<|<=) value (<|<=) high; the message and the error carry the bounds."""
+    ok = ((low is None or (value > low if low_open else value >= low))
+          and (high is None or (value < high if high_open else value <= high)))
+    if not ok:
+        raise _range_error(field, value, low=low, high=high, low_open=low_open, high_open=high_open, unit=unit,
+                           why=why)
+
+
+def _range_error(field: str, value: float, *, low=None, high=None, low_open=False, high_open=False, unit="",
+                 why="") -> TaskError:
+    allowed = _interval_text(field, low, high, low_open, high_open, unit) + (f" ({why})" if why else "")
+    return TaskError(f"task field {field}={value!r} is invalid: allowed {allowed}", field, value, low=low,
+                     high=high, low_open=low_open, high_open=high_open, why=why)
+
+
+def _is_real(v: Any) -> bool:
+    """A real number that is not a bool (numpy scalars included; strings, containers and None are not)."""
+    return isinstance(v, numbers.Real) and not isinstance(v, bool)
+
+
+_UNIT_SUFFIXES = (("_kgm2", "kg·m²"), ("_m_s", "m/s"), ("_kg", "kg"), ("_rad", "rad"), ("_m", "m"), ("_s", "s"),
+                  ("_N", "N"))
+
+
+def unit_of(name: str) -> str:
+    """The SI unit a field name ends in ("duration_s" -> "s"), or "" for a unitless field."""
+    return next((u for suffix, u in _UNIT_SUFFIXES if name.endswith(suffix)), "")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -60,40 +126,49 @@ class Task:
     clearance_m: float = 0.01
 
     def __post_init__(self) -> None:
+        # Types first, before any arithmetic: a string, bool, container or None is never a number, and
+        # "12" is not the masses (1, 2). Numbers are stored as Python floats / ints.
         masses = self.finger_mass_kg
-        if not isinstance(masses, tuple):
-            try:
-                masses = tuple(float(m) for m in masses)
-            except TypeError:
-                raise TaskError(f"task field finger_mass_kg={masses!r} is invalid: allowed a list of two masses > 0 kg")
-            object.__setattr__(self, "finger_mass_kg", masses)
-        for name in ("disk_radius_m", "disk_inertia_kgm2", "tip_radius_m", "workspace_half_angle_rad",
-                     "friction_coefficient", "min_normal_force_N", "rotation_rad", "duration_s", "clearance_m"):
+        if isinstance(masses, (str, bytes, Mapping)) or not isinstance(masses, typing.Iterable):
+            raise TaskError(f"task field finger_mass_kg={masses!r} is invalid: allowed a list of two masses > 0 kg",
+                            "finger_mass_kg", masses)
+        masses = tuple(masses)
+        _check(len(masses) == 2 and all(_is_real(m) for m in masses), "finger_mass_kg", list(masses),
+               "a list of two masses > 0 kg")
+        object.__setattr__(self, "finger_mass_kg", tuple(float(m) for m in masses))
+        for name in _float_fields():
             v = getattr(self, name)
-            _check(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v), name, v,
-                   "a finite number")
-        _check(len(masses) == 2, "finger_mass_kg", list(masses), "a list of two masses > 0 kg")
-        for m in masses:
-            _check(isinstance(m, (int, float)) and math.isfinite(m) and m > 0, "finger_mass_kg", list(masses),
-                   "two finite masses > 0 kg")
-        _check(self.disk_radius_m > 0, "disk_radius_m", self.disk_radius_m, "> 0 m")
-        _check(self.disk_inertia_kgm2 > 0, "disk_inertia_kgm2", self.disk_inertia_kgm2, "> 0 kg·m²")
-        _check(0 <= self.tip_radius_m < self.disk_radius_m, "tip_radius_m", self.tip_radius_m,
-               f"0 <= tip_radius_m < disk_radius_m ({self.disk_radius_m} m)")
-        a = self.workspace_half_angle_rad
-        _check(0 < a < math.pi / 2, "workspace_half_angle_rad", a, "0 < alpha < pi/2 rad (0° < α < 90°)")
-        _check(self.friction_coefficient >= 0, "friction_coefficient", self.friction_coefficient, ">= 0")
-        _check(self.min_normal_force_N >= 0, "min_normal_force_N", self.min_normal_force_N, ">= 0 N")
-        _check(self.duration_s > 0, "duration_s", self.duration_s, "> 0 s")
-        _check(0 <= self.clearance_m < self.disk_radius_m, "clearance_m", self.clearance_m,
-               f"0 <= clearance_m < disk_radius_m ({self.disk_radius_m} m)")
-        _check(isinstance(self.n_switches, int) and not isinstance(self.n_switches, bool)
-               and 0 <= self.n_switches <= MAX_SWITCHES, "n_switches", self.n_switches,
+            _check(_is_real(v) and math.isfinite(v), name, v, "a finite number")
+            object.__setattr__(self, name, float(v))
+        n = self.n_switches
+        _check(isinstance(n, numbers.Integral) and not isinstance(n, bool), "n_switches", n,
                f"an integer 0..{MAX_SWITCHES}")
-        reach = self.max_rotation_rad(MAX_SWITCHES)
-        _check(0 < self.rotation_rad and self.reaches(MAX_SWITCHES), "rotation_rad", self.rotation_rad,
-               f"0 < rotation_rad <= {reach:.4g} rad (the most {MAX_SWITCHES} switches can turn the disk "
-               f"with alpha = {math.degrees(a):.4g}°)")
+        object.__setattr__(self, "n_switches", int(n))
+        # Ranges. Every size, mass and time lies within what MuJoCo represents (SIM_MIN_VALUE..SIM_MAX_VALUE).
+        lo, hi = SIM_MIN_VALUE, SIM_MAX_VALUE
+        sim = "the range MuJoCo simulates"
+        for m in self.finger_mass_kg:
+            _check(math.isfinite(m) and lo <= m <= hi, "finger_mass_kg", list(self.finger_mass_kg),
+                   f"two masses {lo:g} <= m <= {hi:g} kg ({sim})")
+        _check_range("disk_radius_m", self.disk_radius_m, low=lo, high=hi, unit="m", why=sim)
+        _check_range("disk_inertia_kgm2", self.disk_inertia_kgm2, low=lo, high=hi, unit="kg·m²", why=sim)
+        R = self.disk_radius_m
+        _check_range("tip_radius_m", self.tip_radius_m, low=0.0, high=R, high_open=True, unit="m",
+                     why="smaller than disk_radius_m")
+        _check_range("workspace_half_angle_rad", self.workspace_half_angle_rad, low=0.0, high=math.pi / 2,
+                     low_open=True, high_open=True, unit="rad")
+        _check_range("friction_coefficient", self.friction_coefficient, low=0.0, high=hi)
+        _check_range("min_normal_force_N", self.min_normal_force_N, low=0.0, high=hi, unit="N")
+        _check_range("duration_s", self.duration_s, low=lo, high=hi, unit="s", why=sim)
+        _check_range("clearance_m", self.clearance_m, low=0.0, high=R, high_open=True, unit="m",
+                     why="smaller than disk_radius_m")
+        _check_range("n_switches", self.n_switches, low=0, high=MAX_SWITCHES)
+        a = self.workspace_half_angle_rad
+        if not (self.rotation_rad > 0 and self.reaches(MAX_SWITCHES)):
+            raise _range_error("rotation_rad", self.rotation_rad, low=0.0, low_open=True,
+                               high=self.max_rotation_rad(MAX_SWITCHES), unit="rad",
+                               why=f"the most {MAX_SWITCHES} switches can turn the disk with alpha = "
+                                   f"{math.degrees(a):.4g}°")
 
     # --- derived quantities -------------------------------------------------------------------------
     @property
@@ -146,19 +221,89 @@ class Task:
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> "Task":
-        """Inverse of `to_dict`; unknown keys are ignored, `modes` is checked against `n_switches`.
+        """Inverse of `to_dict`, strict: every field of Task must be present, of its JSON kind.
+
+        The required fields and their kinds come from the dataclass itself (a field added to Task is
+        required at once). A float field takes a JSON number (not a bool, not a string); an int field a
+        JSON number with an integral value; `finger_mass_kg` a list of two numbers. Unknown keys are
+        ignored; `modes`, if present, must equal the modes `n_switches` gives.
 
         Raises:
-            TaskError: a field is missing, of the wrong kind, or out of range.
+            TaskError: a field is missing, of the wrong kind, or out of range (`field` names it).
         """
         if not isinstance(d, Mapping):
-            raise TaskError(f"task must be a JSON object, got {type(d).__name__}")
-        names = {f.name for f in dataclasses.fields(cls)}
-        kwargs = {k: d[k] for k in names if k in d}
-        if "n_switches" not in kwargs and "modes" in d:
-            kwargs["n_switches"] = len(d["modes"]) - 1
+            raise TaskError(f"task must be a JSON object with the fields {field_names()}, got "
+                            f"{_kind(d)}")
+        missing = [n for n in field_names() if n not in d]
+        if missing:
+            raise TaskError(f"task lacks required fields {missing} (every field of graspgait.Task is required)",
+                            missing[0], None)
+        kwargs = {name: _from_json(name, kind, d[name]) for name, kind in field_kinds().items()}
         task = cls(**kwargs)
-        if "modes" in d and list(d["modes"]) != list(task.modes):
-            raise TaskError(f"task field modes={list(d['modes'])!r} is invalid: allowed {list(task.modes)} "
-                            f"(alternating from D1, n_switches + 1 long)")
+        if "modes" in d:
+            modes = d["modes"]
+            if not isinstance(modes, list) or modes != list(task.modes):
+                raise TaskError(f"task field modes={modes!r} is invalid: allowed {list(task.modes)} "
+                                f"(alternating from D1, n_switches + 1 long)", "modes", modes)
         return task
+
+
+def field_names() -> list[str]:
+    """The fields of Task, in order (all required in a task object of plan.json)."""
+    return [f.name for f in dataclasses.fields(Task)]
+
+
+@functools.cache
+def _float_fields() -> tuple[str, ...]:
+    return tuple(n for n, k in field_kinds().items() if k is float)
+
+
+def field_kinds() -> dict[str, Any]:
+    """Each Task field's annotated type (float, int, tuple[float, float], ...), from the dataclass."""
+    hints = typing.get_type_hints(Task)
+    return {name: hints[name] for name in field_names()}
+
+
+def _kind(v: Any) -> str:
+    """The JSON kind of a value, for messages ("a string '12'", "a bool", "an object", ...)."""
+    if isinstance(v, bool):
+        return f"a bool ({str(v).lower()})"
+    if v is None:
+        return "null"
+    if isinstance(v, str):
+        return f"a string {v[:40]!r}"
+    if isinstance(v, Mapping):
+        return "an object"
+    if isinstance(v, (list, tuple)):
+        return f"a list of {len(v)}"
+    if _is_real(v):
+        return f"{v!r}"
+    return type(v).__name__
+
+
+def _from_json(name: str, kind: Any, v: Any) -> Any:
+    """A task field's JSON value as its Python type, or TaskError naming the field and the kind wanted."""
+    if kind is float:
+        if not _is_real(v):
+            raise TaskError(f"task field {name} must be a number ({unit_of(name) or 'unitless'}), "
+                            f"got {_kind(v)}", name, v)
+        return v
+    if kind is int:
+        if not (_is_real(v) and math.isfinite(v) and float(v).is_integer()):
+            raise TaskError(f"task field {name} must be an integer, got {_kind(v)}", name, v)
+        return int(v)
+    origin, args = typing.get_origin(kind), typing.get_args(kind)
+    if origin is tuple and args and all(a is float for a in args):
+        if not (isinstance(v, list) and len(v) == len(args) and all(_is_real(m) for m in v)):
+            raise TaskError(f"task field {name} must be a list of {len(args)} numbers ({unit_of(name)}), "
+                            f"got {_kind(v)}", name, v)
+        return tuple(v)
+    if kind is bool:
+        if not isinstance(v, bool):
+            raise TaskError(f"task field {name} must be true or false, got {_kind(v)}", name, v)
+        return v
+    if kind is str:
+        if not isinstance(v, str):
+            raise TaskError(f"task field {name} must be a string, got {_kind(v)}", name, v)
+        return v
+    return v  # any other kind: the dataclass validates it

@@ -1,25 +1,27 @@
 """`graspgait`: plan a grasp gait, prove it in MuJoCo, log it. Thin: parses, calls the library, prints.
 
 Exit status: 0 success; 1 the replay ran but missed a threshold of report.json; 2 bad input (an unknown
-option, an impossible parameter, a bad plan file); 3 no plan exists (infeasible task, solver failure).
+option, an impossible parameter, a bad plan file, an --out that cannot be written, a request beyond a
+resource limit, a plan the simulator cannot run); 3 no plan exists (infeasible task, solver failure);
+130 / 143 interrupted by SIGINT (Ctrl-C) / SIGTERM; 70 an internal error (a bug). Every error is one line on stderr, and a command
+that exits 2, 3, 130 or 143 leaves no file behind (a run writes its files only once everything worked).
+
+Only `os`, `signal` and `sys` are imported with this module: the console script's imports are over in
+about a millisecond, and everything else is imported after the signal handlers are in place, so an
+interrupt during the imports of CasADi or MuJoCo is reported like any other.
 """
 
 from __future__ import annotations
 
-import argparse
-import json
-import math
 import os
+import signal
 import sys
-from pathlib import Path
 
 EXIT_OK, EXIT_VALIDATION_FAILED, EXIT_BAD_INPUT, EXIT_NO_PLAN = 0, 1, 2, 3
-
-
-def _version() -> str:
-    from graspgait import __version__
-
-    return __version__
+EXIT_INTERNAL = 70  # a bug in graspgait (sysexits' EX_SOFTWARE); never the answer to bad input
+EXIT_INTERRUPTED = {signal.SIGINT: 130, signal.SIGTERM: 143}  # 128 + the signal's number, as shells report it
+OUTPUT_NAMES = ("plan.json", "report.json", "sim.mcap", "session.rrd", "figure5.png")
+"""Files `run` writes into its --out folder (`simulate` all but plan.json)."""
 
 
 class CliError(Exception):
@@ -28,55 +30,218 @@ class CliError(Exception):
         self.code = code
 
 
-class _Parser(argparse.ArgumentParser):
-    """argparse with one-line errors (what is wrong, where help is) and exit status 2."""
+# --- signals ------------------------------------------------------------------------------------------------
+class _Signals:
+    """SIGINT and SIGTERM become one KeyboardInterrupt, so `finally` blocks and the atomic writers clean up.
 
-    def error(self, message: str):  # noqa: D102
-        raise CliError(f"{self.prog}: {message} (see {self.prog} --help)", EXIT_BAD_INPUT)
+    The first signal raises; later ones (while the interrupt unwinds) only count, so no second exception
+    can cut a clean-up short. Once the command's work is over (`done`), a signal prints the one line and
+    ends the process with its status at once: there is nothing left to clean up.
+    """
+
+    def __init__(self):
+        self.signum: int | None = None
+        self.done = False
+        self.previous: dict[int, object] = {}
+
+    def install(self) -> "_Signals":
+        for sig in EXIT_INTERRUPTED:
+            self.previous[sig] = signal.getsignal(sig)
+            signal.signal(sig, self._handle)
+        return self
+
+    def restore(self) -> None:
+        for sig, handler in self.previous.items():
+            signal.signal(sig, handler)
+
+    def _handle(self, signum, frame):
+        if self.done:
+            _write_line("interrupted")
+            os._exit(EXIT_INTERRUPTED[signum])
+        if self.signum is None:
+            self.signum = signum
+            raise KeyboardInterrupt
+        # a second signal while the first unwinds: noted by the first already
+
+    def check(self) -> None:
+        """Raise again an interrupt that some library swallowed (called between stages)."""
+        if self.signum is not None:
+            raise KeyboardInterrupt
+
+
+def _write_line(text: str) -> None:
+    try:
+        os.write(2, (text + "\n").encode())
+    except OSError:
+        pass
+
+
+_signals = _Signals()
+
+
+# --- parsing ------------------------------------------------------------------------------------------------
+def _version() -> str:
+    from graspgait import __version__
+
+    return __version__
+
+
+def _parser_class():
+    import argparse
+
+    class _Parser(argparse.ArgumentParser):
+        """argparse with one-line errors (what is wrong, where help is) and exit status 2."""
+
+        def error(self, message: str):  # noqa: D102
+            raise CliError(f"{self.prog}: {message} (see {self.prog} --help)", EXIT_BAD_INPUT)
+
+    return _Parser
 
 
 def _switches(v: str):
+    import argparse
+
+    from graspgait.models.task import MAX_SWITCHES
+
     if v == "auto":
         return v
     try:
         n = int(v)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"--switches must be an integer >= 0 or 'auto', got {v!r}")
-    if n < 0:
-        raise argparse.ArgumentTypeError(f"--switches must be >= 0 or 'auto', got {n}")
+        raise argparse.ArgumentTypeError(f"--switches must be an integer 0..{MAX_SWITCHES} or 'auto', got {v!r}")
+    if not 0 <= n <= MAX_SWITCHES:
+        raise argparse.ArgumentTypeError(f"--switches must be an integer 0..{MAX_SWITCHES} or 'auto', got {n}")
     return n
 
 
-def _add_plan_options(p: argparse.ArgumentParser) -> None:
+def _number(option: str, unit: str):
+    """argparse type: a finite number (nan, inf and overflowing literals such as 1e999 are refused)."""
+    import argparse
+    import math
+
+    def parse(v: str) -> float:
+        try:
+            x = float(v)
+        except ValueError:
+            x = math.nan
+        if not math.isfinite(x):
+            raise argparse.ArgumentTypeError(f"{option} must be a finite number{unit}, got {v!r}")
+        return x
+    return parse
+
+
+def _count(option: str):
+    """argparse type: an integer count (no float, no string)."""
+    import argparse
+
+    def parse(v: str) -> int:
+        try:
+            return int(v)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{option} must be an integer, got {v!r}")
+    return parse
+
+
+def _add_plan_options(p) -> None:
     from graspgait.planner.grasp import CONSTRAINT_SETS, DEFAULT_ELEMENTS
 
     g = p.add_argument_group("task (defaults: the paper's example, §4)")
-    g.add_argument("--alpha", type=float, default=15.0, metavar="DEG",
+    g.add_argument("--alpha", type=_number("--alpha", " of degrees"), default=15.0, metavar="DEG",
                    help="workspace half-angle α of each finger's cone, degrees, 0 < α < 90 (default 15)")
     g.add_argument("--switches", type=_switches, default=2, metavar="N|auto",
                    help="number of contact switches (modes D1, D2, D1, ...), or 'auto' for the fewest that "
                         "make the task feasible (default 2)")
-    g.add_argument("--rotation", type=float, default=60.0, metavar="DEG",
+    g.add_argument("--rotation", type=_number("--rotation", " of degrees"), default=60.0, metavar="DEG",
                    help="counter-clockwise rotation of the disk, degrees (default 60)")
-    g.add_argument("--duration", type=float, default=10.0, metavar="S", help="duration, seconds (default 10)")
-    g.add_argument("--inertia", type=float, default=1.0, metavar="KGM2",
+    g.add_argument("--duration", type=_number("--duration", " of seconds"), default=10.0, metavar="S",
+                   help="duration, seconds (default 10); `run` and `simulate` need a whole number of 0.1 ms "
+                        "simulator steps")
+    g.add_argument("--inertia", type=_number("--inertia", " (kg·m²)"), default=1.0, metavar="KGM2",
                    help="disk moment of inertia, kg·m² (default 1)")
-    g.add_argument("--friction", type=float, default=1.0, metavar="MU", help="friction coefficient (default 1)")
-    g.add_argument("--min-normal-force", type=float, default=0.5, metavar="N",
-                   help="least normal force of the finger on the disk, N (default 0.5)")
+    g.add_argument("--friction", type=_number("--friction", ""), default=1.0, metavar="MU",
+                   help="friction coefficient (default 1)")
+    g.add_argument("--min-normal-force", type=_number("--min-normal-force", " of newtons"), default=0.5,
+                   metavar="N", help="least normal force of the finger on the disk, N (default 0.5)")
     s = p.add_argument_group("planner")
     s.add_argument("--solver", choices=("ipopt", "auglag"), default="ipopt",
                    help="NLP solver: IPOPT (default) or the paper's augmented Lagrangian with Newton steps")
     s.add_argument("--transcription", choices=("hermite-simpson", "trapezoid"), default="hermite-simpson",
                    help="hermite-simpson (default) or trapezoid (the paper's piecewise-linear finite elements)")
-    s.add_argument("--elements", type=int, default=DEFAULT_ELEMENTS, metavar="N",
-                   help=f"finite elements per phase (default {DEFAULT_ELEMENTS})")
+    s.add_argument("--elements", type=_count("--elements"), default=DEFAULT_ELEMENTS, metavar="N",
+                   help=f"finite elements per phase, >= 2 (default {DEFAULT_ELEMENTS}; the memory budget "
+                        f"sets the most)")
     s.add_argument("--constraints", choices=CONSTRAINT_SETS, default="realistic",
                    help="realistic (default: unilateral contact, friction cone, clearance) or paper "
                         "(the paper's bilateral contact without friction limit, point fingers r = R)")
 
 
+def build_parser():
+    from pathlib import Path
+
+    top = _parser_class()(prog="graspgait", description="Plan a two-finger grasp gait (Žefran & Kumar) and "
+                                                        "prove it open loop in MuJoCo.")
+    top.add_argument("--version", action="version", version=f"graspgait {_version()}")
+    sub = top.add_subparsers(dest="command", metavar="COMMAND", parser_class=_parser_class())
+    p = sub.add_parser("plan", help="solve the variational problem and write plan.json")
+    _add_plan_options(p)
+    p.add_argument("--out", type=Path, default=Path("plan.json"), metavar="PATH",
+                   help="where to write the plan (default plan.json): absent or a regular file, not a symlink")
+    s = sub.add_parser("simulate", help="replay a plan open loop in MuJoCo; write report.json and logs")
+    s.add_argument("plan", type=Path, metavar="PLAN.json")
+    s.add_argument("--out", type=Path, default=Path("out"), metavar="DIR", help="output folder (default out)")
+    s.add_argument("--spawn", action="store_true", help="open a Rerun viewer on the recording if possible")
+    r = sub.add_parser("run", help="plan then simulate (no arguments: the paper's α = 15° task)")
+    _add_plan_options(r)
+    r.add_argument("--out", type=Path, default=Path("out"), metavar="DIR", help="output folder (default out)")
+    r.add_argument("--spawn", action="store_true", help="open a Rerun viewer on the recording if possible")
+    b = sub.add_parser("bench", help="benchmark planning and replay; --json for machine-readable output")
+    b.add_argument("--json", action="store_true", help="print one JSON object (docs/formats.md) instead of a table")
+    b.add_argument("--runs", type=_count("--runs"), default=5,
+                   help="solves per configuration, >= 5 for a median (default 5)")
+    b.add_argument("--elements", type=_count("--elements"), nargs="+", default=[30, 60, 120], metavar="N",
+                   help="elements per phase to benchmark (default 30 60 120)")
+    return top
+
+
+# --- checking what was asked, before any work ---------------------------------------------------------------
+_OPTION_OF = {  # Task field -> (option, attribute of the parsed args, SI -> option unit, unit text)
+    "workspace_half_angle_rad": ("--alpha", "alpha", "deg", " degrees"),
+    "rotation_rad": ("--rotation", "rotation", "deg", " degrees"),
+    "duration_s": ("--duration", "duration", 1.0, " s"),
+    "disk_inertia_kgm2": ("--inertia", "inertia", 1.0, " kg·m²"),
+    "friction_coefficient": ("--friction", "friction", 1.0, ""),
+    "min_normal_force_N": ("--min-normal-force", "min_normal_force", 1.0, " N"),
+    "n_switches": ("--switches", "switches", 1.0, ""),
+}
+
+
+def _option_error(field: str | None, a, low=None, high=None, low_open=False, high_open=False, why="",
+                  fallback: str = "") -> CliError:
+    """The one-line error for an option out of range, in the option's own units (degrees for angles)."""
+    import math
+
+    spec = _OPTION_OF.get(field or "")
+    if spec is None or getattr(a, spec[1], None) is None:
+        return CliError(fallback, EXIT_BAD_INPUT)
+    option, attr, scale, unit = spec
+
+    def conv(v):
+        return math.degrees(v) if scale == "deg" else v * scale
+
+    parts = []
+    if low is not None:
+        parts.append(f"{'>' if low_open else '>='} {conv(low):.6g}")
+    if high is not None:
+        parts.append(f"{'<' if high_open else '<='} {conv(high):.6g}")
+    value = getattr(a, attr)
+    shown = f"{value:g}" if isinstance(value, float) else str(value)
+    return CliError(f"{option} must be {' and '.join(parts)}{unit}{f' ({why})' if why else ''}, got {shown}",
+                    EXIT_BAD_INPUT)
+
+
 def _task_from_args(a):
+    import math
+
     from graspgait.models.task import Task, TaskError
 
     try:
@@ -85,50 +250,169 @@ def _task_from_args(a):
                     min_normal_force_N=a.min_normal_force,
                     n_switches=a.switches if isinstance(a.switches, int) else 2)
     except TaskError as e:
-        raise CliError(str(e), EXIT_BAD_INPUT)
+        raise _option_error(e.field, a, e.low, e.high, e.low_open, e.high_open, e.why, fallback=str(e)) from None
 
 
-def _options_from_args(a):
-    from graspgait.planner.grasp import PlannerOptions
+def _options_from_args(a, task):
+    """Planner options, with the grid checked against the memory budget for every switch count tried."""
+    from graspgait.models.limits import LimitError, check_planner_size
+    from graspgait.planner.grasp import AUTO_EXTRA_COUNTS, PlannerOptions, planning_task
+    from graspgait.models.task import MAX_SWITCHES
 
     if a.elements < 2:
         raise CliError(f"--elements must be >= 2, got {a.elements}", EXIT_BAD_INPUT)
-    return PlannerOptions(transcription=a.transcription, elements=a.elements, solver=a.solver,
-                          constraints=a.constraints)
+    options = PlannerOptions(transcription=a.transcription, elements=a.elements, solver=a.solver,
+                             constraints=a.constraints)
+    if a.switches == "auto":
+        first = planning_task(task, options).min_switches()
+        most = MAX_SWITCHES if first is None else min(first + AUTO_EXTRA_COUNTS, MAX_SWITCHES)
+    else:
+        most = task.n_switches
+    try:
+        check_planner_size(a.elements, most + 1, a.transcription)
+    except LimitError as e:
+        raise CliError(f"--elements {a.elements}: {e}", EXIT_BAD_INPUT) from None
+    return options
+
+
+def _replay_steps(duration_s: float, option: str) -> None:
+    """Refuse, before any work, a duration the replay cannot run (not whole steps, or beyond the budget)."""
+    from graspgait.models import mjcf
+    from graspgait.models.limits import LimitError, replay_steps
+
+    try:
+        replay_steps(duration_s, mjcf.TIMESTEP_S)
+    except LimitError as e:
+        raise CliError(f"{option}: {e}", EXIT_BAD_INPUT) from None
 
 
 def _say(msg: str) -> None:
     print(msg, file=sys.stderr, flush=True)
 
 
-def _check_out_file(path: Path) -> None:
-    if path.is_dir():
-        raise CliError(f"--out {str(path)!r} is a directory; give a file path such as {str(path / 'plan.json')!r}",
-                       EXIT_BAD_INPUT)
+def _lstat(path):
+    """os.lstat, or None if nothing is there; other failures (a parent that is a file, ...) one line."""
+    import errno
+
+    try:
+        return os.lstat(path)
+    except FileNotFoundError:
+        return None
+    except OSError as e:
+        if e.errno == errno.ENOTDIR:
+            raise CliError(f"--out {str(path)!r} cannot be created: a parent of it is not a directory",
+                           EXIT_BAD_INPUT) from None
+        raise CliError(f"--out {str(path)!r} cannot be used: {e.strerror}", EXIT_BAD_INPUT) from None
 
 
-def _check_out_dir(path: Path) -> None:
-    """Refuse, before any work, an --out that cannot become a writable directory (nothing is created)."""
-    if path.exists() and not path.is_dir():
-        raise CliError(f"--out {str(path)!r} exists and is not a directory; give a directory for the run's files",
-                       EXIT_BAD_INPUT)
-    base = path.absolute()
-    while not base.exists():
+def _check_writable_dir(directory, shown: str) -> None:
+    """The directory (or, if it does not exist yet, its deepest existing ancestor) must take new files:
+    checked by creating and removing an empty probe file, which is what the atomic writers will do."""
+    import secrets
+    import stat
+    from pathlib import Path
+
+    from graspgait.planner.planfile import file_kind
+
+    base = Path(directory).absolute()
+    while True:
+        st = _lstat(base)
+        if st is not None:
+            break
         base = base.parent
-    if not base.is_dir() or not os.access(base, os.W_OK | os.X_OK):
-        raise CliError(f"--out {str(path)!r} cannot be created: {str(base)!r} is not a writable directory",
-                       EXIT_BAD_INPUT)
+    try:
+        st = os.stat(base)  # the ancestor may be a symlink to a directory: that is fine for a parent
+    except OSError as e:
+        raise CliError(f"--out {shown!r} cannot be created: {str(base)!r} is unusable ({e.strerror})",
+                       EXIT_BAD_INPUT) from None
+    if not stat.S_ISDIR(st.st_mode):
+        raise CliError(f"--out {shown!r} cannot be created: {str(base)!r} is {file_kind(st.st_mode)}, not a "
+                       f"directory", EXIT_BAD_INPUT)
+    probe = base / f".graspgait-probe-{secrets.token_hex(6)}"
+    try:
+        os.close(os.open(probe, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600))
+    except OSError as e:
+        raise CliError(f"--out {shown!r} cannot be written: {str(base)!r} does not take new files "
+                       f"({e.strerror}); choose another --out", EXIT_BAD_INPUT) from None
+    finally:
+        try:
+            os.unlink(probe)
+        except OSError:
+            pass
 
 
-def do_plan(a, out_path: Path | None):
-    """Plan per the parsed options; write plan.json to out_path (if given) and print the summary line."""
+def _check_out_file(path) -> None:
+    """plan --out: absent or a regular file (replaced atomically), in a directory that takes new files.
+
+    A symlink is refused: replacing it would destroy the link, not write its target; so are directories,
+    FIFOs, devices and sockets (writing there would replace them with a regular file).
+    """
+    import stat
+
+    from graspgait.planner.planfile import file_kind
+
+    shown = str(path)
+    st = _lstat(path)
+    if st is not None:
+        if stat.S_ISLNK(st.st_mode):
+            raise CliError(f"--out {shown!r} is a symlink; graspgait replaces its output file and would replace "
+                           f"the link, not its target: give the target's path or a new name", EXIT_BAD_INPUT)
+        if stat.S_ISDIR(st.st_mode):
+            raise CliError(f"--out {shown!r} is a directory; give a file path such as "
+                           f"{os.path.join(shown, 'plan.json')!r}", EXIT_BAD_INPUT)
+        if not stat.S_ISREG(st.st_mode):
+            raise CliError(f"--out {shown!r} is {file_kind(st.st_mode)}, not a regular file; graspgait will not "
+                           f"replace it: give a file path", EXIT_BAD_INPUT)
+    _check_writable_dir(os.path.dirname(os.path.abspath(path)), shown)
+
+
+def _check_out_dir(path, names: tuple[str, ...]) -> None:
+    """simulate/run --out: absent or a directory (a symlink to one is followed: files are created inside
+    it, nothing replaces the link) that takes new files, and each file to be written absent or a regular
+    file. Nothing is created."""
+    import errno
+    import stat
+
+    from graspgait.planner.planfile import file_kind
+
+    shown = str(path)
+    st = _lstat(path)
+    if st is None:
+        _check_writable_dir(path, shown)
+        return
+    if stat.S_ISLNK(st.st_mode):
+        try:
+            st = os.stat(path)
+        except OSError as e:
+            what = "a symlink loop" if e.errno == errno.ELOOP else "a broken symlink"
+            raise CliError(f"--out {shown!r} is {what}; give a directory for the run's files", EXIT_BAD_INPUT) from None
+    if not stat.S_ISDIR(st.st_mode):
+        raise CliError(f"--out {shown!r} is {file_kind(st.st_mode)}, not a directory; give a directory for the "
+                       f"run's files", EXIT_BAD_INPUT)
+    for name in names:
+        inner = _lstat(os.path.join(path, name))
+        if inner is not None and not stat.S_ISREG(inner.st_mode):
+            kind = "a symlink" if stat.S_ISLNK(inner.st_mode) else file_kind(inner.st_mode)
+            raise CliError(f"--out {shown!r} holds {name!r}, which is {kind}; graspgait replaces its outputs with "
+                           f"regular files: remove it or choose another --out", EXIT_BAD_INPUT)
+    _check_writable_dir(path, shown)
+
+
+def _check_finite_report(report) -> None:
+    """A replay whose metrics are not finite is a plan the simulator could not run (nothing is written)."""
+    import math
+
+    bad = sorted(k for k, v in report.metrics.items() if isinstance(v, float) and not math.isfinite(v))
+    if bad:
+        raise CliError(f"the simulator cannot run this plan: the replay gave non-finite {', '.join(bad[:3])}"
+                       f"{' ...' if len(bad) > 3 else ''}", EXIT_BAD_INPUT)
+
+
+# --- the commands -------------------------------------------------------------------------------------------
+def _plan(a, task, options):
+    """Plan in memory (nothing written)."""
     from graspgait.planner.grasp import InfeasibleTaskError, plan
-    from graspgait.planner.planfile import save_plan
 
-    if out_path is not None:
-        _check_out_file(out_path)
-    task = _task_from_args(a)
-    options = _options_from_args(a)
     if options.constraints == "paper":
         _say("paper constraint set: bilateral contact, no friction limit, point fingers (r = R)")
     _say(f"planning: alpha = {a.alpha:g}°, rotation {a.rotation:g}°, {a.switches} switches, "
@@ -138,38 +422,91 @@ def do_plan(a, out_path: Path | None):
     try:
         p = plan(task, options, switches=a.switches, progress=lambda m: _say(f"  tried {m}"))
     except InfeasibleTaskError as e:
-        raise CliError(f"infeasible: {e}", EXIT_NO_PLAN)
+        raise CliError(f"infeasible: {e}", EXIT_NO_PLAN) from None
+    _signals.check()
     if not p.ok:
         raise CliError(f"no plan: {p.message} (try more --elements, another --transcription, or "
                        f"--switches auto)", EXIT_NO_PLAN)
     if a.switches == "auto":
         _say(f"auto: chose {p.task.n_switches} switches")
-    if out_path is not None:
-        save_plan(p, out_path)
-    s = p.solver
-    sw = ", ".join(f"{v:.3f} s" for v in p.switch_times) or "none"
-    print(f"plan: {s['status']} in {s['solve_time_s']:.3f} s ({s['iterations']} iterations, {s['name']}); "
-          f"modes {'-'.join(p.modes)}; switch times {sw}; cost {p.cost:.6g} N²s; "
-          f"max violation {p.max_violation:.1e}" + (f" -> {out_path}" if out_path is not None else ""))
     return p
 
 
-def do_simulate(plan, out_dir: Path, spawn: bool = False) -> int:
-    """Replay `plan` (a Plan or a plan.json path) in MuJoCo, write report.json and the logs into out_dir,
-    print the summary."""
-    from graspgait.planner.planfile import PlanFileError
-    from graspgait.validate.logs import open_instructions, write_logs
-    from graspgait.validate.metrics import summary_table
-    from graspgait.validate.replay import ReplayInputError
+def _plan_line(p, out_path) -> str:
+    s = p.solver
+    sw = ", ".join(f"{v:.3f} s" for v in p.switch_times) or "none"
+    return (f"plan: {s['status']} in {s['solve_time_s']:.3f} s ({s['iterations']} iterations, {s['name']}); "
+            f"modes {'-'.join(p.modes)}; switch times {sw}; cost {p.cost:.6g} N²s; "
+            f"max violation {p.max_violation:.1e}" + (f" -> {out_path}" if out_path is not None else ""))
+
+
+def do_plan(a, out_path):
+    """Check everything, plan, write plan.json to out_path (if given), print the summary line."""
+    from graspgait.planner.planfile import save_plan
+
+    if out_path is not None:
+        _check_out_file(out_path)
+    task = _task_from_args(a)
+    options = _options_from_args(a, task)
+    p = _plan(a, task, options)
+    if out_path is not None:
+        save_plan(p, out_path)
+    print(_plan_line(p, out_path))
+    return p
+
+
+def _simulate(plan):
+    """Replay `plan` in memory; a plan the simulator cannot run is bad input (exit 2)."""
+    import warnings
+
+    from graspgait.validate.replay import ReplayDivergedError, ReplayInputError
     from graspgait.validate.simulate import simulate
 
-    _check_out_dir(out_dir)
+    with warnings.catch_warnings(record=True) as caught:  # numerical warnings are not the user's to read
+        warnings.simplefilter("always")
+        try:
+            report = simulate(plan, progress=_say)
+        except ReplayInputError as e:
+            raise CliError(str(e), EXIT_BAD_INPUT) from None
+        except ReplayDivergedError as e:
+            raise CliError(f"the simulator cannot run this plan: {e}", EXIT_BAD_INPUT) from None
+    _signals.check()
     try:
-        report = simulate(plan, progress=_say)
-    except (PlanFileError, ReplayInputError) as e:
-        raise CliError(str(e), EXIT_BAD_INPUT)
-    _say("writing report.json, sim.mcap, session.rrd, figure5.png ...")
+        _check_finite_report(report)
+    except CliError as e:
+        first = next((str(w.message) for w in caught if issubclass(w.category, RuntimeWarning)), None)
+        raise CliError(f"{e}{f' ({first})' if first else ''}", e.code) from None
+    return report
+
+
+def _replayable(plan) -> None:
+    """What the replay will refuse, said before anything is simulated or written."""
+    from graspgait.models import mjcf
+    from graspgait.models.limits import LimitError, replay_steps
+
+    if not plan.ok:
+        raise CliError(f"plan status is {plan.status.value!r} ({plan.message or 'no message'}): only a solved plan "
+                       f"can be replayed; plan again with graspgait plan", EXIT_BAD_INPUT)
+    try:
+        replay_steps(plan.task.duration_s, mjcf.TIMESTEP_S)
+    except LimitError as e:
+        raise CliError(f"plan task field {e}", EXIT_BAD_INPUT) from None
+
+
+def _write_outputs(report, out_dir, spawn: bool, plan_line: str | None = None) -> int:
+    from pathlib import Path
+
+    from graspgait.planner.planfile import save_plan
+    from graspgait.validate.logs import open_instructions, write_logs
+    from graspgait.validate.metrics import summary_table
+
+    _say("writing " + ("plan.json, " if plan_line is not None else "") + "report.json, sim.mcap, session.rrd, "
+         "figure5.png ...")
+    if plan_line is not None:
+        save_plan(report.plan, Path(out_dir) / "plan.json")
     paths = write_logs(report, out_dir)
+    if plan_line is not None:
+        print(plan_line)
     print(summary_table(report))
     print(f"report: {paths['report']}")
     for line in open_instructions(paths):
@@ -181,9 +518,53 @@ def do_simulate(plan, out_dir: Path, spawn: bool = False) -> int:
     return EXIT_OK if report.passed else EXIT_VALIDATION_FAILED
 
 
+def do_simulate(plan, out_dir, spawn: bool = False) -> int:
+    """Replay `plan` (a Plan or a plan.json path) in MuJoCo; write report.json and the logs into out_dir
+    once the replay worked; print the summary."""
+    from graspgait.planner.planfile import Plan, PlanFileError, load_plan
+
+    _check_out_dir(out_dir, OUTPUT_NAMES[1:])
+    if not isinstance(plan, Plan):
+        try:
+            plan = load_plan(plan)
+        except PlanFileError as e:
+            raise CliError(str(e), EXIT_BAD_INPUT) from None
+    _replayable(plan)
+    report = _simulate(plan)
+    return _write_outputs(report, out_dir, spawn)
+
+
+def do_run(a) -> int:
+    """Check everything (task, options, sizes, --out), plan in memory, replay that plan, then write."""
+    from pathlib import Path
+
+    if a.constraints == "paper":
+        raise CliError("run: --constraints paper plans the paper's point fingers (r = R), which a MuJoCo "
+                       "sphere cannot represent; reproduce the paper with `graspgait plan --constraints "
+                       "paper`, or simulate the realistic set (the default)", EXIT_BAD_INPUT)
+    _check_out_dir(a.out, OUTPUT_NAMES)
+    task = _task_from_args(a)
+    options = _options_from_args(a, task)
+    _replay_steps(task.duration_s, "--duration")
+    p = _plan(a, task, options)
+    _replayable(p)
+    report = _simulate(p)
+    return _write_outputs(report, a.out, a.spawn, plan_line=_plan_line(p, Path(a.out) / "plan.json"))
+
+
 def do_bench(a) -> int:
+    import json
+
+    from graspgait.models.limits import LimitError, check_planner_size
     from graspgait.pipeline.bench import format_table, run_bench
 
+    if a.runs < 1 or any(n < 2 for n in a.elements):
+        raise CliError("--runs must be >= 1 and --elements >= 2", EXIT_BAD_INPUT)
+    for n in a.elements:
+        try:
+            check_planner_size(n, 3, "hermite-simpson")  # the bench plans the default two-switch task
+        except LimitError as e:
+            raise CliError(f"--elements {n}: {e}", EXIT_BAD_INPUT) from None
     res = run_bench(runs=a.runs, elements=tuple(a.elements), progress=None if a.json else _say)
     if a.json:
         print(json.dumps(res, indent=1))
@@ -192,73 +573,97 @@ def do_bench(a) -> int:
     return EXIT_OK
 
 
-def build_parser() -> argparse.ArgumentParser:
-    top = _Parser(prog="graspgait", description="Plan a two-finger grasp gait (Žefran & Kumar) and prove it "
-                                                "open loop in MuJoCo.")
-    top.add_argument("--version", action="version", version=f"graspgait {_version()}")
-    sub = top.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
-    p = sub.add_parser("plan", help="solve the variational problem and write plan.json")
-    _add_plan_options(p)
-    p.add_argument("--out", type=Path, default=Path("plan.json"), metavar="PATH",
-                   help="where to write the plan (default plan.json)")
-    s = sub.add_parser("simulate", help="replay a plan open loop in MuJoCo; write report.json and logs")
-    s.add_argument("plan", type=Path, metavar="PLAN.json")
-    s.add_argument("--out", type=Path, default=Path("out"), metavar="DIR", help="output folder (default out)")
-    s.add_argument("--spawn", action="store_true", help="open a Rerun viewer on the recording if possible")
-    r = sub.add_parser("run", help="plan then simulate (no arguments: the paper's α = 15° task)")
-    _add_plan_options(r)
-    r.add_argument("--out", type=Path, default=Path("out"), metavar="DIR", help="output folder (default out)")
-    r.add_argument("--spawn", action="store_true", help="open a Rerun viewer on the recording if possible")
-    b = sub.add_parser("bench", help="benchmark planning and replay; --json for machine-readable output")
-    b.add_argument("--json", action="store_true", help="print one JSON object (docs/formats.md) instead of a table")
-    b.add_argument("--runs", type=int, default=5, help="solves per configuration, >= 5 for a median (default 5)")
-    b.add_argument("--elements", type=int, nargs="+", default=[30, 60, 120], metavar="N",
-                   help="elements per phase to benchmark (default 30 60 120)")
-    return top
+def _dispatch(argv: list[str] | None) -> int:
+    parser = build_parser()
+    a = parser.parse_args(argv)
+    if a.command is None:
+        parser.print_help()
+        return EXIT_BAD_INPUT
+    if a.command == "plan":
+        do_plan(a, a.out)
+        return EXIT_OK
+    if a.command == "simulate":
+        return do_simulate(a.plan, a.out, a.spawn)
+    if a.command == "run":
+        return do_run(a)
+    return do_bench(a)
+
+
+def _run(argv: list[str] | None) -> int:
+    """One command with every failure mapped to its exit status and one line on stderr."""
+    try:
+        try:
+            code = _dispatch(argv)
+            _signals.check()
+            return code
+        except CliError as e:
+            _signals.check()
+            print(f"error: {e}", file=sys.stderr)
+            return e.code
+        except OSError as e:  # an output that cannot be written: say which of the user's files and why
+            _signals.check()
+            from graspgait.models.files import target_of
+
+            where = f" {str(target_of(e.filename))!r}" if e.filename else ""
+            print(f"error: cannot write{where}: {e.strerror or e} (choose another --out)", file=sys.stderr)
+            return EXIT_BAD_INPUT
+        except Exception as e:  # a bug in graspgait: still one line, and a way to see the traceback
+            _signals.check()
+            if os.environ.get("GRASPGAIT_TRACEBACK"):
+                raise
+            text = str(e).splitlines()[0] if str(e) else ""
+            print(f"error: internal error: {type(e).__name__}: {text} (a bug in graspgait; "
+                  f"GRASPGAIT_TRACEBACK=1 shows where)", file=sys.stderr)
+            return EXIT_INTERNAL
+        except SystemExit as e:  # argparse's --help and --version
+            return e.code if isinstance(e.code, int) else EXIT_OK
+    except KeyboardInterrupt:
+        signum = _signals.signum or signal.SIGINT
+        _signals.signum = signum  # later signals during the report below only count
+        _write_line("interrupted")
+        return EXIT_INTERRUPTED[signum]
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
-    try:
-        a = parser.parse_args(argv)
-        if a.command is None:
-            parser.print_help()
-            return EXIT_BAD_INPUT
-        if a.command == "plan":
-            do_plan(a, a.out)
-            return EXIT_OK
-        if a.command == "simulate":
-            if not a.plan.is_file():
-                raise CliError(f"plan file {str(a.plan)!r} does not exist (make one with graspgait plan)",
-                               EXIT_BAD_INPUT)
-            return do_simulate(a.plan, a.out, a.spawn)
-        if a.command == "run":
-            _check_out_dir(a.out)
-            if a.constraints == "paper":
-                raise CliError("run: --constraints paper plans the paper's point fingers (r = R), which a MuJoCo "
-                               "sphere cannot represent; reproduce the paper with `graspgait plan --constraints "
-                               "paper`, or simulate the realistic set (the default)", EXIT_BAD_INPUT)
-            p = do_plan(a, None)
-            from graspgait.planner.planfile import save_plan
+    """Run one `graspgait` command in this process; returns its exit status.
 
-            save_plan(p, a.out / "plan.json")
-            return do_simulate(p, a.out, a.spawn)
-        if a.command == "bench":
-            if a.runs < 1 or any(n < 2 for n in a.elements):
-                raise CliError("--runs must be >= 1 and --elements >= 2", EXIT_BAD_INPUT)
-            return do_bench(a)
-    except CliError as e:
-        print(f"error: {e}", file=sys.stderr)
-        return e.code
-    except OSError as e:  # an output that cannot be written: say where and why, in one line
-        where = f" {e.filename!r}" if e.filename else ""
-        print(f"error: cannot write{where}: {e.strerror or e} (choose another --out)", file=sys.stderr)
-        return EXIT_BAD_INPUT
-    except KeyboardInterrupt:
-        print("interrupted", file=sys.stderr)
-        return 130
-    return EXIT_OK
+    SIGINT and SIGTERM are handled for the call (then the previous handlers are back): the command
+    stops, its atomic writers remove their temporary files, and it returns 130 / 143 after printing
+    `interrupted`.
+    """
+    global _signals
+    _signals = _Signals().install()
+    try:
+        return _run(argv)
+    finally:
+        _signals.restore()
+
+
+def console() -> int:
+    """The `graspgait` console script: `main`, then the process ends here.
+
+    Once the command is done, stdout and stderr are flushed and the process exits at once: every file
+    is closed and renamed by then, and interpreter teardown (module finalisation of CasADi, MuJoCo,
+    Rerun) is skipped, and with it the moment when a signal would meet Python's default handlers. A
+    signal up to that point prints `interrupted` and exits 130 / 143.
+    """
+    global _signals
+    _signals = _Signals().install()
+    try:
+        code = _run(None)
+    except KeyboardInterrupt:  # a signal in the instant after the command returned
+        code = None
+    _signals.done = True
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):  # a closed pipe: nothing more can be said
+            pass
+    if code is None or (_signals.signum is not None and code not in EXIT_INTERRUPTED.values()):
+        _write_line("interrupted")
+        code = EXIT_INTERRUPTED[_signals.signum or signal.SIGINT]
+    os._exit(code)
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    console()

@@ -36,6 +36,7 @@ import casadi as ca
 import numpy as np
 
 from graspgait.planner.interp import hermite_basis, sample_knots
+from graspgait.planner.interrupts import solver_interrupts
 
 
 # Hermite–Simpson elements are exported (and their state bounds checked) at this many equal
@@ -513,7 +514,8 @@ class NLP:
             S = self.ipopt_solver(options)
             t_setup = time.perf_counter() - t0
             t1 = time.perf_counter()
-            sol = S(x0=w0, lbx=self.lbw, ubx=self.ubw, lbg=self.lbg, ubg=self.ubg)
+            with solver_interrupts():  # Ctrl-C stops the solve instead of failing it
+                sol = S(x0=w0, lbx=self.lbw, ubx=self.ubw, lbg=self.lbg, ubg=self.ubg)
             solve_s = time.perf_counter() - t1
             st = S.stats()
             w = np.asarray(sol["x"]).ravel()
@@ -544,8 +546,9 @@ class NLP:
             g2 = ca.vertcat(self.g[eq_rows] - self.lbg[eq_rows], self.g[in_rows] - slack)
             S = AugLagSolver({"x": ca.vertcat(self.w, slack), "f": self.f, "g": g2}, dict(options or {}))
             t_setup = time.perf_counter() - t0
-            r = S.solve(np.concatenate([w0, s0]), np.concatenate([self.lbw, self.lbg[in_rows]]),
-                        np.concatenate([self.ubw, self.ubg[in_rows]]), np.zeros(g2.numel()), np.zeros(g2.numel()))
+            with solver_interrupts():
+                r = S.solve(np.concatenate([w0, s0]), np.concatenate([self.lbw, self.lbg[in_rows]]),
+                            np.concatenate([self.ubw, self.ubg[in_rows]]), np.zeros(g2.numel()), np.zeros(g2.numel()))
             n = self.w.numel()
             w, f, solve_s = r.x[:n], r.f, r.solve_time_s
             g = np.asarray(g_all(w)).ravel()
@@ -592,7 +595,11 @@ class NLP:
             tau = pts["tau"]
             if hs and refine != 2:
                 val, tau = self._refine_hs(pts, val, bt[j + 1] - bt[j], refine)
-            ts.append(bt[j] + tau * (bt[j + 1] - bt[j]))
+            # the phase's end knot is exactly the switch time (bt[j] + (bt[j+1] - bt[j]) can round one ulp
+            # past it, and the next phase's first knot must carry the same t)
+            tj = np.minimum(bt[j] + tau * (bt[j + 1] - bt[j]), bt[j + 1])
+            tj[tau >= 1] = bt[j + 1]
+            ts.append(tj)
             ss.append(j / len(self.points) + tau / len(self.points))
             ph_idx.append(np.full(tau.size, j))
             rows.append(val)

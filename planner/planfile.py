@@ -5,18 +5,22 @@ The format is documented in docs/formats.md (`graspgait.plan/1`).
 
 from __future__ import annotations
 
+import codecs
 import dataclasses
+import errno
 import json
 import math
 import os
-from pathlib import Path
-from typing import Any, Mapping
+import stat
+from typing import Annotated, Any, Literal
 
 import numpy as np
+from pydantic import AllowInfNan, BaseModel, BeforeValidator, ConfigDict, Field, Strict, ValidationError
 
 from graspgait.models.files import atomic_write_text
-from graspgait.models.state import CONTACT_FORCE_NAMES, INPUT_NAMES, STATE_NAMES
-from graspgait.models.task import Task, TaskError
+from graspgait.models.limits import BUDGET_ENV, MAX_JSON_DEPTH, PLAN_FILE_BYTES_PER_BYTE, max_plan_file_bytes
+from graspgait.models.state import CONE_AXIS_RAD, CONTACT_FORCE_NAMES, FINGER, FINGERS, INPUT_NAMES, STATE_NAMES
+from graspgait.models.task import SIM_MAX_VALUE, Task, TaskError
 from graspgait.planner.interp import sample_knots
 from graspgait.planner.ocp import Status
 
@@ -114,7 +118,8 @@ def to_json_dict(plan: Plan) -> dict[str, Any]:
         "contact_force_names": list(CONTACT_FORCE_NAMES),
         "contact_force": rows(plan.contact_force),
         "cost": float(plan.cost),
-        "max_constraint_violation": float(plan.max_violation),
+        # null when unknown (a Plan built without it): JSON has no NaN
+        "max_constraint_violation": float(plan.max_violation) if math.isfinite(plan.max_violation) else None,
         "solver": plan.solver,
     }
 
@@ -124,90 +129,369 @@ def save_plan(plan: Plan, path: str | os.PathLike) -> None:
     atomic_write_text(path, json.dumps(to_json_dict(plan), indent=1, allow_nan=False) + "\n")
 
 
-def _table(d: Mapping, names_key: str, data_key: str, required: tuple[str, ...], n: int) -> np.ndarray:
-    names = d.get(names_key)
-    if not isinstance(names, list) or not all(isinstance(s, str) for s in names):
-        raise PlanFileError(f"plan key {names_key!r} must be a list of column names")
-    missing = [s for s in required if s not in names]
+# --- reading plan.json: bytes -> text -> JSON -> schema -> consistency ---------------------------------------
+# Every check runs before any arithmetic on the plan's numbers, and every refusal is one PlanFileError line
+# that names the key and says what would be valid.
+
+TIME_TOL_S = 1e-9
+"""Knot times that must coincide (t[0] = 0, t[-1] = duration_s, a switch time and its duplicated knots)
+may differ by this much: far below the simulator step (1e-4 s), far above double round-off of times up to
+1e5 s (1.5e-11 s)."""
+STATE_TOL = 1e-6
+"""Tolerance of the state conventions (SI units): the accuracy every constraint of a converged plan
+meets at every knot (docs/formats.md)."""
+STATUSES = tuple(s.value for s in Status)
+
+_Num = Annotated[float, Strict(), AllowInfNan(False)]
+
+
+def _integral(v: Any) -> Any:
+    # JSON has one number type: 2.0 is the integer 2 (a bool or a string stays what it is and is refused)
+    if isinstance(v, float) and v.is_integer():
+        return int(v)
+    return v
+
+
+_Int = Annotated[int, BeforeValidator(_integral), Strict()]
+
+
+class _PlanSchema(BaseModel):
+    """Types and shapes of plan.json's keys (pydantic, strict: no string or bool is taken for a number)."""
+
+    model_config = ConfigDict(extra="allow", strict=True)
+
+    format: str
+    status: Literal[STATUSES]  # type: ignore[valid-type]
+    message: str = ""
+    task: dict[str, Any]
+    modes: list[str]
+    switch_times: list[_Num]
+    t: Annotated[list[_Num], Field(min_length=2)]
+    phase: list[_Int]
+    state_names: list[str]
+    x: list[list[_Num]]
+    input_names: list[str]
+    u: list[list[_Num]]
+    u_interpolation: Literal["linear", "zoh"]
+    contact_force_names: list[str]
+    contact_force: list[list[_Num]]
+    cost: _Num
+    max_constraint_violation: Annotated[_Num, Field(ge=0)] | None = None
+    solver: dict[str, Any]
+
+
+_EXPECT = {
+    "format": f"{PLAN_FORMAT!r}",
+    "status": "one of " + ", ".join(repr(s) for s in STATUSES),
+    "message": "a string",
+    "task": "an object with every field of graspgait.Task",
+    "modes": "a list of mode names ('D1', 'D2', ...)",
+    "switch_times": "a list of switch times (s)",
+    "t": "a list of at least 2 knot times (s)",
+    "phase": "a list of integers, the phase index of each knot",
+    "state_names": "a list of column names (strings)",
+    "input_names": "a list of column names (strings)",
+    "contact_force_names": "a list of column names (strings)",
+    "x": "a table of numbers, one row per knot, one column per name in 'state_names'",
+    "u": "a table of numbers (N), one row per knot, one column per name in 'input_names'",
+    "contact_force": "a table of numbers (N), one row per knot, one column per name in 'contact_force_names'",
+    "u_interpolation": "'linear' or 'zoh'",
+    "cost": "a finite number (N²·s)",
+    "max_constraint_violation": "a finite number >= 0, or null",
+    "solver": "an object (solver statistics)",
+}
+_EXPECT_BY_TYPE = {"float_type": "a number", "finite_number": "a finite number", "int_type": "an integer",
+                   "string_type": "a string", "list_type": "a list", "dict_type": "an object",
+                   "greater_than_equal": "a number >= 0"}
+
+
+def _kind(v: Any) -> str:
+    """What a JSON value is, briefly, for messages."""
+    if isinstance(v, bool):
+        return f"a bool ({str(v).lower()})"
+    if v is None:
+        return "null"
+    if isinstance(v, str):
+        return f"a string {v[:40]!r}" + ("..." if len(v) > 40 else "")
+    if isinstance(v, dict):
+        return "an object"
+    if isinstance(v, list):
+        return f"a list of {len(v)}"
+    if isinstance(v, float) and not math.isfinite(v):
+        return {math.inf: "Infinity", -math.inf: "-Infinity"}.get(v, "NaN")
+    if isinstance(v, (int, float)):
+        return f"{v!r}"
+    return type(v).__name__
+
+
+def _path(loc: tuple) -> str:
+    """('x', 5, 2) -> "x[5][2]"; ('task', 'duration_s') -> "task.duration_s"."""
+    out = ""
+    for part in loc:
+        out += f"[{part}]" if isinstance(part, int) else (f".{part}" if out else str(part))
+    return out
+
+
+def _schema_error(e: ValidationError) -> PlanFileError:
+    errors = e.errors(include_url=False)
+    missing = [str(err["loc"][0]) for err in errors if err["type"] == "missing" and len(err["loc"]) == 1]
     if missing:
-        raise PlanFileError(f"plan key {names_key!r} lacks required columns {missing}")
-    try:
-        arr = np.asarray(d[data_key], dtype=float)
-    except (TypeError, ValueError):
-        raise PlanFileError(f"plan key {data_key!r} must be a table of numbers, one row per knot")
-    if arr.shape != (n, len(names)):
-        raise PlanFileError(f"plan key {data_key!r} has shape {arr.shape}, expected ({n}, {len(names)}) "
-                            f"(one row per knot, one column per name in {names_key!r})")
-    if not np.all(np.isfinite(arr)):
-        raise PlanFileError(f"plan key {data_key!r} contains NaN or infinite values")
-    return arr[:, [names.index(s) for s in required]]
+        return PlanFileError(f"plan.json lacks required keys {missing}")
+    err = errors[0]
+    loc = tuple(err["loc"])
+    if len(loc) == 1 or err["type"] in ("literal_error", "too_short"):
+        want = _EXPECT.get(str(loc[0]), "a valid value")
+    else:
+        want = _EXPECT_BY_TYPE.get(err["type"], err["msg"])
+    return PlanFileError(f"plan key {_path(loc)!r} must be {want}, got {_kind(err.get('input'))}")
+
+
+def _check_tree(d: Any) -> None:
+    """Nesting depth and finiteness of every number anywhere in the document, before anything else.
+
+    Iterative (a deep document cannot exhaust the stack). A NaN or Infinity (not JSON, but Python's json
+    module reads them, and 1e400 overflows to Infinity) is refused wherever it is, naming its key.
+    """
+    stack = [(d, (), 0)]
+    while stack:
+        v, loc, depth = stack.pop()
+        if isinstance(v, float):
+            if not math.isfinite(v):
+                raise PlanFileError(f"plan key {_path(loc)!r} is {_kind(v)}: JSON has no NaN or Infinity, and a "
+                                    f"plan's numbers must be finite")
+            continue
+        if isinstance(v, (dict, list)):
+            if depth >= MAX_JSON_DEPTH:
+                raise PlanFileError(f"plan.json is nested deeper than {MAX_JSON_DEPTH} levels (at "
+                                    f"{_path(loc)!r}); a plan is 3 levels deep")
+            items = v.items() if isinstance(v, dict) else enumerate(v)
+            if isinstance(v, list) and v and all(type(x) is float for x in v):
+                bad = next((i for i, x in enumerate(v) if not math.isfinite(x)), None)  # a row of numbers: fast path
+                if bad is not None:
+                    stack.append((v[bad], loc + (bad,), depth + 1))
+                continue
+            for k, x in items:
+                stack.append((x, loc + (k,), depth + 1))
+
+
+def _column_table(m: _PlanSchema, names_key: str, data_key: str, required: tuple[str, ...], n: int) -> np.ndarray:
+    """(n, len(required)) float table of the required columns, read by name."""
+    names = getattr(m, names_key)
+    dup = next((c for i, c in enumerate(names) if c in names[:i]), None)
+    if dup is not None:
+        raise PlanFileError(f"plan key {names_key!r} names the column {dup!r} twice; column names must be unique")
+    missing = [c for c in required if c not in names]
+    if missing:
+        raise PlanFileError(f"plan key {names_key!r} lacks required columns {missing} (it must name at least "
+                            f"{list(required)})")
+    rows = getattr(m, data_key)
+    if len(rows) != n:
+        raise PlanFileError(f"plan key {data_key!r} has {len(rows)} rows, expected {n} (one row per knot of 't')")
+    bad = next((i for i, r in enumerate(rows) if len(r) != len(names)), None)
+    if bad is not None:
+        raise PlanFileError(f"plan key {data_key!r} row {bad} has {len(rows[bad])} values, expected "
+                            f"{len(names)} (one per name in {names_key!r})")
+    arr = np.array(rows, dtype=float).reshape(n, len(names))
+    big = np.abs(arr) > SIM_MAX_VALUE
+    if big.any():
+        k, c = np.argwhere(big)[0]
+        raise PlanFileError(f"plan key {data_key!r} row {k} column {names[c]!r} = {arr[k, c]:.6g} is beyond "
+                            f"±{SIM_MAX_VALUE:g} (SI units; MuJoCo flags larger values as bad)")
+    return arr[:, [names.index(c) for c in required]]
 
 
 def from_json_dict(d: Any) -> Plan:
-    """Validate and convert a plan.json object. Raises PlanFileError with one line on any defect."""
+    """Validate and convert a plan.json object (docs/formats.md lists the rules).
+
+    Raises:
+        PlanFileError: one line naming the key at fault and what would be valid.
+    """
     if not isinstance(d, dict):
-        raise PlanFileError("plan.json must hold a JSON object")
+        raise PlanFileError(f"plan.json must hold a JSON object, got {_kind(d)}")
+    _check_tree(d)
     fmt = d.get("format")
     if fmt != PLAN_FORMAT:
         raise PlanFileError(f"unknown plan format {fmt!r}; this graspgait reads {PLAN_FORMAT!r}")
-    required = ("task", "modes", "switch_times", "t", "phase", "state_names", "x", "input_names", "u",
-                "u_interpolation", "contact_force_names", "contact_force", "cost", "solver")
-    missing = [k for k in required if k not in d]
-    if missing:
-        raise PlanFileError(f"plan.json lacks required keys {missing}")
     try:
-        task = Task.from_dict(d["task"])
+        m = _PlanSchema.model_validate(d)
+    except ValidationError as e:
+        raise _schema_error(e) from None
+    try:
+        task = Task.from_dict(m.task)
     except TaskError as e:
-        raise PlanFileError(f"plan.json task: {e}") from None
-    except TypeError as e:
-        raise PlanFileError(f"plan.json task: {e}") from None
-    if list(d["modes"]) != list(task.modes):
-        raise PlanFileError(f"plan modes {d['modes']!r} do not match the task's {list(task.modes)}")
-    try:
-        t = np.asarray(d["t"], dtype=float)
-        sw = np.asarray(d["switch_times"], dtype=float)
-        phase = np.asarray(d["phase"])
-    except (TypeError, ValueError):
-        raise PlanFileError("plan keys 't', 'switch_times', 'phase' must be lists of numbers")
-    if t.ndim != 1 or t.size < 2 or not np.all(np.isfinite(t)) or np.any(np.diff(t) < 0):
-        raise PlanFileError("plan key 't' must be a finite, non-decreasing list of at least 2 knot times")
-    if abs(t[0]) > 1e-9 or abs(t[-1] - task.duration_s) > 1e-6:
-        raise PlanFileError(f"plan knot times run {t[0]:g}..{t[-1]:g} s, expected 0..{task.duration_s:g} s")
-    if sw.shape != (task.n_switches,) or not np.all(np.isfinite(sw)) or np.any(np.diff(sw) <= 0) \
-            or (sw.size and (sw[0] <= 0 or sw[-1] >= task.duration_s)):
-        raise PlanFileError(f"plan key 'switch_times' must hold {task.n_switches} increasing times inside "
-                            f"(0, {task.duration_s:g}) s")
-    if phase.shape != t.shape or not np.issubdtype(phase.dtype, np.integer) or np.any(np.diff(phase) < 0) \
-            or phase[0] != 0 or phase[-1] != task.n_switches:
-        raise PlanFileError(f"plan key 'phase' must be {t.size} non-decreasing integers 0..{task.n_switches}")
+        raise PlanFileError(f"plan.json {e}") from None
+    n_sw, T = task.n_switches, task.duration_s
+    if m.modes != list(task.modes):
+        raise PlanFileError(f"plan key 'modes' is {m.modes!r}, but the task's n_switches = {n_sw} gives "
+                            f"{list(task.modes)}")
+    solver_status = m.solver.get("status", m.status)
+    if solver_status != m.status:
+        raise PlanFileError(f"plan key 'solver.status' is {_kind(solver_status)} but 'status' is {m.status!r}; "
+                            f"they must agree")
+
+    # knot times
+    t = np.array(m.t, dtype=float)
     n = t.size
-    x = _table(d, "state_names", "x", STATE_NAMES, n)
-    u = _table(d, "input_names", "u", INPUT_NAMES, n)
-    f = _table(d, "contact_force_names", "contact_force", CONTACT_FORCE_NAMES, n)
-    if d["u_interpolation"] not in ("linear", "zoh"):
-        raise PlanFileError(f"plan u_interpolation {d['u_interpolation']!r} is unknown; use 'linear' or 'zoh'")
-    cost = d["cost"]
-    if not isinstance(cost, (int, float)) or not math.isfinite(cost):
-        raise PlanFileError("plan key 'cost' must be a finite number")
-    solver = d["solver"] if isinstance(d["solver"], dict) else {}
+    if abs(t[0]) > TIME_TOL_S or abs(t[-1] - T) > TIME_TOL_S * max(1.0, T):
+        raise PlanFileError(f"plan key 't' runs {t[0]!r} .. {t[-1]!r} s; knot times run from 0 to the task's "
+                            f"duration_s = {T!r} s")
+    dec = np.flatnonzero(np.diff(t) < 0)
+    if dec.size:
+        i = int(dec[0]) + 1
+        raise PlanFileError(f"plan key 't' decreases at knot {i} ({t[i - 1]!r} s, then {t[i]!r} s); knot times "
+                            f"must be non-decreasing")
+    # phases
+    phase = np.array(m.phase, dtype=np.int64)
+    if phase.size != n:
+        raise PlanFileError(f"plan key 'phase' has {phase.size} entries, expected {n} (one per knot of 't')")
+    steps = np.diff(phase)
+    if phase[0] != 0 or phase[-1] != n_sw or np.any((steps != 0) & (steps != 1)):
+        raise PlanFileError(f"plan key 'phase' must rise from 0 to n_switches = {n_sw} in steps of 1 (one entry "
+                            f"per knot); it runs {int(phase[0])} .. {int(phase[-1])}"
+                            + (f" and jumps by {int(steps[np.flatnonzero((steps != 0) & (steps != 1))[0]])}"
+                               if np.any((steps != 0) & (steps != 1)) else ""))
+    counts = np.bincount(phase, minlength=n_sw + 1)
+    if np.any(counts < 2):
+        j = int(np.flatnonzero(counts < 2)[0])
+        raise PlanFileError(f"plan phase {j} has {int(counts[j])} knot; every phase has at least its first and "
+                            f"last knot")
+    # switch times: each is a knot, duplicated (the last of the old phase and the first of the new)
+    sw = np.array(m.switch_times, dtype=float)
+    if sw.size != n_sw:
+        raise PlanFileError(f"plan key 'switch_times' has {sw.size} entries; the task's n_switches = {n_sw}")
+    if np.any(np.diff(sw) <= 0) or (sw.size and (sw[0] <= 0 or sw[-1] >= T)):
+        raise PlanFileError(f"plan key 'switch_times' must be {n_sw} increasing times inside (0, {T!r}) s, got "
+                            f"{sw.tolist()}")
+    starts = np.flatnonzero(steps) + 1  # first knot of phases 1..n_sw
+    for j, (i, ts) in enumerate(zip(starts, sw), start=1):
+        if t[i - 1] != t[i]:
+            raise PlanFileError(f"plan switch {j}: the last knot of phase {j - 1} (t = {t[i - 1]!r} s) and the first "
+                                f"of phase {j} (t = {t[i]!r} s) must carry exactly the same time")
+        if abs(t[i] - ts) > TIME_TOL_S * max(1.0, T):
+            raise PlanFileError(f"plan key 'switch_times' entry {j - 1} is {ts!r} s, but the knots switch from "
+                                f"phase {j - 1} to {j} at {t[i]!r} s; switch_times must equal the duplicated knots")
+    # tables, read by name
+    x = _column_table(m, "state_names", "x", STATE_NAMES, n)
+    u = _column_table(m, "input_names", "u", INPUT_NAMES, n)
+    f = _column_table(m, "contact_force_names", "contact_force", CONTACT_FORCE_NAMES, n)
+    # state conventions readers rely on: the grasp of paper §4 at t = 0, no finger inside the disk
+    for i in FINGERS:
+        want = CONE_AXIS_RAD[i]
+        got = x[0, FINGER[i].theta]
+        if abs(got - want) > STATE_TOL:
+            raise PlanFileError(f"plan key 'x' at t = 0 has theta{i} = {got:.6g} rad; a plan starts with finger {i} "
+                                f"on its cone axis, theta{i} = {want:.6g} rad")
+        r = x[:, FINGER[i].r]
+        inside = np.flatnonzero(r < task.contact_radius_m - STATE_TOL)
+        if inside.size:
+            k = int(inside[0])
+            raise PlanFileError(f"plan key 'x' knot {k}: r{i} = {r[k]:.6g} m puts finger {i}'s tip inside the disk; "
+                                f"r{i} >= disk_radius_m + tip_radius_m = {task.contact_radius_m:.6g} m")
+    mv = m.max_constraint_violation
+    return Plan(status=Status(m.status), message=m.message, task=task, switch_times=sw, t=t, phase=phase.astype(int),
+                x=x, u=u, contact_force=f, cost=float(m.cost), solver=dict(m.solver),
+                u_interpolation=m.u_interpolation, max_violation=float("nan") if mv is None else float(mv))
+
+
+_KINDS = ((stat.S_ISDIR, "a directory"), (stat.S_ISFIFO, "a FIFO (named pipe)"),
+          (stat.S_ISCHR, "a character device"), (stat.S_ISBLK, "a block device"), (stat.S_ISSOCK, "a socket"))
+
+
+def file_kind(mode: int) -> str:
+    """What a stat mode is, for messages: "a regular file", "a directory", "a FIFO (named pipe)", ..."""
+    if stat.S_ISREG(mode):
+        return "a regular file"
+    return next((name for test, name in _KINDS if test(mode)), "not a regular file")
+
+
+def _read_bytes(path: str | os.PathLike) -> bytes:
+    """The bytes of a regular file, at most the size limit; every other case one PlanFileError line."""
+    shown = str(path)
     try:
-        status = Status(d.get("status", solver.get("status", "solved")))
-    except ValueError:
-        status = Status.FAILED
-    return Plan(status=status, message=str(d.get("message", "")), task=task, switch_times=sw, t=t,
-                     phase=phase.astype(int), x=x, u=u, contact_force=f, cost=float(cost), solver=solver,
-                     u_interpolation=d["u_interpolation"],
-                     max_violation=float(d.get("max_constraint_violation", float("nan"))))
+        # O_NONBLOCK: opening a FIFO must not wait for a writer; fstat then tells what was opened
+        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | getattr(os, "O_CLOEXEC", 0))
+    except OSError as e:
+        if e.errno == errno.ENOENT:
+            try:
+                target = os.readlink(path)
+            except OSError:
+                raise PlanFileError(f"plan file {shown!r} does not exist (make one with graspgait plan)") from None
+            raise PlanFileError(f"plan file {shown!r} is a broken symlink (to {target!r}, which does not exist)") from None
+        if e.errno == errno.ELOOP:
+            raise PlanFileError(f"plan file {shown!r} is a symlink loop; point it at a plan.json") from None
+        if e.errno in (errno.EACCES, errno.EPERM):
+            raise PlanFileError(f"plan file {shown!r} cannot be read: permission denied") from None
+        raise PlanFileError(f"plan file {shown!r} cannot be read: {e.strerror}") from None
+    try:
+        st = os.fstat(fd)
+        if not stat.S_ISREG(st.st_mode):
+            raise PlanFileError(f"plan file {shown!r} is {file_kind(st.st_mode)}, not a plan.json (a regular file)")
+        limit = max_plan_file_bytes()
+        if st.st_size > limit:
+            raise PlanFileError(f"plan file {shown!r} is {st.st_size / 1e6:.4g} MB; plan files are limited to "
+                                f"{limit / 1e6:.4g} MB (reading one takes about {PLAN_FILE_BYTES_PER_BYTE:g}× its "
+                                f"size in memory; {BUDGET_ENV} sets the budget)")
+        os.set_blocking(fd, True)
+        with os.fdopen(fd, "rb", closefd=False) as fh:
+            data = fh.read(limit + 1)
+    except IsADirectoryError:
+        raise PlanFileError(f"plan file {shown!r} is a directory, not a plan.json") from None
+    except OSError as e:
+        raise PlanFileError(f"plan file {shown!r} cannot be read: {e.strerror or e}") from None
+    finally:
+        os.close(fd)
+    if len(data) > limit:  # it grew while being read
+        raise PlanFileError(f"plan file {shown!r} is larger than the {limit / 1e6:.4g} MB limit of plan files")
+    return data
+
+
+def _decode(data: bytes, shown: str) -> str:
+    """UTF-8 text of a plan file (a UTF-8 byte-order mark is allowed); anything else one clear line."""
+    if not data.strip():
+        raise PlanFileError(f"plan file {shown!r} is empty")
+    for bom, name in ((codecs.BOM_UTF32_LE, "UTF-32"), (codecs.BOM_UTF32_BE, "UTF-32"), (codecs.BOM_UTF16_LE, "UTF-16"),
+                      (codecs.BOM_UTF16_BE, "UTF-16")):
+        if data.startswith(bom):
+            raise PlanFileError(f"plan file {shown!r} is {name} text; plan files are UTF-8 JSON (save it as UTF-8)")
+    if len(data) >= 2 and (data[0] == 0 or data[1] == 0):  # JSON starts with an ASCII character (RFC 8259)
+        raise PlanFileError(f"plan file {shown!r} looks like UTF-16 or UTF-32 text (NUL bytes); plan files are "
+                            f"UTF-8 JSON (save it as UTF-8)")
+    if data.startswith(codecs.BOM_UTF8):
+        data = data[len(codecs.BOM_UTF8):]
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError as e:
+        raise PlanFileError(f"plan file {shown!r} is not UTF-8 text (byte 0x{data[e.start]:02x} at offset {e.start}); "
+                            f"plan files are UTF-8 JSON") from None
+
+
+def _unique_keys(pairs: list[tuple[str, Any]]) -> dict:
+    d = dict(pairs)
+    if len(d) != len(pairs):
+        seen: set[str] = set()
+        dup = next(k for k, _ in pairs if k in seen or seen.add(k))
+        raise PlanFileError(f"plan.json has the key {dup!r} twice in one object; keys must be unique")
+    return d
+
+
+def _parse(text: str, shown: str) -> Any:
+    try:
+        return json.loads(text, object_pairs_hook=_unique_keys)
+    except json.JSONDecodeError as e:
+        raise PlanFileError(f"plan file {shown!r} is not JSON: {e.msg} at line {e.lineno} column {e.colno}") from None
+    except RecursionError:
+        raise PlanFileError(f"plan file {shown!r} is nested deeper than {MAX_JSON_DEPTH} levels; a plan is 3 levels "
+                            f"deep") from None
+    except ValueError as e:  # e.g. an integer of more than 4300 digits
+        raise PlanFileError(f"plan file {shown!r} is not a plan: {str(e).splitlines()[0]}") from None
 
 
 def load_plan(path: str | os.PathLike) -> Plan:
-    """Read and validate plan.json. Raises PlanFileError (one line) for any defect."""
-    try:
-        text = Path(path).read_text()
-    except OSError as e:
-        raise PlanFileError(f"cannot read plan file {str(path)!r}: {e.strerror}") from None
-    try:
-        d = json.loads(text)
-    except json.JSONDecodeError as e:
-        raise PlanFileError(f"plan file {str(path)!r} is not JSON: {e.msg} at line {e.lineno}") from None
-    return from_json_dict(d)
+    """Read and validate plan.json (docs/formats.md, "What a reader refuses").
+
+    Raises:
+        PlanFileError: one line for any defect: what the file is (missing, a directory, a FIFO, a
+            symlink loop, too large, not UTF-8, not JSON) or which key is wrong and what would be valid.
+    """
+    shown = str(path)
+    return from_json_dict(_parse(_decode(_read_bytes(path), shown), shown))

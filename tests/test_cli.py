@@ -48,12 +48,12 @@ def test_one_switch_at_25_deg_solves(tmp_path):
 
 
 @pytest.mark.parametrize("argv, fragment", [
-    (["plan", "--alpha", "95"], "workspace_half_angle_rad"),
-    (["plan", "--alpha", "-3"], "workspace_half_angle_rad"),
+    (["plan", "--alpha", "95"], "--alpha must be > 0 and < 90 degrees"),
+    (["plan", "--alpha", "-3"], "--alpha must be > 0 and < 90 degrees"),
     (["plan", "--switches", "two"], "--switches"),
     (["plan", "--solver", "snopt"], "invalid choice"),
     (["plan", "--elements", "1"], "--elements"),
-    (["plan", "--duration", "0"], "duration_s"),
+    (["plan", "--duration", "0"], "--duration must be"),
     (["plan", "--bogus"], "unrecognized arguments"),
     (["simulate", "does-not-exist.json"], "does not exist"),
     (["run", "--constraints", "paper"], "point fingers"),

@@ -203,7 +203,7 @@ def test_plan_file_columns_read_by_name(default_plan):
     (lambda d: d.pop("x"), "lacks required keys"),
     (lambda d: d.update(format="graspgait.plan/99"), "unknown plan format"),
     (lambda d: d["x"][3].__setitem__(0, float("nan")), "NaN"),
-    (lambda d: d["u"].pop(), "shape"),
+    (lambda d: d["u"].pop(), "rows, expected"),
     (lambda d: d["task"].update(disk_radius_m=-1.0), "disk_radius_m"),
 ])
 def test_bad_plan_files_are_rejected(default_plan, tmp_path, mutate, fragment):

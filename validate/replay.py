@@ -33,6 +33,7 @@ import numpy as np
 from mujoco import rollout as mj_rollout
 
 from graspgait.models import mjcf
+from graspgait.models.limits import replay_steps
 from graspgait.models.state import (FINGER, FINGERS, PHI, PHI_DOT, R_COLS, THETA_COLS, cartesian_to_polar,
                                     normal_tangential, polar_to_cartesian, polar_to_world)
 from graspgait.models.task import Task
@@ -81,12 +82,7 @@ def _check_plan(plan: Plan, model: mujoco.MjModel | None) -> None:
                 raise ReplayInputError(f"the given model has {name}={got:g} but the plan's task has {want:g}; "
                                        f"build the model from the plan's task (models.mjcf.compile_model)")
     dt = mjcf.TIMESTEP_S if model is None else float(model.opt.timestep)
-    n = task.duration_s / dt
-    if abs(n - round(n)) > 1e-6:
-        raise ReplayInputError(f"duration_s={task.duration_s:g} is not a whole number of {dt:g} s steps; "
-                               f"use a duration that is a multiple of the timestep")
-    if task.duration_s / dt > 5e7:
-        raise ReplayInputError(f"duration_s={task.duration_s:g} needs more than 5e7 steps of {dt:g} s")
+    replay_steps(task.duration_s, dt)  # whole steps, within the memory budget (LimitError), before allocating
 
 
 def control_averages(plan: Plan, t0: np.ndarray, dt: float) -> np.ndarray:
@@ -207,6 +203,7 @@ def replay(plan: Plan, *, model: mujoco.MjModel | None = None, progress: Progres
 
     Raises:
         ReplayInputError: the plan cannot be represented by the model (e.g. tip radius 0).
+        LimitError: the duration is not a whole number of steps, or beyond the memory budget.
         ReplayDivergedError: the simulation became non-finite or MuJoCo warned.
     """
     say = progress or (lambda msg: None)

@@ -27,7 +27,9 @@ def simulate(plan: Plan | str | os.PathLike, *, model: mujoco.MjModel | None = N
 
     Raises:
         PlanFileError: `plan` is a path to an invalid plan file.
-        ReplayInputError: the MuJoCo model cannot represent the plan (e.g. tip radius 0).
+        ReplayInputError: the plan is not solved, or the MuJoCo model cannot represent it (e.g. tip
+            radius 0).
+        LimitError: the replay would exceed the memory budget (see models/limits.py).
 
     Returns:
         The Report: `report.passed` says whether every threshold holds.
@@ -37,6 +39,9 @@ def simulate(plan: Plan | str | os.PathLike, *, model: mujoco.MjModel | None = N
     if not isinstance(plan, Plan):
         plan_name = Path(plan).name
         plan = load_plan(plan)
+    if not plan.ok:
+        raise ReplayInputError(f"plan status is {plan.status.value!r} ({plan.message or 'no message'}): only a "
+                               f"solved plan can be replayed")
     if model is None:
         try:
             model = mjcf.compile_model(plan.task)
