@@ -16,8 +16,9 @@ Names are imported on first use, so `import graspgait` (and `graspgait --version
 
 from __future__ import annotations
 
-import importlib
-from typing import TYPE_CHECKING
+# No imports at module level (typing alone costs milliseconds): the `graspgait` console script imports
+# this package before its signal handlers are installed, so that stretch is kept as short as can be.
+TYPE_CHECKING = False  # typing.TYPE_CHECKING, recognised by type checkers under this name
 
 __version__ = "0.2.0"  # the one source of the version: pyproject.toml reads it from here
 
@@ -54,6 +55,8 @@ def __getattr__(name: str):
     module = _EXPORTS.get(name)
     if module is None:
         raise AttributeError(f"module 'graspgait' has no attribute {name!r}")
+    import importlib
+
     value = getattr(importlib.import_module(module), name)
     globals()[name] = value
     return value

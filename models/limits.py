@@ -2,16 +2,19 @@
 
 Every limit is a memory budget divided by a measured cost per unit of work, so a request that would
 exhaust the machine is refused up front with a message that says the limit and why, instead of growing
-for minutes and dying. The costs are peak resident memory of the `graspgait` command, measured with
-`/usr/bin/time -f %M` on the default task family (α = 15°, two switches) and fitted as base + slope:
+for minutes and dying. The costs are the peak resident memory of `graspgait` commands, measured with
+`/usr/bin/time -f %M` on the default task (α = 15°, two switches) at several sizes, fitted as a base
+plus a slope, and rounded up:
 
-- planning, per finite element (elements per phase × phases), IPOPT: Hermite–Simpson 0.50 MB
-  (45..1 440 elements: 92, 113, 159, 251, 435, 796 MB), trapezoid 0.23 MB (45..2 880 elements: 78 .. 723
-  MB); both on a base of about 70 MB (the imports and CasADi);
-- replay, per simulator step (0.1 ms), whole `run` (replay, metrics, sim.mcap, session.rrd, figure):
-  870 B (10 s .. 120 s: 287, 362, 499, 1 193 MB); `simulate` alone 670 B;
-- reading plan.json: Python's JSON objects and the checked arrays, per byte of file (measured with
-  tracemalloc on planner output).
+- planning, per finite element (elements per phase × phases): IPOPT with Hermite–Simpson 0.50 MB
+  (45 .. 1 440 elements: 92, 113, 159, 251, 435, 796 MB), IPOPT with trapezoid 0.23 MB (45 .. 2 880
+  elements: 78 .. 723 MB), the augmented Lagrangian 1.67 MB (Hermite–Simpson, 90 and 180 elements: 209,
+  359 MB) and 0.67 MB (trapezoid, 90 and 270 elements: 131, 251 MB); a base of 70 .. 150 MB (imports);
+- replay, per simulator step of 0.1 ms: `simulate` 890 B (40 s and 120 s: 462 and 1 173 MB), a whole
+  `run` (planning, replay, metrics, sim.mcap, session.rrd, figure) 870 B (40 s and 120 s: 499 and
+  1 193 MB);
+- reading plan.json: 3.2 .. 4.3 bytes per byte of file (tracemalloc peak of `load_plan` on planner
+  output of 0.3 .. 5 MB).
 
 The budget is MEMORY_BUDGET_BYTES (4 GiB: one command fits beside other work on a 16 GiB laptop, and four
 side by side on a 24 GiB machine); set GRASPGAIT_MEMORY_BUDGET_GIB to change it.
@@ -29,12 +32,15 @@ BUDGET_ENV = "GRASPGAIT_MEMORY_BUDGET_GIB"
 BASE_BYTES = 300e6
 """Memory of a command before its size-dependent work: imports (CasADi, MuJoCo, Rerun, matplotlib) and a
 default plan; the largest base measured (a whole `run`) rounded up."""
-PLAN_BYTES_PER_ELEMENT = {"hermite-simpson": 0.55e6, "trapezoid": 0.25e6}
-"""Planner memory per finite element (all phases), measured slopes rounded up (see module docstring)."""
-REPLAY_BYTES_PER_STEP = 900.0
-"""Replay + metrics + recordings memory per simulator step, the whole-run slope (870 B) rounded up."""
+PLAN_BYTES_PER_ELEMENT = {("ipopt", "hermite-simpson"): 0.55e6, ("ipopt", "trapezoid"): 0.25e6,
+                          ("auglag", "hermite-simpson"): 1.8e6, ("auglag", "trapezoid"): 0.75e6}
+"""Planner memory per finite element (all phases) by (solver, transcription): measured slopes rounded up
+(see module docstring). A pair not listed costs the most of any."""
+REPLAY_BYTES_PER_STEP = 1000.0
+"""Replay + metrics + recordings memory per simulator step: the larger measured slope (890 B) rounded up."""
 PLAN_FILE_BYTES_PER_BYTE = 6.0
-"""Memory to read and check plan.json, per byte of file (JSON objects, then numpy arrays), rounded up."""
+"""Memory to read and check plan.json, per byte of file (JSON objects, then numpy arrays): the largest
+measured ratio (4.3) rounded up."""
 MAX_JSON_DEPTH = 32
 """Deepest nesting a plan.json may have. The format itself is 3 deep (rows of a table, lists in
 `solver`); the bound keeps every reader (and JSON libraries in other languages) clear of recursion
@@ -50,9 +56,9 @@ class LimitError(ValueError):
         limit: the largest amount allowed.
     """
 
-    def __init__(self, message: str, field: str, value: float, limit: float):
-        super().__init__(message)
-        self.field, self.value, self.limit = field, value, limit
+    def __init__(self, field: str, value: float, limit: float, reason: str):
+        super().__init__(f"{field}={value!r} {reason}")
+        self.field, self.value, self.limit, self.reason = field, value, limit, reason
 
 
 def memory_budget_bytes() -> float:
@@ -65,7 +71,7 @@ def memory_budget_bytes() -> float:
     except ValueError:
         gib = math.nan
     if not (math.isfinite(gib) and gib > 0):
-        raise LimitError(f"{BUDGET_ENV}={raw!r} is not a positive number of GiB", "memory_budget", math.nan, math.nan)
+        raise LimitError(BUDGET_ENV, raw, math.nan, "is not a positive number of GiB")
     return gib * GIB
 
 
@@ -77,28 +83,31 @@ def _budget_text(budget: float) -> str:
     return f"the memory budget is {_gib(budget)} ({BUDGET_ENV} sets it)"
 
 
-def planner_memory_bytes(elements_per_phase: int, n_phases: int, transcription: str) -> float:
+def _per_element(solver: str, transcription: str) -> float:
+    return PLAN_BYTES_PER_ELEMENT.get((solver, transcription), max(PLAN_BYTES_PER_ELEMENT.values()))
+
+
+def planner_memory_bytes(elements_per_phase: int, n_phases: int, transcription: str, solver: str = "ipopt") -> float:
     """Estimated peak memory of planning `n_phases` phases of `elements_per_phase` elements, bytes."""
-    per = PLAN_BYTES_PER_ELEMENT.get(transcription, max(PLAN_BYTES_PER_ELEMENT.values()))
-    return BASE_BYTES + per * float(elements_per_phase) * n_phases
+    return BASE_BYTES + _per_element(solver, transcription) * float(elements_per_phase) * n_phases
 
 
-def max_elements_per_phase(n_phases: int, transcription: str) -> int:
+def max_elements_per_phase(n_phases: int, transcription: str, solver: str = "ipopt") -> int:
     """The most elements per phase the memory budget allows for `n_phases` phases."""
-    per = PLAN_BYTES_PER_ELEMENT.get(transcription, max(PLAN_BYTES_PER_ELEMENT.values()))
-    return max(0, int((memory_budget_bytes() - BASE_BYTES) / (per * n_phases)))
+    return max(0, int((memory_budget_bytes() - BASE_BYTES) / (_per_element(solver, transcription) * n_phases)))
 
 
-def check_planner_size(elements_per_phase: int, n_phases: int, transcription: str) -> None:
+def check_planner_size(elements_per_phase: int, n_phases: int, transcription: str, solver: str = "ipopt") -> None:
     """Raise LimitError if planning this grid would exceed the memory budget (checked before building)."""
-    limit = max_elements_per_phase(n_phases, transcription)
+    limit = max_elements_per_phase(n_phases, transcription, solver)
     if elements_per_phase > limit:
-        need = planner_memory_bytes(elements_per_phase, n_phases, transcription)
+        need = planner_memory_bytes(elements_per_phase, n_phases, transcription, solver)
+        per = _per_element(solver, transcription)
         raise LimitError(
-            f"{elements_per_phase} elements per phase × {n_phases} phases would need about {_gib(need)} to plan "
-            f"({PLAN_BYTES_PER_ELEMENT.get(transcription, 0) / 1e6:g} MB per {transcription} element, measured); "
-            f"{_budget_text(memory_budget_bytes())}: at most {limit} elements per phase",
-            "elements", elements_per_phase, limit)
+            "elements", elements_per_phase, limit,
+            f"per phase × {n_phases} phases would need about {_gib(need)} to plan ({per / 1e6:g} MB per element "
+            f"with {solver} and {transcription}, measured); {_budget_text(memory_budget_bytes())}: at most "
+            f"{limit} elements per phase")
 
 
 def replay_memory_bytes(n_steps: int) -> float:
@@ -121,18 +130,20 @@ def replay_steps(duration_s: float, timestep_s: float) -> int:
     limit = max_replay_steps()
     if not math.isfinite(n) or n > limit:
         raise LimitError(
-            f"duration_s={duration_s!r} needs {n:.4g} simulator steps of {timestep_s:g} s, about "
+            "duration_s", duration_s, limit * timestep_s,
+            f"needs {n:.4g} simulator steps of {timestep_s:g} s, about "
             f"{_gib(replay_memory_bytes(n if math.isfinite(n) else 0))} to replay and log "
             f"({REPLAY_BYTES_PER_STEP:g} B per step, measured); {_budget_text(memory_budget_bytes())}: at most "
-            f"{limit * timestep_s:.6g} s", "duration_s", duration_s, limit * timestep_s)
+            f"{limit * timestep_s:.6g} s")
     steps = round(n)
     # a duration within round-off of whole steps (10 s = 100000 × 0.1 ms up to one part in 1e9) replays
     # exactly; anything else would end the replay off the plan's end
     if abs(n - steps) > 1e-9 * max(1.0, n):
-        lower, upper = math.floor(n) * timestep_s, math.ceil(n) * timestep_s
+        near = [k * timestep_s for k in (math.floor(n), math.ceil(n)) if k > 0]
         raise LimitError(
-            f"duration_s={duration_s!r} is not a whole number of {timestep_s:g} s simulator steps; use e.g. "
-            f"{lower:.10g} or {upper:.10g}", "duration_s", duration_s, upper)
+            "duration_s", duration_s, near[-1],
+            f"is not a whole number of {timestep_s:g} s simulator steps; use e.g. "
+            + " or ".join(f"{v:.10g}" for v in near))
     return steps
 
 

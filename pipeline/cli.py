@@ -6,20 +6,20 @@ resource limit, a plan the simulator cannot run); 3 no plan exists (infeasible t
 130 / 143 interrupted by SIGINT (Ctrl-C) / SIGTERM; 70 an internal error (a bug). Every error is one line on stderr, and a command
 that exits 2, 3, 130 or 143 leaves no file behind (a run writes its files only once everything worked).
 
-Only `os`, `signal` and `sys` are imported with this module: the console script's imports are over in
-about a millisecond, and everything else is imported after the signal handlers are in place, so an
-interrupt during the imports of CasADi or MuJoCo is reported like any other.
+The console script enters through `graspgait.pipeline.console`, which installs the signal handlers
+before this module (and the heavy libraries it imports on use) is imported.
 """
 
 from __future__ import annotations
 
+import argparse
 import os
-import signal
 import sys
+
+from graspgait.pipeline.console import INTERRUPTED_LINE, SIGNALS, write_line
 
 EXIT_OK, EXIT_VALIDATION_FAILED, EXIT_BAD_INPUT, EXIT_NO_PLAN = 0, 1, 2, 3
 EXIT_INTERNAL = 70  # a bug in graspgait (sysexits' EX_SOFTWARE); never the answer to bad input
-EXIT_INTERRUPTED = {signal.SIGINT: 130, signal.SIGTERM: 143}  # 128 + the signal's number, as shells report it
 OUTPUT_NAMES = ("plan.json", "report.json", "sim.mcap", "session.rrd", "figure5.png")
 """Files `run` writes into its --out folder (`simulate` all but plan.json)."""
 
@@ -30,55 +30,6 @@ class CliError(Exception):
         self.code = code
 
 
-# --- signals ------------------------------------------------------------------------------------------------
-class _Signals:
-    """SIGINT and SIGTERM become one KeyboardInterrupt, so `finally` blocks and the atomic writers clean up.
-
-    The first signal raises; later ones (while the interrupt unwinds) only count, so no second exception
-    can cut a clean-up short. Once the command's work is over (`done`), a signal prints the one line and
-    ends the process with its status at once: there is nothing left to clean up.
-    """
-
-    def __init__(self):
-        self.signum: int | None = None
-        self.done = False
-        self.previous: dict[int, object] = {}
-
-    def install(self) -> "_Signals":
-        for sig in EXIT_INTERRUPTED:
-            self.previous[sig] = signal.getsignal(sig)
-            signal.signal(sig, self._handle)
-        return self
-
-    def restore(self) -> None:
-        for sig, handler in self.previous.items():
-            signal.signal(sig, handler)
-
-    def _handle(self, signum, frame):
-        if self.done:
-            _write_line("interrupted")
-            os._exit(EXIT_INTERRUPTED[signum])
-        if self.signum is None:
-            self.signum = signum
-            raise KeyboardInterrupt
-        # a second signal while the first unwinds: noted by the first already
-
-    def check(self) -> None:
-        """Raise again an interrupt that some library swallowed (called between stages)."""
-        if self.signum is not None:
-            raise KeyboardInterrupt
-
-
-def _write_line(text: str) -> None:
-    try:
-        os.write(2, (text + "\n").encode())
-    except OSError:
-        pass
-
-
-_signals = _Signals()
-
-
 # --- parsing ------------------------------------------------------------------------------------------------
 def _version() -> str:
     from graspgait import __version__
@@ -86,21 +37,14 @@ def _version() -> str:
     return __version__
 
 
-def _parser_class():
-    import argparse
+class _Parser(argparse.ArgumentParser):
+    """argparse with one-line errors (what is wrong, where help is) and exit status 2."""
 
-    class _Parser(argparse.ArgumentParser):
-        """argparse with one-line errors (what is wrong, where help is) and exit status 2."""
-
-        def error(self, message: str):  # noqa: D102
-            raise CliError(f"{self.prog}: {message} (see {self.prog} --help)", EXIT_BAD_INPUT)
-
-    return _Parser
+    def error(self, message: str):  # noqa: D102
+        raise CliError(f"{self.prog}: {message} (see {self.prog} --help)", EXIT_BAD_INPUT)
 
 
 def _switches(v: str):
-    import argparse
-
     from graspgait.models.task import MAX_SWITCHES
 
     if v == "auto":
@@ -108,15 +52,14 @@ def _switches(v: str):
     try:
         n = int(v)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"--switches must be an integer 0..{MAX_SWITCHES} or 'auto', got {v!r}")
+        raise argparse.ArgumentTypeError(f"must be an integer 0..{MAX_SWITCHES} or 'auto', got {v!r}")
     if not 0 <= n <= MAX_SWITCHES:
-        raise argparse.ArgumentTypeError(f"--switches must be an integer 0..{MAX_SWITCHES} or 'auto', got {n}")
+        raise argparse.ArgumentTypeError(f"must be an integer 0..{MAX_SWITCHES} or 'auto', got {n}")
     return n
 
 
-def _number(option: str, unit: str):
+def _number(unit: str):
     """argparse type: a finite number (nan, inf and overflowing literals such as 1e999 are refused)."""
-    import argparse
     import math
 
     def parse(v: str) -> float:
@@ -125,20 +68,19 @@ def _number(option: str, unit: str):
         except ValueError:
             x = math.nan
         if not math.isfinite(x):
-            raise argparse.ArgumentTypeError(f"{option} must be a finite number{unit}, got {v!r}")
+            raise argparse.ArgumentTypeError(f"must be a finite number{unit}, got {v!r}")
         return x
     return parse
 
 
-def _count(option: str):
+def _count():
     """argparse type: an integer count (no float, no string)."""
-    import argparse
 
     def parse(v: str) -> int:
         try:
             return int(v)
         except ValueError:
-            raise argparse.ArgumentTypeError(f"{option} must be an integer, got {v!r}")
+            raise argparse.ArgumentTypeError(f"must be an integer, got {v!r}")
     return parse
 
 
@@ -146,28 +88,28 @@ def _add_plan_options(p) -> None:
     from graspgait.planner.grasp import CONSTRAINT_SETS, DEFAULT_ELEMENTS
 
     g = p.add_argument_group("task (defaults: the paper's example, §4)")
-    g.add_argument("--alpha", type=_number("--alpha", " of degrees"), default=15.0, metavar="DEG",
+    g.add_argument("--alpha", type=_number(" of degrees"), default=15.0, metavar="DEG",
                    help="workspace half-angle α of each finger's cone, degrees, 0 < α < 90 (default 15)")
     g.add_argument("--switches", type=_switches, default=2, metavar="N|auto",
                    help="number of contact switches (modes D1, D2, D1, ...), or 'auto' for the fewest that "
                         "make the task feasible (default 2)")
-    g.add_argument("--rotation", type=_number("--rotation", " of degrees"), default=60.0, metavar="DEG",
+    g.add_argument("--rotation", type=_number(" of degrees"), default=60.0, metavar="DEG",
                    help="counter-clockwise rotation of the disk, degrees (default 60)")
-    g.add_argument("--duration", type=_number("--duration", " of seconds"), default=10.0, metavar="S",
+    g.add_argument("--duration", type=_number(" of seconds"), default=10.0, metavar="S",
                    help="duration, seconds (default 10); `run` and `simulate` need a whole number of 0.1 ms "
                         "simulator steps")
-    g.add_argument("--inertia", type=_number("--inertia", " (kg·m²)"), default=1.0, metavar="KGM2",
+    g.add_argument("--inertia", type=_number(" (kg·m²)"), default=1.0, metavar="KGM2",
                    help="disk moment of inertia, kg·m² (default 1)")
-    g.add_argument("--friction", type=_number("--friction", ""), default=1.0, metavar="MU",
+    g.add_argument("--friction", type=_number(""), default=1.0, metavar="MU",
                    help="friction coefficient (default 1)")
-    g.add_argument("--min-normal-force", type=_number("--min-normal-force", " of newtons"), default=0.5,
+    g.add_argument("--min-normal-force", type=_number(" of newtons"), default=0.5,
                    metavar="N", help="least normal force of the finger on the disk, N (default 0.5)")
     s = p.add_argument_group("planner")
     s.add_argument("--solver", choices=("ipopt", "auglag"), default="ipopt",
                    help="NLP solver: IPOPT (default) or the paper's augmented Lagrangian with Newton steps")
     s.add_argument("--transcription", choices=("hermite-simpson", "trapezoid"), default="hermite-simpson",
                    help="hermite-simpson (default) or trapezoid (the paper's piecewise-linear finite elements)")
-    s.add_argument("--elements", type=_count("--elements"), default=DEFAULT_ELEMENTS, metavar="N",
+    s.add_argument("--elements", type=_count(), default=DEFAULT_ELEMENTS, metavar="N",
                    help=f"finite elements per phase, >= 2 (default {DEFAULT_ELEMENTS}; the memory budget "
                         f"sets the most)")
     s.add_argument("--constraints", choices=CONSTRAINT_SETS, default="realistic",
@@ -178,10 +120,10 @@ def _add_plan_options(p) -> None:
 def build_parser():
     from pathlib import Path
 
-    top = _parser_class()(prog="graspgait", description="Plan a two-finger grasp gait (Žefran & Kumar) and "
+    top = _Parser(prog="graspgait", description="Plan a two-finger grasp gait (Žefran & Kumar) and "
                                                         "prove it open loop in MuJoCo.")
     top.add_argument("--version", action="version", version=f"graspgait {_version()}")
-    sub = top.add_subparsers(dest="command", metavar="COMMAND", parser_class=_parser_class())
+    sub = top.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     p = sub.add_parser("plan", help="solve the variational problem and write plan.json")
     _add_plan_options(p)
     p.add_argument("--out", type=Path, default=Path("plan.json"), metavar="PATH",
@@ -196,9 +138,9 @@ def build_parser():
     r.add_argument("--spawn", action="store_true", help="open a Rerun viewer on the recording if possible")
     b = sub.add_parser("bench", help="benchmark planning and replay; --json for machine-readable output")
     b.add_argument("--json", action="store_true", help="print one JSON object (docs/formats.md) instead of a table")
-    b.add_argument("--runs", type=_count("--runs"), default=5,
+    b.add_argument("--runs", type=_count(), default=5,
                    help="solves per configuration, >= 5 for a median (default 5)")
-    b.add_argument("--elements", type=_count("--elements"), nargs="+", default=[30, 60, 120], metavar="N",
+    b.add_argument("--elements", type=_count(), nargs="+", default=[30, 60, 120], metavar="N",
                    help="elements per phase to benchmark (default 30 60 120)")
     return top
 
@@ -234,7 +176,7 @@ def _option_error(field: str | None, a, low=None, high=None, low_open=False, hig
     if high is not None:
         parts.append(f"{'<' if high_open else '<='} {conv(high):.6g}")
     value = getattr(a, attr)
-    shown = f"{value:g}" if isinstance(value, float) else str(value)
+    shown = repr(value) if isinstance(value, float) else str(value)  # the value as given (10.00005, not 10)
     return CliError(f"{option} must be {' and '.join(parts)}{unit}{f' ({why})' if why else ''}, got {shown}",
                     EXIT_BAD_INPUT)
 
@@ -269,13 +211,13 @@ def _options_from_args(a, task):
     else:
         most = task.n_switches
     try:
-        check_planner_size(a.elements, most + 1, a.transcription)
+        check_planner_size(a.elements, most + 1, a.transcription, a.solver)
     except LimitError as e:
-        raise CliError(f"--elements {a.elements}: {e}", EXIT_BAD_INPUT) from None
+        raise CliError(f"--elements {a.elements} {e.reason}", EXIT_BAD_INPUT) from None
     return options
 
 
-def _replay_steps(duration_s: float, option: str) -> None:
+def _replay_steps(duration_s: float, subject: str) -> None:
     """Refuse, before any work, a duration the replay cannot run (not whole steps, or beyond the budget)."""
     from graspgait.models import mjcf
     from graspgait.models.limits import LimitError, replay_steps
@@ -283,7 +225,7 @@ def _replay_steps(duration_s: float, option: str) -> None:
     try:
         replay_steps(duration_s, mjcf.TIMESTEP_S)
     except LimitError as e:
-        raise CliError(f"{option}: {e}", EXIT_BAD_INPUT) from None
+        raise CliError(f"{subject} {e.reason}", EXIT_BAD_INPUT) from None
 
 
 def _say(msg: str) -> None:
@@ -423,7 +365,7 @@ def _plan(a, task, options):
         p = plan(task, options, switches=a.switches, progress=lambda m: _say(f"  tried {m}"))
     except InfeasibleTaskError as e:
         raise CliError(f"infeasible: {e}", EXIT_NO_PLAN) from None
-    _signals.check()
+    SIGNALS.check()
     if not p.ok:
         raise CliError(f"no plan: {p.message} (try more --elements, another --transcription, or "
                        f"--switches auto)", EXIT_NO_PLAN)
@@ -470,7 +412,7 @@ def _simulate(plan):
             raise CliError(str(e), EXIT_BAD_INPUT) from None
         except ReplayDivergedError as e:
             raise CliError(f"the simulator cannot run this plan: {e}", EXIT_BAD_INPUT) from None
-    _signals.check()
+    SIGNALS.check()
     try:
         _check_finite_report(report)
     except CliError as e:
@@ -481,16 +423,10 @@ def _simulate(plan):
 
 def _replayable(plan) -> None:
     """What the replay will refuse, said before anything is simulated or written."""
-    from graspgait.models import mjcf
-    from graspgait.models.limits import LimitError, replay_steps
-
     if not plan.ok:
         raise CliError(f"plan status is {plan.status.value!r} ({plan.message or 'no message'}): only a solved plan "
                        f"can be replayed; plan again with graspgait plan", EXIT_BAD_INPUT)
-    try:
-        replay_steps(plan.task.duration_s, mjcf.TIMESTEP_S)
-    except LimitError as e:
-        raise CliError(f"plan task field {e}", EXIT_BAD_INPUT) from None
+    _replay_steps(plan.task.duration_s, f"the plan's duration_s = {plan.task.duration_s!r} s")
 
 
 def _write_outputs(report, out_dir, spawn: bool, plan_line: str | None = None) -> int:
@@ -545,7 +481,7 @@ def do_run(a) -> int:
     _check_out_dir(a.out, OUTPUT_NAMES)
     task = _task_from_args(a)
     options = _options_from_args(a, task)
-    _replay_steps(task.duration_s, "--duration")
+    _replay_steps(task.duration_s, f"--duration {a.duration!r}")
     p = _plan(a, task, options)
     _replayable(p)
     report = _simulate(p)
@@ -564,7 +500,7 @@ def do_bench(a) -> int:
         try:
             check_planner_size(n, 3, "hermite-simpson")  # the bench plans the default two-switch task
         except LimitError as e:
-            raise CliError(f"--elements {n}: {e}", EXIT_BAD_INPUT) from None
+            raise CliError(f"--elements {n} {e.reason}", EXIT_BAD_INPUT) from None
     res = run_bench(runs=a.runs, elements=tuple(a.elements), progress=None if a.json else _say)
     if a.json:
         print(json.dumps(res, indent=1))
@@ -573,9 +509,26 @@ def do_bench(a) -> int:
     return EXIT_OK
 
 
+_NUMERIC_OPTIONS = {"alpha": "--alpha", "rotation": "--rotation", "duration": "--duration", "inertia": "--inertia",
+                    "friction": "--friction", "min_normal_force": "--min-normal-force", "elements": "--elements",
+                    "runs": "--runs"}
+
+
 def _dispatch(argv: list[str] | None) -> int:
+    from graspgait.models.limits import LimitError, memory_budget_bytes
+
     parser = build_parser()
     a = parser.parse_args(argv)
+    for dest, option in _NUMERIC_OPTIONS.items():  # argparse hands `--alpha=--` over as [] without its type
+        v = getattr(a, dest, 0.0)
+        if isinstance(v, list) and dest == "elements" and a.command == "bench":
+            continue
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            raise CliError(f"{option} must be a number, got {v!r}", EXIT_BAD_INPUT)
+    try:
+        memory_budget_bytes()
+    except LimitError as e:
+        raise CliError(str(e), EXIT_BAD_INPUT) from None
     if a.command is None:
         parser.print_help()
         return EXIT_BAD_INPUT
@@ -589,26 +542,27 @@ def _dispatch(argv: list[str] | None) -> int:
     return do_bench(a)
 
 
-def _run(argv: list[str] | None) -> int:
-    """One command with every failure mapped to its exit status and one line on stderr."""
+def run(argv: list[str] | None) -> int:
+    """One command with every failure mapped to its exit status and one line on stderr (SIGNALS must be
+    installed: `main` or the console script does it)."""
     try:
         try:
             code = _dispatch(argv)
-            _signals.check()
+            SIGNALS.check()
             return code
         except CliError as e:
-            _signals.check()
+            SIGNALS.check()
             print(f"error: {e}", file=sys.stderr)
             return e.code
         except OSError as e:  # an output that cannot be written: say which of the user's files and why
-            _signals.check()
+            SIGNALS.check()
             from graspgait.models.files import target_of
 
             where = f" {str(target_of(e.filename))!r}" if e.filename else ""
             print(f"error: cannot write{where}: {e.strerror or e} (choose another --out)", file=sys.stderr)
             return EXIT_BAD_INPUT
         except Exception as e:  # a bug in graspgait: still one line, and a way to see the traceback
-            _signals.check()
+            SIGNALS.check()
             if os.environ.get("GRASPGAIT_TRACEBACK"):
                 raise
             text = str(e).splitlines()[0] if str(e) else ""
@@ -618,52 +572,28 @@ def _run(argv: list[str] | None) -> int:
         except SystemExit as e:  # argparse's --help and --version
             return e.code if isinstance(e.code, int) else EXIT_OK
     except KeyboardInterrupt:
-        signum = _signals.signum or signal.SIGINT
-        _signals.signum = signum  # later signals during the report below only count
-        _write_line("interrupted")
-        return EXIT_INTERRUPTED[signum]
+        if SIGNALS.signum is None:  # a KeyboardInterrupt nobody's signal raised: count it as Ctrl-C
+            import signal
+
+            SIGNALS.signum = signal.SIGINT
+        write_line(INTERRUPTED_LINE)
+        return SIGNALS.exit_status()
 
 
 def main(argv: list[str] | None = None) -> int:
     """Run one `graspgait` command in this process; returns its exit status.
 
-    SIGINT and SIGTERM are handled for the call (then the previous handlers are back): the command
+    SIGINT and SIGTERM are handled for the call (the previous handlers are back afterwards): the command
     stops, its atomic writers remove their temporary files, and it returns 130 / 143 after printing
     `interrupted`.
     """
-    global _signals
-    _signals = _Signals().install()
+    SIGNALS.reset()
+    SIGNALS.install()
     try:
-        return _run(argv)
+        return run(argv)
     finally:
-        _signals.restore()
-
-
-def console() -> int:
-    """The `graspgait` console script: `main`, then the process ends here.
-
-    Once the command is done, stdout and stderr are flushed and the process exits at once: every file
-    is closed and renamed by then, and interpreter teardown (module finalisation of CasADi, MuJoCo,
-    Rerun) is skipped, and with it the moment when a signal would meet Python's default handlers. A
-    signal up to that point prints `interrupted` and exits 130 / 143.
-    """
-    global _signals
-    _signals = _Signals().install()
-    try:
-        code = _run(None)
-    except KeyboardInterrupt:  # a signal in the instant after the command returned
-        code = None
-    _signals.done = True
-    for stream in (sys.stdout, sys.stderr):
-        try:
-            stream.flush()
-        except (OSError, ValueError):  # a closed pipe: nothing more can be said
-            pass
-    if code is None or (_signals.signum is not None and code not in EXIT_INTERRUPTED.values()):
-        _write_line("interrupted")
-        code = EXIT_INTERRUPTED[_signals.signum or signal.SIGINT]
-    os._exit(code)
+        SIGNALS.restore()
 
 
 if __name__ == "__main__":
-    console()
+    sys.exit(main())

@@ -21,15 +21,31 @@ SIGNALS = tuple(s for s in (signal.SIGINT, getattr(signal, "SIGTERM", None)) if 
 
 
 class _DropCasadiInterruptWarning:
-    """A stand-in for sys.stderr that passes everything through except CasADi's interrupt warning."""
+    """A stand-in for sys.stderr that passes everything through except CasADi's interrupt warning.
+
+    CasADi writes a message in many small pieces, so text is passed on a line at a time.
+    """
 
     def __init__(self, stream):
         self._stream = stream
+        self._line = ""
 
     def write(self, text: str) -> int:
-        if CASADI_INTERRUPT_WARNING in text:
-            return len(text)
-        return self._stream.write(text)
+        self._line += text
+        while "\n" in self._line:
+            line, self._line = self._line.split("\n", 1)
+            if CASADI_INTERRUPT_WARNING not in line:
+                self._stream.write(line + "\n")
+        return len(text)
+
+    def flush(self) -> None:
+        self._stream.flush()
+
+    def close_line(self) -> None:
+        """Pass on what is left of an unfinished line."""
+        if self._line and CASADI_INTERRUPT_WARNING not in self._line:
+            self._stream.write(self._line)
+        self._line = ""
 
     def __getattr__(self, name: str):
         return getattr(self._stream, name)
@@ -64,11 +80,12 @@ def solver_interrupts() -> Iterator[None]:
             previous[sig] = handler
             signal.signal(sig, recording(handler))
     stderr = sys.stderr
-    sys.stderr = _DropCasadiInterruptWarning(stderr)
+    sys.stderr = proxy = _DropCasadiInterruptWarning(stderr)
     try:
         yield
     finally:
-        if isinstance(sys.stderr, _DropCasadiInterruptWarning):
+        proxy.close_line()
+        if sys.stderr is proxy:
             sys.stderr = stderr
         for sig, handler in previous.items():
             signal.signal(sig, handler)

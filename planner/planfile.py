@@ -309,7 +309,9 @@ def from_json_dict(d: Any) -> Plan:
     if not isinstance(d, dict):
         raise PlanFileError(f"plan.json must hold a JSON object, got {_kind(d)}")
     _check_tree(d)
-    fmt = d.get("format")
+    if "format" not in d:
+        raise PlanFileError(f"plan.json lacks the key 'format' (this graspgait reads {PLAN_FORMAT!r})")
+    fmt = d["format"]
     if fmt != PLAN_FORMAT:
         raise PlanFileError(f"unknown plan format {fmt!r}; this graspgait reads {PLAN_FORMAT!r}")
     try:
@@ -332,13 +334,14 @@ def from_json_dict(d: Any) -> Plan:
     # knot times
     t = np.array(m.t, dtype=float)
     n = t.size
+    tl = m.t  # Python floats, for messages
     if abs(t[0]) > TIME_TOL_S or abs(t[-1] - T) > TIME_TOL_S * max(1.0, T):
-        raise PlanFileError(f"plan key 't' runs {t[0]!r} .. {t[-1]!r} s; knot times run from 0 to the task's "
+        raise PlanFileError(f"plan key 't' runs {tl[0]!r} .. {tl[-1]!r} s; knot times run from 0 to the task's "
                             f"duration_s = {T!r} s")
     dec = np.flatnonzero(np.diff(t) < 0)
     if dec.size:
         i = int(dec[0]) + 1
-        raise PlanFileError(f"plan key 't' decreases at knot {i} ({t[i - 1]!r} s, then {t[i]!r} s); knot times "
+        raise PlanFileError(f"plan key 't' decreases at knot {i} ({tl[i - 1]!r} s, then {tl[i]!r} s); knot times "
                             f"must be non-decreasing")
     # phases
     phase = np.array(m.phase, dtype=np.int64)
@@ -365,11 +368,11 @@ def from_json_dict(d: Any) -> Plan:
     starts = np.flatnonzero(steps) + 1  # first knot of phases 1..n_sw
     for j, (i, ts) in enumerate(zip(starts, sw), start=1):
         if t[i - 1] != t[i]:
-            raise PlanFileError(f"plan switch {j}: the last knot of phase {j - 1} (t = {t[i - 1]!r} s) and the first "
-                                f"of phase {j} (t = {t[i]!r} s) must carry exactly the same time")
+            raise PlanFileError(f"plan switch {j}: the last knot of phase {j - 1} (t = {tl[i - 1]!r} s) and the first "
+                                f"of phase {j} (t = {tl[i]!r} s) must carry exactly the same time")
         if abs(t[i] - ts) > TIME_TOL_S * max(1.0, T):
-            raise PlanFileError(f"plan key 'switch_times' entry {j - 1} is {ts!r} s, but the knots switch from "
-                                f"phase {j - 1} to {j} at {t[i]!r} s; switch_times must equal the duplicated knots")
+            raise PlanFileError(f"plan key 'switch_times' entry {j - 1} is {float(ts)!r} s, but the knots switch from "
+                                f"phase {j - 1} to {j} at {tl[i]!r} s; switch_times must equal the duplicated knots")
     # tables, read by name
     x = _column_table(m, "state_names", "x", STATE_NAMES, n)
     u = _column_table(m, "input_names", "u", INPUT_NAMES, n)
@@ -432,8 +435,14 @@ def _read_bytes(path: str | os.PathLike) -> bytes:
                                 f"{limit / 1e6:.4g} MB (reading one takes about {PLAN_FILE_BYTES_PER_BYTE:g}× its "
                                 f"size in memory; {BUDGET_ENV} sets the budget)")
         os.set_blocking(fd, True)
-        with os.fdopen(fd, "rb", closefd=False) as fh:
-            data = fh.read(limit + 1)
+        chunks, size = [], 0
+        while size <= limit:  # in pieces: read(limit) would allocate the whole limit up front
+            chunk = os.read(fd, 1 << 20)
+            if not chunk:
+                break
+            chunks.append(chunk)
+            size += len(chunk)
+        data = b"".join(chunks)
     except IsADirectoryError:
         raise PlanFileError(f"plan file {shown!r} is a directory, not a plan.json") from None
     except OSError as e:

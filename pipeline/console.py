@@ -1,0 +1,106 @@
+"""The `graspgait` console script's entry point: signal handlers first, then everything else.
+
+SIGINT (Ctrl-C) and SIGTERM become one KeyboardInterrupt, so `finally` blocks and the atomic writers
+clean up, and the command ends with one line, ``interrupted``, and status 130 / 143 (128 + the signal's
+number, as shells report it) - whenever the signal comes: during the imports of the command line and of
+CasADi or MuJoCo (this module imports nothing but os, signal and sys before the handlers are in place),
+during the work, or after it.
+
+Before this module runs, the interpreter starts and imports `site` and the `graspgait` package (whose
+face imports nothing); a signal in those first milliseconds meets Python's own handling.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import sys
+
+EXIT_INTERRUPTED = {signal.SIGINT: 130, signal.SIGTERM: 143}
+INTERRUPTED_LINE = "interrupted"
+
+
+def write_line(text: str, *, raw: bool = False) -> None:
+    """One line on stderr: through sys.stderr, or with a single system call (`raw`, for a signal handler
+    that ends the process)."""
+    try:
+        if raw:
+            os.write(2, (text + "\n").encode())
+        else:
+            print(text, file=sys.stderr, flush=True)
+    except (OSError, ValueError):
+        pass
+
+
+class Signals:
+    """SIGINT and SIGTERM handling of one command.
+
+    The first signal raises KeyboardInterrupt; later ones (while the interrupt unwinds) only count, so
+    no second exception can cut a clean-up short. Once the command's work is over (`done`), a signal
+    prints the line and ends the process with its status at once: nothing is left to clean up.
+    """
+
+    def __init__(self):
+        self.signum: int | None = None
+        self.done = False
+        self.previous: dict[int, object] = {}
+
+    def reset(self) -> None:
+        self.signum, self.done = None, False
+
+    def install(self) -> "Signals":
+        for sig in EXIT_INTERRUPTED:
+            self.previous[sig] = signal.getsignal(sig)
+            signal.signal(sig, self._handle)
+        return self
+
+    def restore(self) -> None:
+        for sig, handler in self.previous.items():
+            signal.signal(sig, handler)
+
+    def _handle(self, signum, frame):
+        if self.done:
+            write_line(INTERRUPTED_LINE, raw=True)
+            os._exit(EXIT_INTERRUPTED[signum])
+        if self.signum is None:
+            self.signum = signum
+            raise KeyboardInterrupt
+        # a second signal while the first unwinds: already on its way out
+
+    def check(self) -> None:
+        """Raise again an interrupt that some library swallowed (called between stages)."""
+        if self.signum is not None:
+            raise KeyboardInterrupt
+
+    def exit_status(self) -> int:
+        return EXIT_INTERRUPTED[self.signum or signal.SIGINT]
+
+
+SIGNALS = Signals()
+"""The handling of the command running in this process."""
+
+
+def console() -> int:
+    """The `graspgait` console script: one command, then the process ends here.
+
+    Once the command is done, stdout and stderr are flushed and the process exits at once: every file
+    is closed and renamed by then, and interpreter teardown (module finalisation of CasADi, MuJoCo,
+    Rerun) is skipped, and with it the moment when a signal would meet Python's default handlers.
+    """
+    SIGNALS.install()
+    try:
+        from graspgait.pipeline.cli import run
+
+        code = run(None)
+    except KeyboardInterrupt:  # during the imports, or the instant after the command returned
+        code = None
+    SIGNALS.done = True
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):  # a closed pipe: nothing more can be said
+            pass
+    if code is None or (SIGNALS.signum is not None and code not in EXIT_INTERRUPTED.values()):
+        write_line(INTERRUPTED_LINE)
+        code = SIGNALS.exit_status()
+    os._exit(code)

@@ -1,0 +1,253 @@
+"""Real processes: interrupts at random moments, a Ctrl-C inside IPOPT, two runs into one folder, random
+valid tasks, and byte-identical repeated runs."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import re
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from corpus import random_valid_tasks
+from graspgait.models.task import Task
+from graspgait.pipeline.cli import EXIT_NO_PLAN, EXIT_OK, EXIT_VALIDATION_FAILED, main
+from graspgait.pipeline.console import EXIT_INTERRUPTED
+from graspgait.planner import grasp, ocp
+from graspgait.planner.grasp import PlannerOptions
+from graspgait.planner.planfile import load_plan
+
+GRASPGAIT = Path(sys.executable).with_name("graspgait")
+RERUN = Path(sys.executable).with_name("rerun")
+STARTUP_S = 0.05
+"""The interpreter's own start-up (site, the package face) before graspgait's entry point installs its
+handlers: ~15-25 ms measured on this 2-core machine under load; a signal there meets Python's default
+handling, so random moments start after it (docs/formats.md, "Interrupts")."""
+
+
+def _check_outputs(out: Path) -> list[str]:
+    """Every file present in a run's folder is complete and valid; no temporary file is left."""
+    if not out.exists():
+        return []
+    names = sorted(p.name for p in out.iterdir())
+    assert not [n for n in names if n.startswith(".")], names  # no .NAME.<hex>.tmp, no probe file
+    assert set(names) <= {"plan.json", "report.json", "sim.mcap", "session.rrd", "figure5.png"}, names
+    if "plan.json" in names:
+        assert load_plan(out / "plan.json").ok
+    if "report.json" in names:
+        assert json.loads((out / "report.json").read_text())["format"] == "graspgait.report/1"
+    if "sim.mcap" in names:
+        from mcap.reader import make_reader
+
+        with open(out / "sim.mcap", "rb") as f:
+            assert sum(1 for _ in make_reader(f).iter_messages()) > 100
+    if "session.rrd" in names:
+        r = subprocess.run([str(RERUN), "rrd", "verify", str(out / "session.rrd")], capture_output=True, text=True,
+                           timeout=120)
+        assert r.returncode == 0, r.stderr
+    if "figure5.png" in names:
+        import matplotlib.image
+
+        assert matplotlib.image.imread(out / "figure5.png").shape[0] > 100
+    return names
+
+
+def _interrupt_runs(tmp_path: Path, n: int, seed: int, signals: list[int]) -> list[tuple[float, int, str, list]]:
+    """Start `graspgait run` and send a signal at a random moment of it, until n signals have met a running
+    process: moments are uniform between the interpreter's start-up and 95 % of the shortest run seen
+    (a first uninterrupted run, then any run that finished before its moment came)."""
+    t0 = time.perf_counter()
+    full = subprocess.run([str(GRASPGAIT), "run", "--out", str(tmp_path / "full")], capture_output=True, text=True,
+                          timeout=600)
+    length = time.perf_counter() - t0
+    assert full.returncode == EXIT_OK, full.stderr
+    rng = np.random.default_rng(seed)
+    results, outran = [], 0
+    while len(results) < n:
+        k = len(results) + outran
+        out = tmp_path / f"o{k}"
+        sig = signals[len(results) % len(signals)]
+        moment = float(rng.uniform(STARTUP_S, 0.95 * length))
+        start = time.perf_counter()
+        p = subprocess.Popen([str(GRASPGAIT), "run", "--out", str(out)], stdout=subprocess.PIPE,
+                             stderr=subprocess.PIPE, text=True)
+        time.sleep(moment)
+        alive = p.poll() is None
+        p.send_signal(sig)
+        _, err = p.communicate(timeout=600)
+        if not alive:  # the machine ran faster than the run that set the window: shorten it, draw again
+            outran += 1
+            length = min(length, time.perf_counter() - start)
+            assert outran <= n, "runs keep finishing before their moment"
+            continue
+        assert p.returncode == EXIT_INTERRUPTED[sig], (moment, p.returncode, err)
+        assert err.splitlines()[-1] == "interrupted" and "Traceback" not in err, (moment, err)
+        assert "no plan" not in err and "error:" not in err, (moment, err)
+        results.append((moment, sig, err, _check_outputs(out)))
+    return results
+
+
+def test_interrupts_at_random_moments_of_run(tmp_path):
+    results = _interrupt_runs(tmp_path, 4, seed=7, signals=[signal.SIGINT, signal.SIGTERM])
+    assert {sig for _, sig, _, _ in results} == {signal.SIGINT, signal.SIGTERM}
+
+
+@pytest.mark.slow
+def test_twenty_interrupts_at_random_moments_of_run(tmp_path):
+    """The issue's acceptance: 20 interrupts of `graspgait run` exit 130 with one line, files valid."""
+    results = _interrupt_runs(tmp_path, 20, seed=2024, signals=[signal.SIGINT])
+    assert len(results) == 20
+
+
+def _kick_ipopt(monkeypatch, delay_s: float) -> list[threading.Timer]:
+    """Send this process SIGINT `delay_s` into every IPOPT solve (the solver object is wrapped)."""
+    timers: list[threading.Timer] = []
+    original = ocp.NLP.ipopt_solver
+
+    def ipopt_solver(self, options=None):
+        solver = original(self, options)
+
+        class Kicked:
+            def __call__(self, **kw):
+                t = threading.Timer(delay_s, os.kill, (os.getpid(), signal.SIGINT))
+                timers.append(t)
+                t.start()
+                return solver(**kw)
+
+            def stats(self):
+                return solver.stats()
+        return Kicked()
+
+    monkeypatch.setattr(ocp.NLP, "ipopt_solver", ipopt_solver)
+    return timers
+
+
+def test_ctrl_c_inside_ipopt_is_an_interrupt_not_a_failed_solve(monkeypatch, capfd):
+    """CasADi turns the KeyboardInterrupt into NonIpopt_Exception_Thrown; the planner raises it again,
+    and `--switches auto` stops instead of trying the next count."""
+    options = PlannerOptions(elements=60)  # a solve of ~0.5 s: the signal lands well inside it
+    timers = _kick_ipopt(monkeypatch, 0.1)
+    # the mechanism, shown without the planner's guard: IPOPT reports a failed solve
+    import contextlib
+
+    monkeypatch.setattr(ocp, "solver_interrupts", contextlib.nullcontext)
+    p = grasp.plan_grasp_gait(Task(), options)
+    timers[-1].join()
+    assert not p.ok and "NonIpopt_Exception_Thrown" in p.message
+    assert "KeyboardInterruptException" in capfd.readouterr().err  # CasADi's warning
+    monkeypatch.undo()
+    timers = _kick_ipopt(monkeypatch, 0.1)
+    tried: list[str] = []
+    with pytest.raises(KeyboardInterrupt):
+        grasp.plan(Task(), options, switches="auto", progress=tried.append)
+    timers[-1].join()
+    # one solve, interrupted; the counts before it were ruled out without solving, none after it was tried
+    assert len(timers) == 1 and len(tried) == 2 and all("out of reach" in t for t in tried), tried
+    assert "KeyboardInterruptException" not in capfd.readouterr().err  # kept off stderr
+
+
+def test_cli_ctrl_c_inside_ipopt_says_interrupted(monkeypatch, capsys, tmp_path):
+    timers = _kick_ipopt(monkeypatch, 0.1)
+    code = main(["plan", "--elements", "60", "--switches", "auto", "--out", str(tmp_path / "p.json")])
+    timers[-1].join()
+    err = capsys.readouterr().err
+    assert code == 130 and err.splitlines()[-1] == "interrupted", err
+    assert "no plan" not in err and "KeyboardInterruptException" not in err and "chose" not in err
+    assert list(tmp_path.iterdir()) == []
+
+
+# --- two runs, one folder -------------------------------------------------------------------------------------
+def _planned_and_printed(stdout: str) -> tuple[list[float], list[float]]:
+    """(switch times of the plan line, planned times of the switch events in the summary table), s."""
+    line = next(ln for ln in stdout.splitlines() if ln.startswith("plan: "))
+    switches = [float(v) for v in re.findall(r"([0-9.]+) s", line.split("switch times")[1].split(";")[0])]
+    events = [float(m.group(1)) for m in re.finditer(r"^finger \d (?:make|break)\s+([0-9.]+)", stdout, re.M)]
+    return switches, events
+
+
+PAIRS = [(["--alpha", "15"], ["--alpha", "20", "--rotation", "50"]),
+         (["--alpha", "25", "--switches", "1"], ["--alpha", "15", "--duration", "8"]),
+         (["--inertia", "2"], ["--friction", "0.8", "--alpha", "18"])]
+
+
+def _concurrent_pair(tmp_path: Path, a: list[str], b: list[str]) -> None:
+    out = tmp_path / "shared"
+    procs = [subprocess.Popen([str(GRASPGAIT), "run", *args, "--out", str(out)], stdout=subprocess.PIPE,
+                              stderr=subprocess.PIPE, text=True) for args in (a, b)]
+    results = [p.communicate(timeout=600) + (p.returncode,) for p in procs]
+    seen = []
+    for (stdout, stderr, code), args in zip(results, (a, b)):
+        assert code in (EXIT_OK, EXIT_VALIDATION_FAILED), (args, stderr)
+        switches, events = _planned_and_printed(stdout)
+        seen.append(switches)
+        # the table's planned events are at 0, at each switch of the printed plan, and at the end
+        times = sorted({round(e, 3) for e in events})
+        assert [round(s, 3) for s in switches] == times[1:-1], (args, switches, events)
+    assert seen[0] != seen[1]  # different plans, so a cross-over would show
+    _check_outputs(out)
+
+
+def test_two_concurrent_runs_into_one_folder_replay_their_own_plans(tmp_path):
+    _concurrent_pair(tmp_path, *PAIRS[0])
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("pair", PAIRS[1:])
+def test_more_concurrent_pairs(tmp_path, pair):
+    _concurrent_pair(tmp_path, *pair)
+
+
+# --- random valid tasks ---------------------------------------------------------------------------------------
+def _task_argv(task: Task) -> list[str]:
+    return ["--alpha", repr(math.degrees(task.workspace_half_angle_rad)), "--switches", str(task.n_switches),
+            "--rotation", repr(math.degrees(task.rotation_rad)), "--inertia", repr(task.disk_inertia_kgm2),
+            "--friction", repr(task.friction_coefficient), "--duration", repr(task.duration_s)]
+
+
+def _run_random(tmp_path, capsys, tasks) -> None:
+    for k, task in enumerate(tasks):
+        out = tmp_path / f"r{k}"
+        code = main(["run", *_task_argv(task), "--out", str(out)])
+        err = capsys.readouterr().err
+        errors = [ln for ln in err.splitlines() if ln.startswith("error:")]
+        assert code in (EXIT_OK, EXIT_VALIDATION_FAILED, EXIT_NO_PLAN), (task, err)
+        assert "Traceback" not in err and "Warning" not in err, (task, err)
+        assert len(errors) == (1 if code == EXIT_NO_PLAN else 0), (task, err)
+        names = _check_outputs(out)
+        assert names == ([] if code == EXIT_NO_PLAN else ["figure5.png", "plan.json", "report.json", "session.rrd",
+                                                           "sim.mcap"])
+
+
+def test_random_valid_tasks_do_not_crash(tmp_path, capsys):
+    _run_random(tmp_path, capsys, random_valid_tasks(np.random.default_rng(11), 1))
+
+
+@pytest.mark.slow
+def test_more_random_valid_tasks_do_not_crash(tmp_path, capsys):
+    _run_random(tmp_path, capsys, random_valid_tasks(np.random.default_rng(12), 8))
+
+
+# --- determinism ----------------------------------------------------------------------------------------------
+@pytest.mark.slow
+def test_two_default_runs_write_identical_bytes(tmp_path, capsys):
+    """plan.json apart from the solver's wall-clock figures; report.json, sim.mcap and figure5.png byte for
+    byte. (session.rrd's ids and start time are issue 12's part and checked there.)"""
+    for name in ("a", "b"):
+        assert main(["run", "--out", str(tmp_path / name)]) == EXIT_OK
+    capsys.readouterr()
+    for f in ("report.json", "sim.mcap", "figure5.png"):
+        assert (tmp_path / "a" / f).read_bytes() == (tmp_path / "b" / f).read_bytes(), f
+    plans = []
+    for name in ("a", "b"):
+        d = json.loads((tmp_path / name / "plan.json").read_text())
+        d["solver"] = {k: v for k, v in d["solver"].items() if not k.endswith("_time_s") and not k.startswith("t_proc")}
+        plans.append(d)
+    assert plans[0] == plans[1]
