@@ -401,17 +401,27 @@ def _simulate(plan):
     """Replay `plan` in memory; a plan the simulator cannot run is bad input (exit 2)."""
     import warnings
 
+    from graspgait.planner.planfile import PlanFileError
     from graspgait.validate.replay import ReplayDivergedError, ReplayInputError
     from graspgait.validate.simulate import simulate
 
-    with warnings.catch_warnings(record=True) as caught:  # numerical warnings are not the user's to read
-        warnings.simplefilter("always")
-        try:
-            report = simulate(plan, progress=_say)
-        except ReplayInputError as e:
-            raise CliError(str(e), EXIT_BAD_INPUT) from None
-        except ReplayDivergedError as e:
-            raise CliError(f"the simulator cannot run this plan: {e}", EXIT_BAD_INPUT) from None
+    import mujoco
+
+    said: list[str] = []  # MuJoCo's own warnings (it would print them): the first goes into the error line
+    previous = mujoco.get_mju_user_warning()
+    mujoco.set_mju_user_warning(lambda msg: said.append(" ".join(str(msg).split())))
+    try:
+        with warnings.catch_warnings(record=True) as caught:  # numerical warnings are not the user's to read
+            warnings.simplefilter("always")
+            try:
+                report = simulate(plan, progress=_say)
+            except (ReplayInputError, PlanFileError) as e:
+                raise CliError(str(e), EXIT_BAD_INPUT) from None
+            except ReplayDivergedError as e:
+                raise CliError(f"the simulator cannot run this plan: {e}" + (f" (MuJoCo: {said[0]})" if said else ""),
+                               EXIT_BAD_INPUT) from None
+    finally:
+        mujoco.set_mju_user_warning(previous)
     SIGNALS.check()
     try:
         _check_finite_report(report)

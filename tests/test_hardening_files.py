@@ -153,18 +153,20 @@ def test_simulate_refuses_every_bad_plan_with_exit_2_and_writes_nothing(corpus, 
         assert "internal error" not in lines[0], (name, lines)
 
 
-def test_unsolved_plans_are_not_replayed(good_dict, tmp_path, capsys):
+def test_unreplayable_plans_say_why(good_dict, tmp_path, capsys):
+    why = {"status failed": "only a solved plan can be replayed", "u = 1e9 everywhere": "the simulator cannot run "
+           "this plan: MuJoCo replay diverged", "duration 10.00005 s": "is not a whole number of 0.0001 s simulator "
+           "steps"}
     for name, data in unreplayable_plans(good_dict):
         code, lines, _ = _simulate_in_process(tmp_path, capsys, data)
-        assert code == EXIT_BAD_INPUT and "only a solved plan can be replayed" in lines[0], name
+        assert code == EXIT_BAD_INPUT and why.get(name, "only a solved plan can be replayed") in lines[0], (name, lines)
 
 
 def _console(args: list[str], cwd: Path) -> subprocess.CompletedProcess:
     return subprocess.run([str(GRASPGAIT), *args], cwd=cwd, capture_output=True, text=True, timeout=300)
 
 
-SAMPLE = ["UTF-16 with BOM", "nested 20 000 deep", "task.finger_mass_kg = '12'", "u = 1e300 everywhere",
-          "all states zero", "status 'banana'"]
+SAMPLE = ["UTF-16 with BOM", "nested 20 000 deep", "task.finger_mass_kg = '12'", "all states zero"]
 
 
 @pytest.mark.parametrize("name", SAMPLE)
@@ -177,11 +179,17 @@ def test_console_script_refuses_bad_plans_in_one_line(corpus, tmp_path, name):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["plan.json"]
 
 
+PROGRESS = ("plan: ", "replaying ", "replay done")  # what simulate says while it replays (stderr)
+
+
 @pytest.mark.slow
 def test_console_script_refuses_the_whole_corpus(corpus, good_dict, tmp_path):
-    for i, (name, data) in enumerate(corpus[::5] + unreplayable_plans(good_dict)):
+    """A fifth of the file corpus and every unreplayable plan through the real process. A plan that is
+    read and then fails in the replay has said what it replays first; its last line is the one error."""
+    for name, data in corpus[::5] + unreplayable_plans(good_dict):
         (tmp_path / "plan.json").write_bytes(data)
         r = _console(["simulate", "plan.json", "--out", "out"], tmp_path)
         assert r.returncode == EXIT_BAD_INPUT, (name, r.stderr)
-        assert r.stderr.count("\n") == 1 and r.stderr.startswith("error: "), (name, r.stderr)
+        lines = r.stderr.splitlines()
+        assert lines[-1].startswith("error: ") and all(ln.startswith(PROGRESS) for ln in lines[:-1]), (name, r.stderr)
         assert sorted(p.name for p in tmp_path.iterdir()) == ["plan.json"], name

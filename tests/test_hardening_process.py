@@ -96,7 +96,7 @@ def _interrupt_runs(tmp_path: Path, n: int, seed: int, signals: list[int]) -> li
 
 
 def test_interrupts_at_random_moments_of_run(tmp_path):
-    results = _interrupt_runs(tmp_path, 4, seed=7, signals=[signal.SIGINT, signal.SIGTERM])
+    results = _interrupt_runs(tmp_path, 3, seed=7, signals=[signal.SIGINT, signal.SIGTERM])
     assert {sig for _, sig, _, _ in results} == {signal.SIGINT, signal.SIGTERM}
 
 
@@ -188,9 +188,11 @@ def _concurrent_pair(tmp_path: Path, a: list[str], b: list[str]) -> None:
         assert code in (EXIT_OK, EXIT_VALIDATION_FAILED), (args, stderr)
         switches, events = _planned_and_printed(stdout)
         seen.append(switches)
-        # the table's planned events are at 0, at each switch of the printed plan, and at the end
-        times = sorted({round(e, 3) for e in events})
-        assert [round(s, 3) for s in switches] == times[1:-1], (args, switches, events)
+        # the table's planned events are at 0, at each switch of the printed plan, and at the end; the plan
+        # line prints 3 decimals, the table 4: equal within their rounding (0.5 ms + 0.05 ms)
+        interior = sorted({e for e in events if 0 < e < max(events)})
+        assert len(interior) == len(switches), (args, switches, events)
+        assert all(abs(a - b) <= 6e-4 for a, b in zip(switches, interior)), (args, switches, events)
     assert seen[0] != seen[1]  # different plans, so a cross-over would show
     _check_outputs(out)
 

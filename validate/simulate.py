@@ -9,7 +9,7 @@ from typing import Callable
 import mujoco
 
 from graspgait.models import mjcf
-from graspgait.planner.planfile import Plan, load_plan
+from graspgait.planner.planfile import Plan, from_json_dict, load_plan, to_json_dict
 from graspgait.validate.metrics import Report, compute_report
 from graspgait.validate.replay import ReplayInputError, replay
 
@@ -26,7 +26,7 @@ def simulate(plan: Plan | str | os.PathLike, *, model: mujoco.MjModel | None = N
         progress: called with short status lines (library code does not print).
 
     Raises:
-        PlanFileError: `plan` is a path to an invalid plan file.
+        PlanFileError: `plan` (a path, or a Plan) fails the plan-file checks (docs/formats.md).
         ReplayInputError: the plan is not solved, or the MuJoCo model cannot represent it (e.g. tip
             radius 0).
         LimitError: the replay would exceed the memory budget (see models/limits.py).
@@ -39,6 +39,8 @@ def simulate(plan: Plan | str | os.PathLike, *, model: mujoco.MjModel | None = N
     if not isinstance(plan, Plan):
         plan_name = Path(plan).name
         plan = load_plan(plan)
+    else:  # the same checks as a plan file's, before any arithmetic (and what `run` writes is readable)
+        from_json_dict(to_json_dict(plan))
     if not plan.ok:
         raise ReplayInputError(f"plan status is {plan.status.value!r} ({plan.message or 'no message'}): only a "
                                f"solved plan can be replayed")
