@@ -198,8 +198,8 @@ def _task_from_args(a):
 def _options_from_args(a, task):
     """Planner options, with the grid checked against the memory budget for every switch count tried."""
     from graspgait.models.limits import LimitError, check_planner_size
-    from graspgait.planner.grasp import AUTO_EXTRA_COUNTS, PlannerOptions, planning_task
     from graspgait.models.task import MAX_SWITCHES
+    from graspgait.planner.grasp import AUTO_EXTRA_COUNTS, PlannerOptions, planning_task
 
     if a.elements < 2:
         raise CliError(f"--elements must be >= 2, got {a.elements}", EXIT_BAD_INPUT)

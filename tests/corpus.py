@@ -60,7 +60,6 @@ def _dict_mutations(d: dict) -> Iterator[tuple[str, Callable[[dict], Any]]]:
         yield f"status {status!r}", lambda c, s=status: c.__setitem__("status", s)
     yield "solver.status disagrees", lambda c: c["solver"].__setitem__("status", "failed")
     # knot times
-    n = len(d["t"])
     yield "t decreasing", lambda c: c["t"].__setitem__(5, c["t"][4] - 0.01)
     yield "t ends early", lambda c: c["t"].__setitem__(-1, c["t"][-1] - 0.5)
     yield "t starts late", lambda c: c["t"].__setitem__(0, 0.5)

@@ -184,10 +184,9 @@ def test_run_and_simulate_out_refuse_non_directories(tmp_path, capsys, default_p
     assert sorted(os.listdir(tmp_path / "busy")) == ["report.json"]
 
 
-def test_symlink_to_a_directory_is_a_valid_out_folder(tmp_path, default_plan, capsys):
+def test_symlink_to_a_directory_is_a_valid_out_folder(tmp_path):
     """Files are created inside the link's target; the link itself is never replaced."""
-    from graspgait.planner.planfile import save_plan
-    from graspgait.pipeline.cli import _check_out_dir, OUTPUT_NAMES
+    from graspgait.pipeline.cli import OUTPUT_NAMES, _check_out_dir
 
     (tmp_path / "real").mkdir()
     os.symlink("real", tmp_path / "out")

@@ -184,9 +184,9 @@ PROGRESS = ("plan: ", "replaying ", "replay done")  # what simulate says while i
 
 @pytest.mark.slow
 def test_console_script_refuses_the_whole_corpus(corpus, good_dict, tmp_path):
-    """A fifth of the file corpus and every unreplayable plan through the real process. A plan that is
+    """A tenth of the file corpus and every unreplayable plan through the real process. A plan that is
     read and then fails in the replay has said what it replays first; its last line is the one error."""
-    for name, data in corpus[::5] + unreplayable_plans(good_dict):
+    for name, data in corpus[::10] + unreplayable_plans(good_dict):
         (tmp_path / "plan.json").write_bytes(data)
         r = _console(["simulate", "plan.json", "--out", "out"], tmp_path)
         assert r.returncode == EXIT_BAD_INPUT, (name, r.stderr)

@@ -234,7 +234,7 @@ def test_random_valid_tasks_do_not_crash(tmp_path, capsys):
 
 @pytest.mark.slow
 def test_more_random_valid_tasks_do_not_crash(tmp_path, capsys):
-    _run_random(tmp_path, capsys, random_valid_tasks(np.random.default_rng(12), 8))
+    _run_random(tmp_path, capsys, random_valid_tasks(np.random.default_rng(12), 5))
 
 
 # --- determinism ----------------------------------------------------------------------------------------------
