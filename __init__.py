@@ -25,6 +25,7 @@ __version__ = "0.2.0"  # the one source of the version: pyproject.toml reads it 
 _EXPORTS = {
     "Task": "graspgait.models.task",
     "TaskError": "graspgait.models.task",
+    "LimitError": "graspgait.models.limits",
     "PlannerOptions": "graspgait.planner.grasp",
     "InfeasibleTaskError": "graspgait.planner.grasp",
     "plan": "graspgait.planner.grasp",
@@ -41,6 +42,7 @@ _EXPORTS = {
 __all__ = ["__version__", *_EXPORTS]
 
 if TYPE_CHECKING:  # pragma: no cover - for type checkers and IDEs only
+    from graspgait.models.limits import LimitError
     from graspgait.models.task import Task, TaskError
     from graspgait.planner.grasp import InfeasibleTaskError, PlannerOptions, plan
     from graspgait.planner.ocp import Status

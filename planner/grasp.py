@@ -23,6 +23,7 @@ from typing import Callable
 import casadi as ca
 import numpy as np
 
+from graspgait.models.limits import check_planner_size
 from graspgait.models.state import (CONE_AXIS_RAD, CONTACT_FORCE_NAMES, FINGER, FINGERS, INPUT_NAMES, NX, PHI,
                                     PHI_DOT, STATE_NAMES, normal_tangential, other, polar_to_world)
 from graspgait.models.task import MAX_SWITCHES, Task
@@ -241,12 +242,14 @@ def plan_grasp_gait(task: Task = Task(), options: PlannerOptions = PlannerOption
 
     Raises:
         InfeasibleTaskError: the rotation is out of reach with task.n_switches switches.
+        LimitError: the grid would need more memory than the budget (models/limits.py).
 
     Returns:
         The plan; check `plan.ok` (the last iterate and the reason are kept on failure).
     """
     task = planning_task(task, options)
     check_reachable(task)
+    check_planner_size(options.elements, task.n_switches + 1, options.transcription, options.solver)  # before building
     nlp = build_problem(task, options).transcribe(options.transcription)
     res = nlp.solve(options.solver, _solver_options(options) or None)
     return to_plan(task, res, options)
