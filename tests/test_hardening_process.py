@@ -82,8 +82,13 @@ def _interrupt_runs(tmp_path: Path, n: int, seed: int, signals: list[int]) -> li
         time.sleep(moment)
         alive = p.poll() is None
         p.send_signal(sig)
-        _, err = p.communicate(timeout=600)
-        if not alive:  # the machine ran faster than the run that set the window: shorten it, draw again
+        stdout, err = p.communicate(timeout=600)
+        # A process already exiting (os._exit called, the kernel tearing it down) still counts as alive but
+        # acts on no signal: it finished, its output complete, every file written. Such a run, like one
+        # that ended before its moment, ran faster than the window: shorten it and draw again.
+        finished = p.returncode in (EXIT_OK, EXIT_VALIDATION_FAILED) and "report: " in stdout and \
+            "interrupted" not in err and len(_check_outputs(out)) == 5
+        if not alive or finished:
             outran += 1
             length = min(length, time.perf_counter() - start)
             assert outran <= n, "runs keep finishing before their moment"
