@@ -3,8 +3,8 @@
 SIGINT (Ctrl-C) and SIGTERM become one KeyboardInterrupt, so `finally` blocks and the atomic writers
 clean up, and the command ends with one line, ``interrupted``, and status 130 / 143 (128 + the signal's
 number, as shells report it) - whenever the signal comes: during the imports of the command line and of
-CasADi or MuJoCo (this module imports nothing but os, signal and sys before the handlers are in place),
-during the work, or after it.
+CasADi or MuJoCo (this module imports nothing but os, sys and the built-in _signal before the handlers are
+in place), during the work, or after it.
 
 Before this module runs, the interpreter starts and imports `site` and the `graspgait` package (whose
 face imports nothing); a signal in those first milliseconds meets Python's own handling.
@@ -13,8 +13,11 @@ face imports nothing); a signal in those first milliseconds meets Python's own h
 from __future__ import annotations
 
 import os
-import signal
 import sys
+
+# The C module beneath `signal`: `signal` itself imports enum, which takes milliseconds that would pass
+# before the handlers are in place. The two are one: handlers set here are what signal.getsignal returns.
+import _signal as signal
 
 EXIT_INTERRUPTED = {signal.SIGINT: 130, signal.SIGTERM: 143}
 INTERRUPTED_LINE = "interrupted"

@@ -28,9 +28,9 @@ from graspgait.planner.planfile import load_plan
 GRASPGAIT = Path(sys.executable).with_name("graspgait")
 RERUN = Path(sys.executable).with_name("rerun")
 STARTUP_S = 0.05
-"""The interpreter's own start-up (site, the package face) before graspgait's entry point installs its
-handlers: ~15-25 ms measured on this 2-core machine under load; a signal there meets Python's default
-handling, so random moments start after it (docs/formats.md, "Interrupts")."""
+"""The interpreter's own start-up (reading the console script, site) before graspgait's entry point installs
+its handlers: 10-30 ms measured on this 2-core machine under load; a signal there meets Python's default
+handling, so random moments start after it (README, "Interrupts")."""
 
 
 def _check_outputs(out: Path) -> list[str]:
