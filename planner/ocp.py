@@ -53,6 +53,7 @@ import casadi as ca
 import numpy as np
 
 from graspgait.planner.interp import hermite_basis, sample_knots
+from graspgait.planner.interrupts import solver_interrupts
 
 log = logging.getLogger(__name__)
 
@@ -1120,7 +1121,8 @@ class NLP:
         if solver == "ipopt":
             S = self.ipopt_solver(options)
             t1 = time.perf_counter()
-            sol = S(x0=w0, p=pv, lbx=lbw, ubx=ubw, lbg=self.lbg, ubg=self.ubg)
+            with solver_interrupts():  # Ctrl-C stops the solve instead of failing it
+                sol = S(x0=w0, p=pv, lbx=lbw, ubx=ubw, lbg=self.lbg, ubg=self.ubg)
             solve_s = time.perf_counter() - t1
             st = S.stats()
             w = np.asarray(sol["x"]).ravel()
@@ -1160,8 +1162,10 @@ class NLP:
             g2 = ca.vertcat(gexpr[eq_rows] - self.lbg[eq_rows], gexpr[in_rows] - slack)
             S = AugLagSolver({"x": ca.vertcat(wsym, slack), "p": psym, "f": fexpr, "g": g2}, dict(options or {}))
             self.setup_time_s += time.perf_counter() - t0
-            r = S.solve(np.concatenate([w0, s0]), np.concatenate([lbw, self.lbg[in_rows]]),
-                        np.concatenate([ubw, self.ubg[in_rows]]), np.zeros(g2.numel()), np.zeros(g2.numel()), p=pv)
+            with solver_interrupts():
+                r = S.solve(np.concatenate([w0, s0]), np.concatenate([lbw, self.lbg[in_rows]]),
+                            np.concatenate([ubw, self.ubg[in_rows]]), np.zeros(g2.numel()), np.zeros(g2.numel()),
+                            p=pv)
             n = self.nw
             w, f, solve_s = r.x[:n], r.f, r.solve_time_s
             g = np.asarray(g_all(w, pv)).ravel()

@@ -1,0 +1,152 @@
+"""Resource limits of one graspgait command, checked from an estimate before anything is allocated.
+
+Every limit is a memory budget divided by a measured cost per unit of work, so a request that would
+exhaust the machine is refused up front with a message that says the limit and why, instead of growing
+for minutes and dying. The costs are the peak resident memory of `graspgait` commands, measured with
+`/usr/bin/time -f %M` on the default task (α = 15°, two switches) at several sizes, fitted as a base
+plus a slope, and rounded up:
+
+- planning, per finite element (elements per phase × phases): IPOPT with Hermite–Simpson 0.50 MB
+  (45 .. 1 440 elements: 92, 113, 159, 251, 435, 796 MB), IPOPT with trapezoid 0.23 MB (45 .. 2 880
+  elements: 78 .. 723 MB), the augmented Lagrangian 1.67 MB (Hermite–Simpson, 90 and 180 elements: 209,
+  359 MB) and 0.67 MB (trapezoid, 90 and 270 elements: 131, 251 MB); a base of 70 .. 150 MB (imports);
+- replay, per simulator step of 0.1 ms: `simulate` 890 B (40 s and 120 s: 462 and 1 173 MB), a whole
+  `run` (planning, replay, metrics, sim.mcap, session.rrd, figure) 870 B (40 s and 120 s: 499 and
+  1 193 MB);
+- reading plan.json: 3.2 .. 4.3 bytes per byte of file (tracemalloc peak of `load_plan` on planner
+  output of 0.3 .. 5 MB).
+
+The budget is MEMORY_BUDGET_BYTES (4 GiB: one command fits beside other work on a 16 GiB laptop, and four
+side by side on a 24 GiB machine); set GRASPGAIT_MEMORY_BUDGET_GIB to change it.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+
+GIB = 1024**3
+MEMORY_BUDGET_BYTES = 4 * GIB
+BUDGET_ENV = "GRASPGAIT_MEMORY_BUDGET_GIB"
+
+BASE_BYTES = 300e6
+"""Memory of a command before its size-dependent work: imports (CasADi, MuJoCo, Rerun, matplotlib) and a
+default plan; the largest base measured (a whole `run`) rounded up."""
+PLAN_BYTES_PER_ELEMENT = {("ipopt", "hermite-simpson"): 0.55e6, ("ipopt", "trapezoid"): 0.25e6,
+                          ("auglag", "hermite-simpson"): 1.8e6, ("auglag", "trapezoid"): 0.75e6}
+"""Planner memory per finite element (all phases) by (solver, transcription): measured slopes rounded up
+(see module docstring). A pair not listed costs the most of any."""
+REPLAY_BYTES_PER_STEP = 1000.0
+"""Replay + metrics + recordings memory per simulator step: the larger measured slope (890 B) rounded up."""
+PLAN_FILE_BYTES_PER_BYTE = 6.0
+"""Memory to read and check plan.json, per byte of file (JSON objects, then numpy arrays): the largest
+measured ratio (4.3) rounded up."""
+MAX_JSON_DEPTH = 32
+"""Deepest nesting a plan.json may have. The format itself is 3 deep (rows of a table, lists in
+`solver`); the bound keeps every reader (and JSON libraries in other languages) clear of recursion
+limits."""
+
+
+class LimitError(ValueError):
+    """A request beyond a resource limit; the message says the limit and why.
+
+    Attributes:
+        field: what is too large ("elements", "duration_s", "plan_file_bytes").
+        value: the requested amount.
+        limit: the largest amount allowed.
+    """
+
+    def __init__(self, field: str, value: float, limit: float, reason: str):
+        super().__init__(f"{field}={value!r} {reason}")
+        self.field, self.value, self.limit, self.reason = field, value, limit, reason
+
+
+def memory_budget_bytes() -> float:
+    """The memory budget of one command, bytes (GRASPGAIT_MEMORY_BUDGET_GIB overrides the default)."""
+    raw = os.environ.get(BUDGET_ENV)
+    if raw is None:
+        return float(MEMORY_BUDGET_BYTES)
+    try:
+        gib = float(raw)
+    except ValueError:
+        gib = math.nan
+    if not (math.isfinite(gib) and gib > 0):
+        raise LimitError(BUDGET_ENV, raw, math.nan, "is not a positive number of GiB")
+    return gib * GIB
+
+
+def _gib(n_bytes: float) -> str:
+    return f"{n_bytes / GIB:.3g} GiB"
+
+
+def _budget_text(budget: float) -> str:
+    return f"the memory budget is {_gib(budget)} ({BUDGET_ENV} sets it)"
+
+
+def _per_element(solver: str, transcription: str) -> float:
+    return PLAN_BYTES_PER_ELEMENT.get((solver, transcription), max(PLAN_BYTES_PER_ELEMENT.values()))
+
+
+def planner_memory_bytes(elements_per_phase: int, n_phases: int, transcription: str, solver: str = "ipopt") -> float:
+    """Estimated peak memory of planning `n_phases` phases of `elements_per_phase` elements, bytes."""
+    return BASE_BYTES + _per_element(solver, transcription) * float(elements_per_phase) * n_phases
+
+
+def max_elements_per_phase(n_phases: int, transcription: str, solver: str = "ipopt") -> int:
+    """The most elements per phase the memory budget allows for `n_phases` phases."""
+    return max(0, int((memory_budget_bytes() - BASE_BYTES) / (_per_element(solver, transcription) * n_phases)))
+
+
+def check_planner_size(elements_per_phase: int, n_phases: int, transcription: str, solver: str = "ipopt") -> None:
+    """Raise LimitError if planning this grid would exceed the memory budget (checked before building)."""
+    limit = max_elements_per_phase(n_phases, transcription, solver)
+    if elements_per_phase > limit:
+        need = planner_memory_bytes(elements_per_phase, n_phases, transcription, solver)
+        per = _per_element(solver, transcription)
+        raise LimitError(
+            "elements", elements_per_phase, limit,
+            f"per phase × {n_phases} phases would need about {_gib(need)} to plan ({per / 1e6:g} MB per element "
+            f"with {solver} and {transcription}, measured); {_budget_text(memory_budget_bytes())}: at most "
+            f"{limit} elements per phase")
+
+
+def replay_memory_bytes(n_steps: int) -> float:
+    """Estimated peak memory of replaying, scoring and logging `n_steps` simulator steps, bytes."""
+    return BASE_BYTES + REPLAY_BYTES_PER_STEP * float(n_steps)
+
+
+def max_replay_steps() -> int:
+    """The most simulator steps the memory budget allows."""
+    return max(0, int((memory_budget_bytes() - BASE_BYTES) / REPLAY_BYTES_PER_STEP))
+
+
+def replay_steps(duration_s: float, timestep_s: float) -> int:
+    """The number of simulator steps of a replay of `duration_s`, checked before any allocation.
+
+    Raises:
+        LimitError: the duration is not a whole number of steps, or the replay would exceed the budget.
+    """
+    n = duration_s / timestep_s
+    limit = max_replay_steps()
+    if not math.isfinite(n) or n > limit:
+        raise LimitError(
+            "duration_s", duration_s, limit * timestep_s,
+            f"needs {n:.4g} simulator steps of {timestep_s:g} s, about "
+            f"{_gib(replay_memory_bytes(n if math.isfinite(n) else 0))} to replay and log "
+            f"({REPLAY_BYTES_PER_STEP:g} B per step, measured); {_budget_text(memory_budget_bytes())}: at most "
+            f"{limit * timestep_s:.6g} s")
+    steps = round(n)
+    # a duration within round-off of whole steps (10 s = 100000 × 0.1 ms up to one part in 1e9) replays
+    # exactly; anything else would end the replay off the plan's end
+    if abs(n - steps) > 1e-9 * max(1.0, n):
+        near = [k * timestep_s for k in (math.floor(n), math.ceil(n)) if k > 0]
+        raise LimitError(
+            "duration_s", duration_s, near[-1],
+            f"is not a whole number of {timestep_s:g} s simulator steps; use e.g. "
+            + " or ".join(f"{v:.10g}" for v in near))
+    return steps
+
+
+def max_plan_file_bytes() -> int:
+    """The largest plan.json the memory budget lets a command read, bytes."""
+    return max(0, int((memory_budget_bytes() - BASE_BYTES) / PLAN_FILE_BYTES_PER_BYTE))
