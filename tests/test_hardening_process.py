@@ -19,7 +19,7 @@ import pytest
 
 from corpus import random_valid_tasks
 from graspgait.models.task import Task
-from graspgait.pipeline.cli import EXIT_NO_PLAN, EXIT_OK, EXIT_VALIDATION_FAILED, main
+from graspgait.pipeline.cli import EXIT_NO_PLAN, EXIT_OK, EXIT_VALIDATION_FAILED, OUTPUT_NAMES, main
 from graspgait.pipeline.console import EXIT_INTERRUPTED
 from graspgait.planner import grasp, ocp
 from graspgait.planner.grasp import PlannerOptions
@@ -39,7 +39,7 @@ def _check_outputs(out: Path) -> list[str]:
         return []
     names = sorted(p.name for p in out.iterdir())
     assert not [n for n in names if n.startswith(".")], names  # no .NAME.<hex>.tmp, no probe file
-    assert set(names) <= {"plan.json", "report.json", "sim.mcap", "session.rrd", "figure5.png"}, names
+    assert set(names) <= set(OUTPUT_NAMES), names
     if "plan.json" in names:
         assert load_plan(out / "plan.json").ok
     if "report.json" in names:
@@ -57,6 +57,13 @@ def _check_outputs(out: Path) -> list[str]:
         import matplotlib.image
 
         assert matplotlib.image.imread(out / "figure5.png").shape[0] > 100
+    if "foxglove_layout.json" in names:
+        assert "configById" in json.loads((out / "foxglove_layout.json").read_text())
+    for xml in ("model.xml", "scene.xml"):
+        if xml in names:
+            import mujoco
+
+            mujoco.MjModel.from_xml_path(str(out / xml))
     return names
 
 
@@ -229,8 +236,7 @@ def _run_random(tmp_path, capsys, tasks) -> None:
         assert "Traceback" not in err and "Warning" not in err, (task, err)
         assert len(errors) == (1 if code == EXIT_NO_PLAN else 0), (task, err)
         names = _check_outputs(out)
-        assert names == ([] if code == EXIT_NO_PLAN else ["figure5.png", "plan.json", "report.json", "session.rrd",
-                                                           "sim.mcap"])
+        assert names == ([] if code == EXIT_NO_PLAN else sorted(OUTPUT_NAMES))
 
 
 def test_random_valid_tasks_do_not_crash(tmp_path, capsys):
