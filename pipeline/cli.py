@@ -192,6 +192,76 @@ def do_bench(a) -> int:
     return EXIT_OK
 
 
+def progress_bar(label: str, stream=None):
+    """A (done, total) callback drawing `label  12/48 [######------] 25%  ETA 0:42` on stderr: redrawn in
+    place on a terminal, a line every tenth of the way otherwise (logs stay short)."""
+    import time
+
+    stream = stream or sys.stderr
+    t0 = time.monotonic()
+    tty = stream.isatty()
+    last = [-1]
+
+    def draw(done: int, total: int) -> None:
+        frac = done / total if total else 1.0
+        if not tty and done < total and int(frac * 10) == last[0]:
+            return
+        last[0] = int(frac * 10)
+        elapsed = time.monotonic() - t0
+        eta = elapsed / done * (total - done) if done else float("nan")
+        eta_txt = "--:--" if eta != eta else f"{int(eta // 60)}:{int(eta % 60):02d}"
+        bar = "#" * int(frac * 24) + "-" * (24 - int(frac * 24))
+        line = f"{label} {done:>{len(str(total))}}/{total} [{bar}] {frac:4.0%}  ETA {eta_txt}"
+        stream.write(("\r" + line) if tty else line + "\n")
+        if tty and done >= total:
+            stream.write("\n")
+        stream.flush()
+
+    return draw
+
+
+def do_sweep(a) -> int:
+    """`graspgait sweep`: parse the grid, run it on the chosen executor, print where the files are."""
+    from graspgait.pipeline.executor import ExecutorError, make_executor
+    from graspgait.pipeline.grid import Grid, GridError, SweepSpec, load_toml, parse_axis
+    from graspgait.pipeline.sweep import CONTROLS, SweepError, check_out_dir, run_sweep
+
+    try:
+        axes, extra = (load_toml(a.config) if a.config else ([], {}))
+        axes = [*axes, *(parse_axis(g) for g in a.grid)]
+        grid = Grid(tuple(axes))
+        simulate = a.simulate if a.simulate is not None else extra.get("simulate", [])
+        simulate = [s for s in (simulate.split(",") if isinstance(simulate, str) else simulate) if s]
+        bad = [s for s in simulate if s not in CONTROLS]
+        if bad:
+            raise GridError(f"--simulate {','.join(bad)}: use a comma-separated list of {', '.join(CONTROLS)}")
+        fig_axes = a.axes.split(",") if a.axes else extra.get("axes")
+        if fig_axes is not None and (len(fig_axes) != 2 or any(n not in grid.names for n in fig_axes)):
+            raise GridError(f"--axes {fig_axes}: give two of the grid's axes ({', '.join(grid.names)}), e.g. "
+                            f"--axes {','.join(grid.names[:2])}")
+        timeout = a.task_timeout if a.task_timeout is not None else extra.get("task_timeout_s")
+        if timeout is not None and not timeout > 0:
+            raise GridError(f"--task-timeout must be > 0 s, got {timeout}")
+        spec = SweepSpec(grid, tuple(simulate), tuple(fig_axes) if fig_axes else None, timeout)
+        check_out_dir(a.out, a.resume)
+        executor = make_executor(a.executor, workers=a.workers, address=a.address)
+    except (GridError, SweepError, ExecutorError) as e:
+        raise CliError(str(e), EXIT_BAD_INPUT)
+    _say(f"sweep: {grid.size} tasks ({' × '.join(f'{n} {len(v)}' for n, v in grid.axes)}), "
+         f"replay: {', '.join(simulate) or 'none'}; executor {executor.describe()}")
+    try:
+        res = run_sweep(spec, a.out, executor, resume=a.resume, progress=progress_bar("sweep"))
+    finally:
+        executor.close()
+    solved = sum(r.get("status") == "solved" for r in res.rows)
+    retried = sum(bool(r.get("retried")) for r in res.rows)
+    errors = sum(r.get("status") == "error" for r in res.rows)
+    print(f"sweep: {len(res.rows)} tasks ({res.n_run} run now), {solved} solved, {errors} errors, {retried} retried"
+          f" -> {res.table}")
+    print(f"figure: {res.figure}")
+    return EXIT_OK
+
+
 def build_parser() -> argparse.ArgumentParser:
     top = _Parser(prog="graspgait", description="Plan a two-finger grasp gait (Žefran & Kumar) and prove it "
                                                 "open loop in MuJoCo.")
@@ -209,6 +279,25 @@ def build_parser() -> argparse.ArgumentParser:
     _add_plan_options(r)
     r.add_argument("--out", type=Path, default=Path("out"), metavar="DIR", help="output folder (default out)")
     r.add_argument("--spawn", action="store_true", help="open a Rerun viewer on the recording if possible")
+    w = sub.add_parser("sweep", help="plan (and replay) every task of a grid; sweep.parquet + sweep.png",
+                       description="Plan every task of a grid of options, optionally replay each plan, on local "
+                                   "processes or a Ray cluster.")
+    w.add_argument("--grid", action="append", default=[], metavar="NAME=VALUES",
+                   help="an axis: NAME=START:STOP:STEP (inclusive), NAME=V1,V2,... or switches=auto; NAME is a "
+                        "plan option (alpha, rotation, duration, inertia, friction, min-normal-force, switches, "
+                        "elements, transcription); repeat for more axes")
+    w.add_argument("--config", type=Path, metavar="SWEEP.toml",
+                   help="a TOML file with a [grid] table (and optionally [sweep] simulate/axes/task_timeout_s)")
+    w.add_argument("--simulate", metavar="MODES", help="replay each plan: feedforward, tracking or both (comma-separated)")
+    w.add_argument("--axes", metavar="X,Y", help="the two axes of sweep.png (default: the first two numeric ones)")
+    w.add_argument("--out", type=Path, default=Path("sweep"), metavar="DIR", help="output folder (default sweep)")
+    w.add_argument("--executor", choices=("local", "ray"), default="local",
+                   help="local processes (default) or a Ray cluster (pip install 'graspgait[ray]')")
+    w.add_argument("--address", metavar="auto|ray://HOST:PORT",
+                   help="with --executor ray: join a running cluster (default: start a private local one)")
+    w.add_argument("--workers", type=int, metavar="K", help="worker processes (default: the core count)")
+    w.add_argument("--task-timeout", type=float, metavar="S", help="record a task that runs longer as timed out")
+    w.add_argument("--resume", action="store_true", help="keep the finished rows in --out and run only the rest")
     b = sub.add_parser("bench", help="benchmark planning and replay; --json for machine-readable output")
     b.add_argument("--json", action="store_true", help="print one JSON object (docs/formats.md) instead of a table")
     b.add_argument("--runs", type=int, default=5, help="solves per configuration, >= 5 for a median (default 5)")
@@ -243,6 +332,8 @@ def main(argv: list[str] | None = None) -> int:
 
             save_plan(p, a.out / "plan.json")
             return do_simulate(p, a.out, a.spawn)
+        if a.command == "sweep":
+            return do_sweep(a)
         if a.command == "bench":
             if a.runs < 1 or any(n < 2 for n in a.elements):
                 raise CliError("--runs must be >= 1 and --elements >= 2", EXIT_BAD_INPUT)

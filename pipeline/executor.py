@@ -1,0 +1,329 @@
+"""The executor layer every batch command runs on: map one picklable function over many inputs.
+
+Two engines, one contract (`Executor.map`):
+
+- `LocalExecutor` — K worker processes on this machine (the default; no extra dependency).
+- `RayExecutor` — Ray Core tasks on a Ray cluster (optional extra `graspgait[ray]`), for studies that
+  outgrow one machine: `ray start --head` on one node, `ray start --address HEAD:6379` on the others,
+  then `--executor ray --address auto` (or `ray://HOST:10001` through Ray Client).
+
+The contract:
+- Results come back in input order, whatever the engine or worker count, so a study's output does not
+  depend on how it was run. A worker process serves many inputs, so per-process caches (the planner's
+  built solvers) are reused from one input to the next.
+- A function that raises is recorded with its error (`TaskResult.error`, the exception's last line), and
+  the batch goes on.
+- A worker that dies (killed, out of memory, a crash in native code) has its input retried once on a
+  fresh worker (`TaskResult.retried`); dying twice is recorded as an error.
+- An input that runs longer than `task_timeout_s` has its worker stopped and is recorded as timed out.
+- `on_result(result)` is called in the calling process as each input finishes (so a study can save it
+  at once), then `progress(done, total)`; the engines never print.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import multiprocessing as mp
+import os
+import signal
+import time
+import traceback
+from collections import deque
+from multiprocessing.connection import wait
+from typing import Any, Callable, Sequence
+
+Progress = Callable[[int, int], None] | None
+OnResult = Callable[["TaskResult"], None] | None
+
+EXECUTORS = ("local", "ray")
+POLL_S = 0.5
+"""How often the local engine wakes to check timeouts when no worker reports (s)."""
+
+
+class ExecutorError(RuntimeError):
+    """The engine cannot be used as asked (e.g. Ray is not installed or the cluster is unreachable)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class TaskResult:
+    """What one input gave.
+
+    Attributes:
+        index: position of the input in the batch.
+        value: the function's return value (None when it failed).
+        error: None, or one line saying why it failed (exception, timeout, worker death).
+        retried: the input's first worker died and it ran again on a fresh one.
+        seconds: wall time of the (last) attempt, s.
+    """
+
+    index: int
+    value: Any
+    error: str | None
+    retried: bool
+    seconds: float
+
+    @property
+    def ok(self) -> bool:
+        return self.error is None
+
+
+def _error_line(exc: BaseException) -> str:
+    last = traceback.format_exception_only(type(exc), exc)[-1].strip()
+    return last.replace("\n", " ")
+
+
+def default_workers() -> int:
+    """The number of cores this process may use."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not Linux
+        return max(1, os.cpu_count() or 1)
+
+
+# --- local processes -------------------------------------------------------------------------------
+def _worker_main(conn) -> None:
+    """A local worker: receive (index, fn, item), send back (index, ok, value-or-error, seconds)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C and stops the workers
+    while True:
+        try:
+            msg = conn.recv()
+        except EOFError:
+            return
+        if msg is None:
+            return
+        index, fn, item = msg
+        t0 = time.perf_counter()
+        try:
+            value = fn(item)
+            out = (index, True, value, time.perf_counter() - t0)
+        except Exception as e:  # the function's failure is data for the batch, not the worker's end
+            out = (index, False, _error_line(e), time.perf_counter() - t0)
+        try:
+            conn.send(out)
+        except Exception as e:  # an unpicklable result
+            conn.send((index, False, f"result could not be sent back: {_error_line(e)}", out[3]))
+
+
+@dataclasses.dataclass
+class _Worker:
+    process: Any
+    conn: Any
+    index: int | None = None  # the input it runs
+    started: float = 0.0
+
+
+class LocalExecutor:
+    """K worker processes on this machine (spawned, so nothing of the parent's threads is inherited)."""
+
+    name = "local"
+
+    def __init__(self, workers: int | None = None):
+        self.workers = default_workers() if workers is None else int(workers)
+        if self.workers < 1:
+            raise ExecutorError(f"--workers must be >= 1, got {workers}")
+        self._ctx = mp.get_context("spawn")
+
+    def describe(self) -> str:
+        return f"local, {self.workers} worker process{'es' if self.workers != 1 else ''}"
+
+    def _start(self) -> _Worker:
+        parent, child = self._ctx.Pipe()
+        p = self._ctx.Process(target=_worker_main, args=(child,), daemon=True)
+        p.start()
+        child.close()
+        return _Worker(p, parent)
+
+    @staticmethod
+    def _stop(w: _Worker, kill: bool = False) -> None:
+        try:
+            if kill:
+                w.process.kill()
+            else:
+                w.conn.send(None)
+        except (OSError, BrokenPipeError):
+            pass
+        w.process.join(timeout=5)
+        if w.process.is_alive():
+            w.process.kill()
+            w.process.join()
+        w.conn.close()
+
+    def map(self, fn: Callable[[Any], Any], items: Sequence[Any], *, on_result: OnResult = None,
+            progress: Progress = None, task_timeout_s: float | None = None) -> list[TaskResult]:
+        """Run fn(item) for every item; results in input order (see the module docstring)."""
+        n = len(items)
+        results: list[TaskResult | None] = [None] * n
+        retried = [False] * n
+        pending = deque(range(n))
+        workers = [self._start() for _ in range(min(self.workers, n))]
+        done = 0
+
+        def finish(r: TaskResult) -> None:
+            nonlocal done
+            results[r.index] = r
+            done += 1
+            if on_result:
+                on_result(r)
+            if progress:
+                progress(done, n)
+
+        try:
+            while done < n:
+                for w in workers:
+                    if w.index is None and pending:
+                        i = pending.popleft()
+                        w.conn.send((i, fn, items[i]))
+                        w.index, w.started = i, time.perf_counter()
+                busy = [w for w in workers if w.index is not None]
+                ready = wait([w.conn for w in busy] + [w.process.sentinel for w in busy], timeout=POLL_S)
+                now = time.perf_counter()
+                for w in list(busy):
+                    i = w.index
+                    if w.conn in ready or w.conn.poll():
+                        try:
+                            idx, ok, val, secs = w.conn.recv()
+                        except (EOFError, OSError):
+                            ok = None  # died while sending: handled as a death below
+                        else:
+                            w.index = None
+                            finish(TaskResult(idx, val if ok else None, None if ok else val, retried[idx], secs))
+                            continue
+                    if w.process.sentinel in ready or not w.process.is_alive():
+                        code = w.process.exitcode
+                        self._stop(w, kill=True)
+                        workers[workers.index(w)] = self._start()
+                        if retried[i]:
+                            finish(TaskResult(i, None, f"worker died twice (exit code {code})", True, now - w.started))
+                        else:
+                            retried[i] = True
+                            pending.appendleft(i)
+                    elif task_timeout_s is not None and now - w.started > task_timeout_s:
+                        self._stop(w, kill=True)
+                        workers[workers.index(w)] = self._start()
+                        finish(TaskResult(i, None, f"timed out after {task_timeout_s:g} s", retried[i],
+                                          now - w.started))
+        finally:
+            for w in workers:
+                self._stop(w, kill=w.index is not None)
+        return results  # type: ignore[return-value]
+
+    def close(self) -> None:
+        """Nothing persists between `map` calls."""
+
+
+# --- Ray -------------------------------------------------------------------------------------------
+def _ray_call(fn: Callable[[Any], Any], item: Any) -> tuple[bool, Any, float]:
+    t0 = time.perf_counter()
+    try:
+        return True, fn(item), time.perf_counter() - t0
+    except Exception as e:
+        return False, _error_line(e), time.perf_counter() - t0
+
+
+class RayExecutor:
+    """Ray Core tasks: each input is one task on the cluster (a worker process serves many tasks).
+
+    Args:
+        address: None starts a private local Ray instance with `workers` CPUs; "auto" joins the cluster
+            this node belongs to (`ray start`); "ray://HOST:PORT" connects through Ray Client.
+        workers: CPUs of a private local instance (ignored when joining a cluster).
+    """
+
+    name = "ray"
+
+    def __init__(self, address: str | None = None, workers: int | None = None):
+        try:
+            import ray
+        except ImportError:
+            raise ExecutorError("--executor ray needs Ray: pip install 'graspgait[ray]'") from None
+        self._ray = ray
+        self.address = address
+        if not ray.is_initialized():
+            kwargs: dict[str, Any] = dict(include_dashboard=False, log_to_driver=False, ignore_reinit_error=True,
+                                          configure_logging=False)
+            if address is None:
+                kwargs["num_cpus"] = default_workers() if workers is None else int(workers)
+            else:
+                kwargs["address"] = address
+            try:
+                ray.init(**kwargs)
+            except Exception as e:
+                raise ExecutorError(f"cannot start or reach Ray at {address or 'a local instance'}: "
+                                    f"{_error_line(e)}") from None
+        self.workers = max(1, int(ray.cluster_resources().get("CPU", 1)))
+        self._remote = ray.remote(max_retries=0)(_ray_call)
+
+    def describe(self) -> str:
+        where = self.address or "a private local instance"
+        return f"ray at {where}, {self.workers} CPUs"
+
+    def map(self, fn: Callable[[Any], Any], items: Sequence[Any], *, on_result: OnResult = None,
+            progress: Progress = None, task_timeout_s: float | None = None) -> list[TaskResult]:
+        """Run fn(item) for every item as Ray tasks; results in input order (see the module docstring)."""
+        ray = self._ray
+        from ray.exceptions import RayTaskError, TaskCancelledError, WorkerCrashedError
+
+        n = len(items)
+        results: list[TaskResult | None] = [None] * n
+        retried = [False] * n
+        pending = deque(range(n))
+        inflight: dict[Any, tuple[int, float]] = {}
+        fn_ref = ray.put(fn)
+        done = 0
+
+        def finish(r: TaskResult) -> None:
+            nonlocal done
+            results[r.index] = r
+            done += 1
+            if on_result:
+                on_result(r)
+            if progress:
+                progress(done, n)
+
+        try:
+            while done < n:
+                while pending and len(inflight) < self.workers:
+                    i = pending.popleft()
+                    inflight[self._remote.remote(fn_ref, items[i])] = (i, time.perf_counter())
+                ready, _ = ray.wait(list(inflight), num_returns=1, timeout=POLL_S)
+                now = time.perf_counter()
+                for ref in ready:
+                    i, t0 = inflight.pop(ref)
+                    try:
+                        ok, val, secs = ray.get(ref)
+                        finish(TaskResult(i, val if ok else None, None if ok else val, retried[i], secs))
+                    except WorkerCrashedError:
+                        if retried[i]:
+                            finish(TaskResult(i, None, "worker died twice", True, now - t0))
+                        else:
+                            retried[i] = True
+                            pending.appendleft(i)
+                    except (RayTaskError, TaskCancelledError) as e:
+                        finish(TaskResult(i, None, _error_line(e), retried[i], now - t0))
+                if task_timeout_s is not None:
+                    for ref, (i, t0) in list(inflight.items()):
+                        if now - t0 > task_timeout_s:
+                            ray.cancel(ref, force=True)
+                            inflight.pop(ref)
+                            finish(TaskResult(i, None, f"timed out after {task_timeout_s:g} s", retried[i], now - t0))
+        except BaseException:
+            for ref in inflight:
+                ray.cancel(ref, force=True)
+            raise
+        return results  # type: ignore[return-value]
+
+    def close(self) -> None:
+        """Leave a cluster we joined running; shut down a private instance we started."""
+        if self.address is None and self._ray.is_initialized():
+            self._ray.shutdown()
+
+
+def make_executor(kind: str = "local", *, workers: int | None = None, address: str | None = None):
+    """The engine called `kind` ("local" or "ray")."""
+    if kind == "local":
+        if address is not None:
+            raise ExecutorError("--address is for --executor ray")
+        return LocalExecutor(workers)
+    if kind == "ray":
+        return RayExecutor(address, workers)
+    raise ExecutorError(f"unknown executor {kind!r}; use one of {EXECUTORS}")

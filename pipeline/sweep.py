@@ -1,0 +1,364 @@
+"""`graspgait sweep`: plan (and optionally replay) every task of a grid, on the executor layer.
+
+Writes into the out folder:
+- `sweep.parquet` — one row per grid point (columns in docs/formats.md), in grid order; pandas
+  (`pd.read_parquet`) and polars (`pl.read_parquet`) read it directly;
+- `sweep.png` — heatmaps over two axes: the switch count chosen (feasibility), the cost, and whether each
+  replay passed, with the geometric reach bound drawn where the axes are alpha and rotation;
+- `sweep.journal.jsonl` while it runs — every finished row as soon as it finishes, so an interrupted
+  sweep loses nothing: `--resume` keeps those rows and runs only the missing points.
+
+The same grid gives the same rows (timing columns aside) whatever the executor or worker count.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import io
+import json
+import math
+import os
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from graspgait.models.files import atomic_write_bytes
+from graspgait.pipeline.executor import TaskResult
+from graspgait.pipeline.grid import AXES, SweepSpec, point_key
+
+TABLE_NAME, FIGURE_NAME, JOURNAL_NAME = "sweep.parquet", "sweep.png", "sweep.journal.jsonl"
+TIMING_COLUMNS = ("solve_time_s", "wall_s")
+"""Columns that measure time: the only ones allowed to differ between two runs of the same grid."""
+REPLAY_METRICS = ("final_angle_error_deg", "max_angle_error_deg", "finger_position_error_max_mm",
+                  "switch_timing_error_ms", "n_spurious_contact_events", "n_missing_contact_events")
+"""The replay metrics kept per control mode (report.json has them all)."""
+CONTROLS = ("feedforward", "tracking")
+ANNOTATE_MAX_CELLS = 200
+"""Up to this many cells, the switch-count map writes its number in each cell."""
+
+
+class SweepError(ValueError):
+    """A sweep that cannot start as asked (the message says what would work)."""
+
+
+# --- one grid point (runs in a worker) -------------------------------------------------------------
+def point_task(point: dict[str, Any]):
+    """(Task, PlannerOptions, switches) of a grid point; options not on the grid keep their defaults."""
+    from graspgait.models.task import Task
+    from graspgait.planner.grasp import PlannerOptions
+
+    t = {}
+    conv = {"alpha": ("workspace_half_angle_rad", math.radians), "rotation": ("rotation_rad", math.radians),
+            "duration": ("duration_s", float), "inertia": ("disk_inertia_kgm2", float),
+            "friction": ("friction_coefficient", float), "min-normal-force": ("min_normal_force_N", float)}
+    for name, (field, f) in conv.items():
+        if name in point:
+            t[field] = f(point[name])
+    switches = point.get("switches", None)
+    if isinstance(switches, int):
+        t["n_switches"] = switches
+    opts = {k: point[k] for k in ("elements", "transcription") if k in point}
+    return Task(**t), PlannerOptions(**opts), ("auto" if switches == "auto" else None)
+
+
+def run_point(item: tuple[dict[str, Any], tuple[str, ...]]) -> dict[str, Any]:
+    """Plan one grid point and replay it per control mode: its table row (without key/index)."""
+    import time
+
+    from graspgait.models.task import TaskError
+    from graspgait.planner.grasp import InfeasibleTaskError, plan
+    from graspgait.validate.simulate import simulate
+
+    point, controls = item
+    t0 = time.perf_counter()
+    row: dict[str, Any] = {"status": "invalid", "n_switches": None, "switch_times_s": None, "cost": None,
+                           "iterations": None, "max_violation": None, "solve_time_s": None, "error": None}
+    try:
+        task, options, switches = point_task(point)
+    except (TaskError, ValueError) as e:
+        row["error"] = str(e)
+        return row
+    row.update({f"task_{k}": v for k, v in task.to_dict().items() if k != "modes"})
+    try:
+        p = plan(task, options, switches=switches)
+    except InfeasibleTaskError as e:
+        row.update(status="infeasible", error=str(e))
+        return row
+    row.update(status=p.status.value, n_switches=p.task.n_switches,
+               switch_times_s=[float(v) for v in p.switch_times], cost=float(p.cost),
+               iterations=int(p.solver.get("iterations", -1)), max_violation=float(p.max_violation),
+               solve_time_s=float(p.solver.get("solve_time_s", float("nan"))),
+               error=None if p.ok else p.message)
+    if p.ok:
+        for control in controls:
+            report = simulate(p) if control == "feedforward" else simulate(p, control=control)
+            row[f"{control}_passed"] = bool(report.passed)
+            row[f"{control}_failed"] = ",".join(report.failed)
+            for m in REPLAY_METRICS:
+                row[f"{control}_{m}"] = report.metrics.get(m)
+    row["wall_s"] = time.perf_counter() - t0
+    return row
+
+
+# --- the table -------------------------------------------------------------------------------------
+def _columns(spec: SweepSpec) -> list[tuple[str, str]]:
+    """(name, arrow type) of every column, in order."""
+    from graspgait.models.task import Task
+
+    cols = [("index", "int64"), ("key", "string")]
+    for name in spec.grid.names:
+        cols.append((f"grid_{name}", "string" if AXES[name].kind in ("switches", "choice") else
+                     ("int64" if AXES[name].kind == "int" else "float64")))
+    for f in dataclasses.fields(Task):
+        kind = "list<float64>" if f.name == "finger_mass_kg" else ("int64" if f.name == "n_switches" else "float64")
+        cols.append((f"task_{f.name}", kind))
+    cols += [("status", "string"), ("n_switches", "int64"), ("switch_times_s", "list<float64>"),
+             ("cost", "float64"), ("iterations", "int64"), ("max_violation", "float64"),
+             ("solve_time_s", "float64")]
+    for c in spec.simulate:
+        cols += [(f"{c}_passed", "bool"), (f"{c}_failed", "string")]
+        cols += [(f"{c}_{m}", "int64" if m.startswith("n_") else "float64") for m in REPLAY_METRICS]
+    cols += [("error", "string"), ("retried", "bool"), ("wall_s", "float64")]
+    return cols
+
+
+def _arrow_type(kind: str):
+    import pyarrow as pa
+
+    return {"int64": pa.int64(), "float64": pa.float64(), "string": pa.string(), "bool": pa.bool_(),
+            "list<float64>": pa.list_(pa.float64())}[kind]
+
+
+def table_bytes(rows: list[dict[str, Any]], spec: SweepSpec) -> bytes:
+    """The Parquet file of the rows (sorted by index), every column typed, missing values null."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    rows = sorted(rows, key=lambda r: r["index"])
+    cols = _columns(spec)
+    arrays = []
+    for name, kind in cols:
+        vals = [r.get(name) for r in rows]
+        if kind == "float64":
+            vals = [None if v is None or (isinstance(v, float) and math.isnan(v)) else float(v) for v in vals]
+        elif kind == "string":
+            vals = [None if v is None else str(v) for v in vals]
+        arrays.append(pa.array(vals, type=_arrow_type(kind)))
+    table = pa.Table.from_arrays(arrays, names=[n for n, _ in cols])
+    buf = io.BytesIO()
+    pq.write_table(table, buf, compression="zstd")
+    return buf.getvalue()
+
+
+def read_rows(path: str | os.PathLike) -> list[dict[str, Any]]:
+    """The rows of a sweep.parquet as dicts."""
+    import pyarrow.parquet as pq
+
+    return pq.read_table(path).to_pylist()
+
+
+def _read_journal(path: Path) -> list[dict[str, Any]]:
+    rows = []
+    if path.exists():
+        for line in path.read_text(encoding="utf-8").splitlines():
+            try:
+                rows.append(json.loads(line))
+            except json.JSONDecodeError:  # the last line of a sweep killed while writing it
+                continue
+    return rows
+
+
+def _append_journal(path: Path, row: dict[str, Any]) -> None:
+    with open(path, "a", encoding="utf-8") as f:
+        f.write(json.dumps(row, sort_keys=True, allow_nan=True) + "\n")
+        f.flush()
+        os.fsync(f.fileno())
+
+
+# --- the sweep -------------------------------------------------------------------------------------
+@dataclasses.dataclass(frozen=True)
+class SweepResult:
+    """A finished sweep: its rows in grid order and the files written."""
+
+    rows: tuple[dict[str, Any], ...]
+    table: Path
+    figure: Path
+    n_run: int  # points run in this invocation (the rest came from --resume)
+
+
+def check_out_dir(out: Path, resume: bool) -> None:
+    """Refuse, before any work, an out folder that would mix two sweeps."""
+    if out.exists() and not out.is_dir():
+        raise SweepError(f"--out {str(out)!r} exists and is not a directory")
+    if not resume and ((out / JOURNAL_NAME).exists() or (out / TABLE_NAME).exists()):
+        raise SweepError(f"--out {str(out)!r} already holds a sweep; add --resume to complete it, or choose "
+                         f"another --out")
+
+
+def run_sweep(spec: SweepSpec, out_dir: str | os.PathLike, executor, *, resume: bool = False,
+              progress: Callable[[int, int], None] | None = None) -> SweepResult:
+    """Run every grid point not already done, write sweep.parquet and sweep.png into `out_dir`.
+
+    Args:
+        spec: the grid, the control modes to replay with, the figure axes, the task timeout.
+        out_dir: the out folder (created).
+        executor: an engine of `graspgait.pipeline.executor` (local or ray).
+        resume: keep the rows of an earlier, interrupted run of this sweep in `out_dir`.
+        progress: called with (done, total) over the points run now.
+    """
+    out = Path(out_dir)
+    check_out_dir(out, resume)
+    out.mkdir(parents=True, exist_ok=True)
+    journal = out / JOURNAL_NAME
+    points = spec.grid.points()
+    keys = [point_key(p) for p in points]
+    index_of = {k: i for i, k in enumerate(keys)}
+    done: dict[str, dict[str, Any]] = {}
+    if resume:
+        old = read_rows(out / TABLE_NAME) if (out / TABLE_NAME).exists() else []
+        for r in old + _read_journal(journal):
+            if r.get("key") in index_of:
+                done[r["key"]] = r
+    todo = [i for i, k in enumerate(keys) if k not in done]
+
+    def on_result(res: TaskResult) -> None:
+        i = todo[res.index]
+        p = points[i]
+        row = dict(res.value) if res.ok else {"status": "error", "error": res.error}
+        row.update(index=i, key=keys[i], retried=res.retried,
+                   **{f"grid_{n}": p[n] for n in spec.grid.names})
+        row.setdefault("wall_s", res.seconds)
+        _append_journal(journal, row)
+        done[keys[i]] = row
+
+    items = [(points[i], tuple(spec.simulate)) for i in todo]
+    if items:
+        executor.map(run_point, items, on_result=on_result, progress=progress, task_timeout_s=spec.task_timeout_s)
+    rows = sorted(done.values(), key=lambda r: r["index"])
+    atomic_write_bytes(out / TABLE_NAME, table_bytes(rows, spec))
+    write_figure(rows, spec, out / FIGURE_NAME)
+    journal.unlink(missing_ok=True)
+    return SweepResult(rows=tuple(rows), table=out / TABLE_NAME, figure=out / FIGURE_NAME, n_run=len(items))
+
+
+# --- the figure ------------------------------------------------------------------------------------
+def figure_axes(spec: SweepSpec) -> tuple[str, str] | None:
+    """The two axes the heatmaps are drawn over: as asked, else the first two numeric axes with at
+    least two values (None when the grid has fewer)."""
+    if spec.figure_axes:
+        return spec.figure_axes
+    numeric = [n for n, v in spec.grid.axes if AXES[n].kind in ("float", "int") and len(v) >= 2]
+    return (numeric[0], numeric[1]) if len(numeric) >= 2 else None
+
+
+def _cell_edges(vals: np.ndarray) -> np.ndarray:
+    if vals.size == 1:
+        return np.array([vals[0] - 0.5, vals[0] + 0.5])
+    mid = (vals[1:] + vals[:-1]) / 2
+    return np.concatenate([[vals[0] - (mid[0] - vals[0])], mid, [vals[-1] + (vals[-1] - mid[-1])]])
+
+
+def write_figure(rows: list[dict[str, Any]], spec: SweepSpec, path: Path) -> None:
+    """sweep.png: feasibility / fewest switches, cost, and replay pass over two axes (see module doc)."""
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    from matplotlib.colors import BoundaryNorm, ListedColormap, LogNorm
+    from matplotlib.figure import Figure
+
+    axes = figure_axes(spec)
+    fig_panels = 2 + len(spec.simulate)
+    fig = Figure(figsize=(4.6 * fig_panels, 4.4), dpi=110)
+    if axes is None:
+        ax = fig.subplots(1, 1)
+        ok = sum(r.get("status") == "solved" for r in rows)
+        ax.text(0.5, 0.5, f"{ok} of {len(rows)} tasks solved\n(no two numeric axes with >= 2 values to map)",
+                ha="center", va="center")
+        ax.set_axis_off()
+    else:
+        xa, ya = axes
+        xv = np.array(sorted(set(spec.grid.values(xa))), float)
+        yv = np.array(sorted(set(spec.grid.values(ya))), float)
+        others = [n for n, v in spec.grid.axes if n not in axes and len(v) > 1]
+        shape = (yv.size, xv.size)
+        nsw, cost = np.full(shape, np.nan), np.full(shape, np.nan)
+        passes = {c: np.full(shape, np.nan) for c in spec.simulate}
+        cells: dict[tuple[int, int], list[dict]] = {}
+        for r in rows:
+            ix = int(np.searchsorted(xv, float(r[f"grid_{xa}"])))
+            iy = int(np.searchsorted(yv, float(r[f"grid_{ya}"])))
+            cells.setdefault((iy, ix), []).append(r)
+        for (iy, ix), rs in cells.items():
+            solved = [r for r in rs if r.get("status") == "solved"]
+            if solved:
+                nsw[iy, ix] = min(r["n_switches"] for r in solved)  # the fewest over the other axes
+                cost[iy, ix] = float(np.median([r["cost"] for r in solved]))
+            for c in spec.simulate:
+                vals = [r.get(f"{c}_passed") for r in solved if r.get(f"{c}_passed") is not None]
+                if vals:
+                    passes[c][iy, ix] = float(np.mean(vals))
+        xe, ye = _cell_edges(xv), _cell_edges(yv)
+        panels = fig.subplots(1, fig_panels, sharey=True)
+        label = {n: f"{n} ({AXES[n].unit})" if AXES[n].unit else n for n in AXES}
+        top = int(np.nanmax(nsw)) if np.isfinite(nsw).any() else 0
+        cmap = ListedColormap(matplotlib.colormaps["viridis"](np.linspace(0.1, 0.95, top + 1)))
+        m0 = panels[0].pcolormesh(xe, ye, np.ma.masked_invalid(nsw), cmap=cmap,
+                                  norm=BoundaryNorm(np.arange(-0.5, top + 1.5), cmap.N))
+        fig.colorbar(m0, ax=panels[0], ticks=range(top + 1), label="switches")
+        panels[0].set_title("fewest switches with a plan (blank: none);\n dashed: the most n switches can reach",
+                            fontsize=9)
+        if nsw.size <= ANNOTATE_MAX_CELLS:
+            for (iy, ix), v in np.ndenumerate(nsw):
+                if np.isfinite(v):
+                    panels[0].text(xv[ix], yv[iy], f"{int(v)}", ha="center", va="center", fontsize=7,
+                                   color="white" if v < 0.6 * max(top, 1) else "black")
+        pos = cost[np.isfinite(cost)]
+        norm = LogNorm(vmin=pos.min(), vmax=pos.max()) if pos.size and pos.min() > 0 and pos.max() > 3 * pos.min() \
+            else None
+        m1 = panels[1].pcolormesh(xe, ye, np.ma.masked_invalid(cost), cmap="magma_r", norm=norm)
+        fig.colorbar(m1, ax=panels[1], label="cost J (N²·s)")
+        panels[1].set_title("cost of that plan" + (" (median)" if others else ""), fontsize=9)
+        for k, c in enumerate(spec.simulate):
+            m = panels[2 + k].pcolormesh(xe, ye, np.ma.masked_invalid(passes[c]), cmap="RdYlGn", vmin=0, vmax=1)
+            fig.colorbar(m, ax=panels[2 + k], label="share of replays passing")
+            panels[2 + k].set_title(f"MuJoCo replay ({c}) passes", fontsize=9)
+        for ax in panels:
+            ax.set_xlabel(label[xa])
+            _draw_reach_bound(ax, rows, xa, ya, xe, ye)
+        panels[0].set_ylabel(label[ya])
+        if others:
+            fig.suptitle(f"over {', '.join(others)}: fewest switches, median cost, share passing", fontsize=9)
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png")
+    atomic_write_bytes(path, buf.getvalue())
+
+
+def _draw_reach_bound(ax, rows, xa: str, ya: str, xe: np.ndarray, ye: np.ndarray) -> None:
+    """Where the axes are alpha and rotation: rotation = alpha·(1 + 2n)·(R+ρ)/R, the most a gait with n
+    switches can turn the disk (Task.max_rotation_rad), one dashed line per n, labelled where it leaves
+    the plot (labels closer than a twentieth of the plot to the previous one are left out)."""
+    if {xa, ya} != {"alpha", "rotation"} or not rows or rows[0].get("task_disk_radius_m") is None:
+        return
+    R, rho = rows[0]["task_disk_radius_m"], rows[0]["task_tip_radius_m"]
+    ae, re_ = (xe, ye) if xa == "alpha" else (ye, xe)
+    a = np.linspace(ae[0], ae[-1], 400)
+    last_label = None
+    for n in range(0, 13):
+        rot = a * (1 + 2 * n) * (R + rho) / R
+        if rot[0] > re_[-1]:
+            break
+        inside = rot <= re_[-1]
+        xs, ys = (a, rot) if xa == "alpha" else (rot, a)
+        ax.plot(xs[inside], ys[inside], color="white", lw=1.6, ls="-", alpha=0.8)
+        ax.plot(xs[inside], ys[inside], color="black", lw=0.7, ls="--")
+        k = int(np.flatnonzero(inside)[-1])
+        where = np.array([xs[k], ys[k]])
+        span = np.array([xe[-1] - xe[0], ye[-1] - ye[0]])
+        if last_label is None or np.max(np.abs(where - last_label) / span) > 0.05:
+            ax.annotate(f"{n}", where, fontsize=7, xytext=(-9, -9), textcoords="offset points",
+                        bbox=dict(boxstyle="round,pad=0.15", fc="white", ec="none", alpha=0.8))
+            last_label = where
+    ax.set_xlim(xe[0], xe[-1])
+    ax.set_ylim(ye[0], ye[-1])
