@@ -169,10 +169,16 @@ class LocalExecutor:
 
         try:
             while done < n:
-                for w in workers:
+                for k, w in enumerate(workers):
                     if w.index is None and pending:
+                        if not w.process.is_alive():  # died while idle: nothing of the batch was lost
+                            self._stop(w, kill=True)
+                            w = workers[k] = self._start()
                         i = pending.popleft()
-                        w.conn.send((i, fn, items[i]))
+                        try:
+                            w.conn.send((i, fn, items[i]))
+                        except (BrokenPipeError, OSError):  # died just now: the loop below retries it
+                            pass
                         w.index, w.started = i, time.perf_counter()
                 busy = [w for w in workers if w.index is not None]
                 ready = wait([w.conn for w in busy] + [w.process.sentinel for w in busy], timeout=POLL_S)
@@ -227,11 +233,13 @@ class RayExecutor:
         address: None starts a private local Ray instance with `workers` CPUs; "auto" joins the cluster
             this node belongs to (`ray start`); "ray://HOST:PORT" connects through Ray Client.
         workers: CPUs of a private local instance (ignored when joining a cluster).
+        runtime_env: Ray's runtime environment for the workers (e.g. {"env_vars": {"PYTHONPATH": ...}}
+            when the mapped function lives outside the installed packages).
     """
 
     name = "ray"
 
-    def __init__(self, address: str | None = None, workers: int | None = None):
+    def __init__(self, address: str | None = None, workers: int | None = None, runtime_env: dict | None = None):
         try:
             import ray
         except ImportError:
@@ -240,7 +248,7 @@ class RayExecutor:
         self.address = address
         if not ray.is_initialized():
             kwargs: dict[str, Any] = dict(include_dashboard=False, log_to_driver=False, ignore_reinit_error=True,
-                                          configure_logging=False)
+                                          configure_logging=False, runtime_env=runtime_env)
             if address is None:
                 kwargs["num_cpus"] = default_workers() if workers is None else int(workers)
             else:
