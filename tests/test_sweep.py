@@ -100,7 +100,9 @@ def test_48_task_sweep_same_table_with_every_executor(tmp_path):
         assert r.returncode == 0, r.stderr[-2000:]
         tables[name] = _strip(read_rows(out / "sweep.parquet"))
     assert len(tables["local1"]) == 48
-    assert tables["local1"] == tables["local2"] == tables["ray"]
+    for name in ("local2", "ray"):
+        diff = [(a["index"], k, a[k], b[k]) for a, b in zip(tables["local1"], tables[name]) for k in a if a[k] != b[k]]
+        assert not diff, (name, diff[:5])
     assert all(r["status"] == "solved" for r in tables["local1"])
 
 
