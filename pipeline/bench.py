@@ -255,6 +255,42 @@ def bench_replay(runs: int = 5) -> tuple[dict, dict]:
             {k: med(v) for k, v in stages.items()})
 
 
+SWEEP_BENCH_GRID = ("alpha=14:19:1", "rotation=45,50,55,60", "switches=2")
+"""The plan-only sweep `graspgait bench` times: 24 tasks of one NLP structure (two switches reach every
+rotation here), so each worker builds its solver once and reuses it."""
+
+
+def bench_sweep(runs: int = 3, workers: tuple[int, ...] = (1, 2)) -> dict:
+    """Tasks per second of a plan-only sweep on the local executor with 1 and with 2 workers.
+
+    The wall time includes starting the workers and each worker's first task of the structure (its
+    transcription, kernels loaded from the disk cache, which is filled first), as a user's sweep pays them.
+    """
+    from graspgait.pipeline.executor import LocalExecutor
+    from graspgait.pipeline.grid import Grid, parse_axis
+    from graspgait.pipeline.sweep import run_point
+    from graspgait.planner.grasp import plan
+
+    grid = Grid(tuple(parse_axis(a) for a in SWEEP_BENCH_GRID))
+    items = [(p, ()) for p in grid.points()]
+    plan(Task())  # fills the disk cache for the structure (the parent's own solver is not used below)
+    rate: dict[int, list[float]] = {k: [] for k in workers}
+    for _ in range(runs):
+        for k in workers:
+            t0 = time.perf_counter()
+            res = LocalExecutor(k).map(run_point, items)
+            wall = time.perf_counter() - t0
+            if not all(r.ok and r.value["status"] == "solved" for r in res):
+                raise RuntimeError("bench sweep: a task did not solve")
+            rate[k].append(len(items) / wall)
+    med = statistics.median
+    out = {"tasks": len(items), "grid": list(SWEEP_BENCH_GRID), "runs": runs,
+           "tasks_per_s_median": {str(k): med(v) for k, v in rate.items()}}
+    if 1 in rate and len(rate) > 1:
+        out["speedup_median"] = {str(k): med(rate[k]) / med(rate[1]) for k in rate if k != 1}
+    return out
+
+
 def run_bench(runs: int = 5, elements: tuple[int, ...] = (30, 60, 120),
               progress: Callable[[str], None] | None = None) -> dict:
     """The benchmark object `graspgait bench --json` prints (docs/formats.md)."""
@@ -273,8 +309,10 @@ def run_bench(runs: int = 5, elements: tuple[int, ...] = (30, 60, 120),
     solvers = bench_solvers(runs)
     say(f"bench: replay and run stages, {runs} runs ...")
     replay, stages = bench_replay(runs)
+    say("bench: a plan-only sweep of 24 tasks on 1 and 2 local workers, 3 runs each ...")
+    sweep = bench_sweep()
     return {"plan": plan_rows, "solvers": solvers, "replay": replay, "run_stages_s": stages,
-            "plan_process": process, "reuse": reuse, "machine": machine}
+            "plan_process": process, "reuse": reuse, "sweep": sweep, "machine": machine}
 
 
 def format_table(res: dict) -> str:
@@ -322,6 +360,11 @@ def format_table(res: dict) -> str:
                  f"{rp['mj_step_steps_per_s']:,.0f} steps/s (ratio {rp['replay_steps_per_s'] / rp['mj_step_steps_per_s']:.2f}); "
                  f"replay {rp['replay_s']:.3f} s, logging sim.mcap + session.rrd {rp['logging_s']:.3f} s "
                  f"({rp['logging_s'] / rp['replay_s']:.2f}× replay), figure5.png {rp['figure_s']:.3f} s")
+    sw = res.get("sweep")
+    if sw:
+        rates = ", ".join(f"{k} worker{'s' if k != '1' else ''} {v:.2f} tasks/s" for k, v in sw["tasks_per_s_median"].items())
+        sp = ", ".join(f"{v:.2f}× with {k}" for k, v in sw.get("speedup_median", {}).items())
+        lines.append(f"sweep ({sw['tasks']} plan-only tasks, local executor): {rates}; speed-up {sp}")
     st = res["run_stages_s"]
     lines.append("run stages (median s): " + ", ".join(f"{k} {v:.3f}" for k, v in st.items()))
     return "\n".join(lines)
