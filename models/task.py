@@ -19,6 +19,11 @@ rotation within this of a gait's geometric reach counts as reachable (the planne
 can be done)."""
 
 
+MAX_LANDING_SPEED_M_S = 0.05
+"""The fastest guarded landing a Task accepts, m/s: beyond it the soft contact rebounds even under a
+0.5 N push (measured in MuJoCo at the finger mass of 1 kg; see README "landings")."""
+
+
 class TaskError(ValueError):
     """A task field has a value the physics or the planner cannot accept."""
 
@@ -45,6 +50,9 @@ class Task:
         n_switches: number of contact-mode switches; modes alternate D1, D2, D1, ... from D1.
         clearance_m: the free finger's minimum clearance above the disk at mid-phase; the bound
             shrinks smoothly (as (4τ(1−τ))², τ the phase fraction) to zero at the switches.
+        landing_speed_m_s: v_n, the radial speed at which a free finger lands on the disk (a guarded
+            landing: a plastic radial impact at the switch). 0 plans the paper's no-impact landings
+            (tangential arrival with matched velocity). See DEFAULT_LANDING_SPEED_M_S.
     """
 
     disk_radius_m: float = 1.0
@@ -58,6 +66,7 @@ class Task:
     duration_s: float = 10.0
     n_switches: int = 2
     clearance_m: float = 0.01
+    landing_speed_m_s: float = 0.005
 
     def __post_init__(self) -> None:
         masses = self.finger_mass_kg
@@ -68,7 +77,8 @@ class Task:
                 raise TaskError(f"task field finger_mass_kg={masses!r} is invalid: allowed a list of two masses > 0 kg")
             object.__setattr__(self, "finger_mass_kg", masses)
         for name in ("disk_radius_m", "disk_inertia_kgm2", "tip_radius_m", "workspace_half_angle_rad",
-                     "friction_coefficient", "min_normal_force_N", "rotation_rad", "duration_s", "clearance_m"):
+                     "friction_coefficient", "min_normal_force_N", "rotation_rad", "duration_s", "clearance_m",
+                     "landing_speed_m_s"):
             v = getattr(self, name)
             _check(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v), name, v,
                    "a finite number")
@@ -85,6 +95,8 @@ class Task:
         _check(self.friction_coefficient >= 0, "friction_coefficient", self.friction_coefficient, ">= 0")
         _check(self.min_normal_force_N >= 0, "min_normal_force_N", self.min_normal_force_N, ">= 0 N")
         _check(self.duration_s > 0, "duration_s", self.duration_s, "> 0 s")
+        _check(0 <= self.landing_speed_m_s <= MAX_LANDING_SPEED_M_S, "landing_speed_m_s", self.landing_speed_m_s,
+               f"0 <= landing_speed_m_s <= {MAX_LANDING_SPEED_M_S} m/s (0: no-impact landings)")
         _check(0 <= self.clearance_m < self.disk_radius_m, "clearance_m", self.clearance_m,
                f"0 <= clearance_m < disk_radius_m ({self.disk_radius_m} m)")
         _check(isinstance(self.n_switches, int) and not isinstance(self.n_switches, bool)
@@ -155,6 +167,8 @@ class Task:
             raise TaskError(f"task must be a JSON object, got {type(d).__name__}")
         names = {f.name for f in dataclasses.fields(cls)}
         kwargs = {k: d[k] for k in names if k in d}
+        if "landing_speed_m_s" not in kwargs:  # plan files from before guarded landings: no-impact plans
+            kwargs["landing_speed_m_s"] = 0.0
         if "n_switches" not in kwargs and "modes" in d:
             kwargs["n_switches"] = len(d["modes"]) - 1
         task = cls(**kwargs)

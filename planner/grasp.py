@@ -27,7 +27,7 @@ from graspgait.models.state import (CONE_AXIS_RAD, CONTACT_FORCE_NAMES, FINGER, 
                                     PHI_DOT, STATE_NAMES, normal_tangential, other, polar_to_world)
 from graspgait.models.task import MAX_SWITCHES, Task
 from graspgait.planner.dynamics import finger_disk_rhs, sticking_contact_force
-from graspgait.planner.ocp import OCPResult, Problem, Transcription
+from graspgait.planner.ocp import OCPResult, Problem, Status, Transcription
 from graspgait.planner.planfile import Plan
 
 CONSTRAINT_SETS = ("realistic", "paper")
@@ -62,19 +62,26 @@ def check_reachable(task: Task) -> None:
 
 @dataclasses.dataclass(frozen=True)
 class PlannerOptions:
-    """How to transcribe and solve. `elements` is per phase."""
+    """How to transcribe and solve, and the margins a soft-contact simulator needs. `elements` is per
+    phase. The margins apply to the realistic constraint set only; each is derived in the README
+    ("Physics beyond the paper") from the measurement named beside it."""
 
     transcription: str = Transcription.HERMITE_SIMPSON.value
     elements: int = DEFAULT_ELEMENTS
     solver: str = "ipopt"
     constraints: str = "realistic"
     solver_options: tuple = ()  # (key, value) pairs passed to the NLP solver
-    # Realistic set only: the margins a soft-contact simulator needs (measured in MuJoCo, see README).
-    # A loaded contact stores strain that kicks a lifting finger off, and an open-loop free flight turns
-    # the kick into a late landing: the normal force is unloaded over the last `unload_fraction` of a
-    # contact phase to `liftoff_normal_force_N` (default task: latest landing 15.5 ms late at 0.5 N,
-    # 9.2 ms at 0.05 N).
-    liftoff_normal_force_N: float = 0.05
+    # Actuator force noise the contact events must survive: white, σ = force_noise_fraction × the plan's
+    # largest input magnitude, per simulator step (the robustness study's default). A contact whose
+    # normal force stays above noise_sigmas·σ does not flicker (measured: README "lift-off"); the same
+    # force floors a lift-off's unload, the outward pull that starts the departure, and the inward push
+    # of a landing finger (so an early touch stays on).
+    force_noise_fraction: float = 0.01
+    noise_sigmas: float = 4.0
+    # None: the floor is noise_sigmas × σ as above; a number fixes it, N.
+    liftoff_normal_force_N: float | None = None
+    # The normal force is unloaded from f_min to the floor over the last unload_fraction of a contact phase
+    # (a loaded contact returns its stored force as an outward impulse ≈ F·timeconst at release).
     unload_fraction: float = 0.1
     # MuJoCo's contact keeps a tip that turns with the disk only while F_n exceeds about 5·m·r·θ̇² (its
     # contact acceleration omits the curvature term): the plan keeps F_n ≥ this factor × m·r·θ̇².
@@ -82,6 +89,170 @@ class PlannerOptions:
     # Fraction of μ the plan may use: at the edge of its cone a soft friction contact creeps, and the tip
     # slides off the rim (seen as chatter in fast tasks).
     friction_margin: float = 0.8
+    # Guarded landings (landing_speed_m_s > 0): over the last approach_window_s before a landing the free
+    # finger moves with the rim tangentially (equal tangential acceleration) and pushes toward the axis
+    # with at least the noise floor plus the contact hold, so a finger that touches early stays on and
+    # hits radially; over the first departure_window_s after a lift-off it moves with the rim and is
+    # pulled outward with at least the floor. Each window is resolved by window_elements short elements
+    # (a constraint on the inputs at a single point would be met by a jump of u there).
+    approach_window_s: float = 0.04
+    departure_window_s: float = 0.02
+    window_elements: int = 4
+
+
+PEAK_FORCE_RESOLVE_RTOL = 0.1
+"""The noise floor is sized from the plan's largest input, known only after solving: the planner solves
+with an estimate (f_min) and solves once more when the plan's peak input exceeds it by more than this
+fraction (the floor then sits within 10 % of noise_sigmas·σ, i.e. at ≥ 3.6σ)."""
+
+
+def contact_floor_N(task: Task, options: PlannerOptions, peak_input_N: float) -> float:
+    """The least normal force of a loaded contact near a lift-off and of a landing finger's push, N:
+    `options.liftoff_normal_force_N` if given, else noise_sigmas × force_noise_fraction × peak input."""
+    if options.liftoff_normal_force_N is not None:
+        return float(options.liftoff_normal_force_N)
+    return float(options.noise_sigmas * options.force_noise_fraction * peak_input_N)
+
+
+def _unload_profile(tau, fmin: float, floor: float, width: float, lifts: bool):
+    """Lower bound on the contact finger's normal force at phase fraction tau (symbolic or numeric):
+    max(f_min, floor) through the phase; before a lift-off it falls linearly over the last `width` of
+    the phase to the noise floor, so the contact releases little stored force yet never flickers."""
+    top = max(fmin, floor)
+    if not lifts or floor >= top:
+        return top
+    return floor + (top - floor) * ca.fmin(1, (1 - tau) / width)
+
+
+def _landing_conditions(task: Task, free_phase, contact_phase, finger: int, floor_N: float, hold_factor: float) -> None:
+    """Constraints of `finger` landing at the switch between `free_phase` and `contact_phase`.
+
+    v_n = task.landing_speed_m_s. With v_n = 0 (the paper's no-impact landing) the finger arrives on the
+    rim with r = R + ρ, ṙ = 0 and sticking tangential velocity, imposed at the contact phase's start.
+    With v_n > 0 (a guarded landing) it arrives with r = R + ρ and sticking tangential velocity, and at
+    the free phase's end ṙ = −v_n (`_landing_approach`); the plastic radial impact (`impact_reset`)
+    zeroes ṙ at the switch.
+    """
+    R, Rc, vn = task.disk_radius_m, task.contact_radius_m, task.landing_speed_m_s
+    contact_phase.subject_to_start("landing_radius", lambda p: p[f"r{finger}"] - Rc)
+    contact_phase.subject_to_start("landing_sticking", lambda p: Rc * p[f"theta{finger}_dot"] - R * p["phi_dot"])
+    if vn == 0:
+        contact_phase.subject_to_start("landing_radial_speed", lambda p: p[f"r{finger}_dot"])
+        return
+    free_phase.subject_to_end("landing_radial_speed", lambda p: p[f"r{finger}_dot"] + vn)
+
+
+GRID_GROWTH = 2.0
+"""Between a window's short elements and the phase's equal elements each element is at most this many
+times its neighbour: the inputs bend where a window's constraints begin, and an element that is long
+beside that bend carries its curvature into the exported (piecewise-linear) inputs."""
+
+
+def _graded(h0: float, h: float, growth: float) -> list[float]:
+    """Element lengths growing geometrically from h0 toward h (exclusive), e.g. 1, 2, 4 for (1, 6, 2)."""
+    out = []
+    while h0 * growth < h:
+        h0 *= growth
+        out.append(h0)
+    return out
+
+
+def _free_phase_grid(task: Task, options: PlannerOptions, j: int) -> np.ndarray | None:
+    """Element boundaries (in the phase fraction) of phase j for a guarded-landing plan: window_elements
+    short elements over the departure window at its start (after a lift-off, j > 0) and over the approach
+    window at its end, elements growing by at most GRID_GROWTH from them, and `options.elements` equal
+    elements in between; sized from the guessed phase duration (duration / phases). None (equal
+    elements) for no-impact plans."""
+    if task.landing_speed_m_s == 0 or options.constraints != "realistic":
+        return None
+    dur = task.duration_s / (task.n_switches + 1)
+    m, n = options.window_elements, options.elements
+    h_main = dur / n
+    tail = [options.approach_window_s / m] * m
+    tail = tail + _graded(tail[-1], h_main, GRID_GROWTH)
+    head = []
+    if j > 0:
+        head = [options.departure_window_s / m] * m
+        head = head + _graded(head[-1], h_main, GRID_GROWTH)
+    rest = dur - sum(head) - sum(tail)
+    if rest < 0.5 * dur:
+        raise InfeasibleTaskError(f"phases of about {dur:g} s are too short for the {options.approach_window_s:g} s "
+                                  f"approach and {options.departure_window_s:g} s departure windows; "
+                                  f"lengthen the duration or use fewer switches")
+    lengths = np.array(head + [rest / n] * n + tail[::-1])
+    grid = np.concatenate([[0.0], np.cumsum(lengths) / dur])
+    grid[-1] = 1.0
+    return grid
+
+
+def _guess_duration(task: Task) -> float:
+    return task.duration_s / (task.n_switches + 1)
+
+
+def _smoothstep(x):
+    """0 for x <= 0, 1 for x >= 1, 3x² − 2x³ between (zero slope at both ends); numpy or CasADi."""
+    if isinstance(x, (int, float, np.ndarray, np.generic)):
+        x = np.clip(x, 0.0, 1.0)
+    else:
+        x = ca.fmin(ca.fmax(x, 0), 1)
+    return x * x * (3 - 2 * x)
+
+
+def _window_mask(lo: float, hi: float, closed_lo: bool, closed_hi: bool) -> Callable[[np.ndarray], np.ndarray]:
+    eps = 1e-12
+    return lambda tau: ((tau >= lo - eps) if closed_lo else (tau > lo + eps)) & \
+        ((tau <= hi + eps) if closed_hi else (tau < hi - eps))
+
+
+def _approach_window(task: Task, phase, finger: int, options: PlannerOptions, floor_N: float) -> None:
+    """The guarded approach of `finger`, which lands at the end of `phase` (see PlannerOptions).
+
+    Over the window the finger moves with the rim, (R+ρ)·θ̇ = R·φ̇ (a state constraint: the inputs stay
+    continuous where it begins; at the landing itself the contact phase's start imposes it), and
+    pushes toward the axis with floor + hold_factor·m·r·θ̇² weighted by w, a smooth step from 0 at the
+    window's start to 1 over its first half (a push that began abruptly would need a jump of u).
+    """
+    R, Rc = task.disk_radius_m, task.contact_radius_m
+    m = task.finger_mass_kg[finger - 1]
+    width = options.approach_window_s / _guess_duration(task)
+
+    def guard(p):
+        hold = options.contact_hold_factor * m * p[f"r{finger}"] * p[f"theta{finger}_dot"] ** 2
+        w = _smoothstep(2 * (p.tau - (1 - width)) / width)
+        return m * p.dot(f"r{finger}_dot") + (floor_N + hold) * w
+    phase.subject_to_path("landing_guard", guard, kind="<=", when=_window_mask(1 - width, 1.0, False, True))
+    phase.subject_to_path("landing_with_rim", lambda p: Rc * p[f"theta{finger}_dot"] - R * p["phi_dot"],
+                          when=_window_mask(1 - width, 1.0, True, False))
+
+
+def _departure_window(task: Task, phase, finger: int, options: PlannerOptions, floor_N: float) -> None:
+    """The departure of `finger`, which lifted off at the start of `phase` (see PlannerOptions): it moves
+    with the rim over the window (at the lift-off itself continuity from the contact phase implies it)
+    and is pulled outward with the floor weighted by a smooth step from 1 at the lift-off to 0 at the
+    window's end."""
+    R, Rc = task.disk_radius_m, task.contact_radius_m
+    m = task.finger_mass_kg[finger - 1]
+    width = options.departure_window_s / _guess_duration(task)
+
+    def pull(p):
+        w = _smoothstep(2 * (width - p.tau) / width)
+        return floor_N * w - m * p.dot(f"r{finger}_dot")
+    phase.subject_to_path("liftoff_departure", pull, kind="<=", when=_window_mask(0.0, width, True, False))
+    phase.subject_to_path("liftoff_with_rim", lambda p: Rc * p[f"theta{finger}_dot"] - R * p["phi_dot"],
+                          when=_window_mask(0.0, width, False, True))
+
+
+def impact_reset(task: Task):
+    """The reset map of the planner's switches: switch j lands finger task.contact_finger(j + 1) with a
+    plastic radial impact, ṙ → 0. The impulse is radial, through the disk's axis: φ̇ and the tangential
+    velocities are unchanged (they match at landing). Identity when landing_speed_m_s = 0."""
+    if task.landing_speed_m_s == 0:
+        return None
+
+    def reset(j, x):
+        col = FINGER[task.contact_finger(j + 1)].r_dot
+        return ca.vertcat(*[0 if i == col else x[i] for i in range(NX)])
+    return reset
 
 
 def _rotation_split(task: Task) -> np.ndarray:
@@ -152,13 +323,21 @@ def _interior(tau: np.ndarray, bound: np.ndarray) -> np.ndarray:
     return np.where((tau > 0) & (tau < 1), bound, -np.inf)
 
 
-def build_problem(task: Task, options: PlannerOptions = PlannerOptions()) -> Problem:
-    """The grasp-gait variational problem for `task` (paper §4), on the general planner."""
+def build_problem(task: Task, options: PlannerOptions = PlannerOptions(), peak_input_N: float | None = None) -> Problem:
+    """The grasp-gait variational problem for `task` (paper §4), on the general planner.
+
+    Args:
+        peak_input_N: the plan's largest input magnitude the noise floor is sized from (default: the
+            task's f_min, the estimate `plan_grasp_gait` starts from).
+    """
     if options.constraints not in CONSTRAINT_SETS:
         raise ValueError(f"unknown constraint set {options.constraints!r}; use one of {CONSTRAINT_SETS}")
     realistic = options.constraints == "realistic"
+    if not realistic and task.landing_speed_m_s != 0:
+        raise ValueError("the paper constraint set plans no-impact landings: use landing_speed_m_s = 0")
     R, Rc, alpha = task.disk_radius_m, task.contact_radius_m, task.workspace_half_angle_rad
     mu, fmin, clear = task.friction_coefficient * options.friction_margin, task.min_normal_force_N, task.clearance_m
+    floor = contact_floor_N(task, options, fmin if peak_input_N is None else peak_input_N) if realistic else 0.0
 
     def dynamics(x, u, z):  # eqs. 17–18 with the contact force z the sticking contact determines
         return finger_disk_rhs(task, x, u, z)
@@ -169,48 +348,51 @@ def build_problem(task: Task, options: PlannerOptions = PlannerOptions()) -> Pro
     ocp = Problem(STATE_NAMES, INPUT_NAMES, CONTACT_FORCE_NAMES, t_initial=0.0, t_final=task.duration_s,
                   min_phase_duration=MIN_PHASE_FRACTION * task.duration_s)
     guesses, switch_guess = _guess(task)
+    phases = []
     for j, mode in enumerate(task.modes):
         c = task.contact_finger(j)
         fr = other(c)
-        ph = ocp.add_phase(mode, dynamics, energy, elements=options.elements)
+        grid = _free_phase_grid(task, options, j)
+        ph = ocp.add_phase(mode, dynamics, energy, elements=options.elements, grid=grid)
+        phases.append(ph)
         # The contact force is the one that keeps the contact finger sticking, r̈ = 0 and (R+ρ)θ̈ = Rφ̈
         # (its position and velocity levels are imposed where it lands); the free finger exerts none
         # (eq. 25). Derived rather than free, the forces cost the NLP no variables or equality rows.
         ph.set_outputs(lambda x, u, c=c: sticking_contact_force(task, x, u, c))
-        if j > 0:  # the landing finger arrives at the rim with matched velocity: no impact (paper §4.1)
-            ph.subject_to_start("landing_radius", lambda p, c=c: p[f"r{c}"] - Rc)
-            ph.subject_to_start("landing_radial_speed", lambda p, c=c: p[f"r{c}_dot"])
-            ph.subject_to_start("landing_sticking", lambda p, c=c: Rc * p[f"theta{c}_dot"] - R * p["phi_dot"])
+        if j > 0:  # finger c lands at this switch
+            _landing_conditions(task, phases[j - 1], ph, c, floor, options.contact_hold_factor)
         for i in FINGERS:  # workspace cones, eq. 20
             ph.bound(f"theta{i}", CONE_AXIS_RAD[i] - alpha, CONE_AXIS_RAD[i] + alpha)
         if realistic:
             lifts = j < task.n_switches  # the contact finger lifts off at this phase's end
-            f_lift = min(options.liftoff_normal_force_N, fmin)
             w = options.unload_fraction
 
             def cone(p, c=c, lifts=lifts):
                 fn_, ft = normal_tangential(p[f"theta{c}"], p[f"F{c}x"], p[f"F{c}y"])
-                lower = fmin
-                if lifts and f_lift < fmin:  # unload toward lift-off
-                    lower = f_lift + (fmin - f_lift) * ca.fmin(1, (1 - p.tau) / w)
+                lower = _unload_profile(p.tau, fmin, floor, w, lifts)
                 hold = options.contact_hold_factor * task.finger_mass_kg[c - 1] * p[f"r{c}"] * p[f"theta{c}_dot"] ** 2
                 return ca.vertcat(lower - fn_, ft - mu * fn_, -ft - mu * fn_, hold - fn_)
             ph.subject_to_path("contact_force_cone", cone, kind="<=")
-            # clear of the disk mid-phase; the bound and its slope vanish at the switches, where the
-            # finger leaves or lands with zero radial speed
+            if grid is not None:  # guarded landing at this phase's end, departure at its start
+                _approach_window(task, ph, fr, options, floor)
+                if j > 0:
+                    _departure_window(task, ph, fr, options, floor)
+            # clear of the disk mid-phase; the bound and its slope vanish at the switches
             ph.bound(f"r{fr}", lambda tau: _interior(tau, Rc + clear * (4 * tau * (1 - tau)) ** 2))
         else:
             ph.bound(f"r{fr}", lambda tau: _interior(tau, np.full_like(tau, Rc)))
         ph.set_guess(guesses[j])
-    ocp.link_phases()
+    ocp.link_phases(impact_reset(task))
     x0 = initial_state(task)
     ocp.subject_to_initial(lambda x: x - x0, name="initial_state")
     # At the end the last phase's contact finger already sits on the rim with matched velocity (its
     # landing conditions and the sticking accelerations imply it), so only φ, φ̇ and the free finger's
-    # landing remain; constraining the rest again would make the equalities linearly dependent.
-    f_last = FINGER[other(task.contact_finger(task.n_switches))]
+    # landing remain; constraining the rest again would make the equalities linearly dependent. The
+    # free finger lands at the end like at a switch: ṙ = −v_n, pushed toward the axis when v_n > 0.
+    last_free = other(task.contact_finger(task.n_switches))
+    f_last = FINGER[last_free]
     final_idx = [PHI, PHI_DOT, f_last.r, f_last.r_dot, f_last.theta_dot]
-    xf = np.array([task.rotation_rad, 0, Rc, 0, 0], float)
+    xf = np.array([task.rotation_rad, 0, Rc, -task.landing_speed_m_s, 0], float)
     ocp.subject_to_final(lambda x: x[final_idx] - xf, name="final_state")
     ocp.set_switch_guess(switch_guess)
     return ocp
@@ -226,8 +408,9 @@ def to_plan(task: Task, res: OCPResult, options: PlannerOptions) -> Plan:
 
 
 def planning_task(task: Task, options: PlannerOptions) -> Task:
-    """The task as planned: the paper's constraint set uses the paper's point fingers (r = R, ρ = 0)."""
-    return task.replace(tip_radius_m=0.0) if options.constraints == "paper" else task
+    """The task as planned: the paper's constraint set uses the paper's point fingers (r = R, ρ = 0) and
+    its no-impact landings (landing_speed_m_s = 0)."""
+    return task.replace(tip_radius_m=0.0, landing_speed_m_s=0.0) if options.constraints == "paper" else task
 
 
 def _solver_options(options: PlannerOptions) -> dict:
@@ -236,8 +419,24 @@ def _solver_options(options: PlannerOptions) -> dict:
     return base
 
 
+def peak_input_N(u: np.ndarray) -> float:
+    """The largest input magnitude of a plan, max |u| over every knot and input column, N (the force
+    noise of the robustness study is a fraction of it)."""
+    return float(np.max(np.abs(u))) if np.size(u) else 0.0
+
+
+def _solve(task: Task, options: PlannerOptions, peak: float) -> OCPResult:
+    nlp = build_problem(task, options, peak_input_N=peak).transcribe(options.transcription)
+    return nlp.solve(options.solver, _solver_options(options) or None)
+
+
 def plan_grasp_gait(task: Task = Task(), options: PlannerOptions = PlannerOptions()) -> Plan:
     """Plan the grasp gait for `task` with exactly task.n_switches switches.
+
+    The noise floor of the contact events (`contact_floor_N`) is sized from the plan's peak input: the
+    first solve assumes f_min; if the plan's peak input exceeds it by more than PEAK_FORCE_RESOLVE_RTOL
+    the task is solved once more with the floor of that peak. `plan.solver` records the floor used
+    (`contact_floor_N`) and the peak it was sized from (`floor_peak_input_N`).
 
     Raises:
         InfeasibleTaskError: the rotation is out of reach with task.n_switches switches.
@@ -247,9 +446,15 @@ def plan_grasp_gait(task: Task = Task(), options: PlannerOptions = PlannerOption
     """
     task = planning_task(task, options)
     check_reachable(task)
-    nlp = build_problem(task, options).transcribe(options.transcription)
-    res = nlp.solve(options.solver, _solver_options(options) or None)
-    return to_plan(task, res, options)
+    peak = task.min_normal_force_N
+    res = _solve(task, options, peak)
+    sized = options.constraints == "realistic" and options.liftoff_normal_force_N is None
+    if sized and res.status is Status.SOLVED and peak_input_N(res.u) > peak * (1 + PEAK_FORCE_RESOLVE_RTOL):
+        peak = peak_input_N(res.u)
+        res = _solve(task, options, peak)
+    plan_ = to_plan(task, res, options)
+    floor = contact_floor_N(task, options, peak) if options.constraints == "realistic" else 0.0
+    return dataclasses.replace(plan_, solver=dict(plan_.solver, contact_floor_N=floor, floor_peak_input_N=peak))
 
 
 def plan(task: Task = Task(), options: PlannerOptions | None = None, *, switches: int | str | None = None,

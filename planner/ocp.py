@@ -108,10 +108,18 @@ class _Constraint:
 class Phase:
     """One discrete state D_j: its dynamics, cost, path and boundary constraints, and its grid."""
 
-    def __init__(self, problem: "Problem", name: str, dynamics: Callable, cost: Callable | None, elements: int):
+    def __init__(self, problem: "Problem", name: str, dynamics: Callable, cost: Callable | None, elements: int,
+                 grid: Sequence[float] | None = None):
+        if grid is not None:
+            grid = np.asarray(grid, float)
+            if grid.ndim != 1 or grid.size < 2 or grid[0] != 0.0 or grid[-1] != 1.0 or np.any(np.diff(grid) <= 0):
+                raise ProblemError(f"phase {name!r}: grid must increase strictly from 0 to 1, got {grid}")
+            elements = grid.size - 1
         if elements < 1:
             raise ProblemError(f"phase {name!r}: elements must be >= 1, got {elements}")
         self.problem, self.name, self.dynamics, self.cost, self.elements = problem, name, dynamics, cost, elements
+        self.grid = np.linspace(0.0, 1.0, elements + 1) if grid is None else grid
+        """(elements + 1,) element boundaries in the phase fraction tau (equal elements by default)."""
         self.path: list[_Constraint] = []
         self.start: list[_Constraint] = []
         self.end: list[_Constraint] = []
@@ -236,6 +244,7 @@ class Problem:
         self.initial: list[_Constraint] = []
         self.final: list[_Constraint] = []
         self.linked = False
+        self.reset: Callable[[int, ca.SX], ca.SX] | None = None
         self.switch_guess: np.ndarray | None = None
 
     @property
@@ -250,16 +259,39 @@ class Problem:
     def nz(self) -> int:
         return len(self.algebraic_names)
 
-    def add_phase(self, name: str, dynamics: Callable, cost: Callable | None = None, elements: int = 30) -> Phase:
-        """Append phase D_j with ẋ = dynamics(x, u, z) and running cost cost(x, u, z) (None: no cost)."""
-        ph = Phase(self, name, dynamics, cost, elements)
+    def add_phase(self, name: str, dynamics: Callable, cost: Callable | None = None, elements: int = 30,
+                  grid: Sequence[float] | None = None) -> Phase:
+        """Append phase D_j with ẋ = dynamics(x, u, z) and running cost cost(x, u, z) (None: no cost).
+
+        `grid` optionally gives the element boundaries in the phase fraction tau (strictly increasing
+        from 0 to 1; it then sets the element count), e.g. shorter elements where constraints act over a
+        short window; default `elements` equal elements.
+        """
+        ph = Phase(self, name, dynamics, cost, elements, grid)
         self.phases.append(ph)
         return ph
 
-    def link_phases(self) -> "Problem":
-        """Continuity of the whole state across every switch (no impact: x(t_i⁻) = x(t_i⁺))."""
+    def link_phases(self, reset: Callable[[int, ca.SX], ca.SX] | None = None) -> "Problem":
+        """Link every phase to the next at its switch: x(t_{j+1}⁺) = reset(j, x(t_{j+1}⁻)).
+
+        Args:
+            reset: the state jump of switch j (phase j → j+1) as a CasADi expression of the state at the
+                end of phase j, e.g. an impact that zeroes a velocity; default identity (continuity,
+                no impact). Components it returns unchanged (the same symbol) are continuous.
+        """
         self.linked = True
+        self.reset = reset
         return self
+
+    def _reset_changes(self, j: int) -> np.ndarray:
+        """(nx,) bool: the state components switch j's reset map changes (False: continuous)."""
+        if self.reset is None:
+            return np.zeros(self.nx, bool)
+        x = ca.SX.sym("x", self.nx)
+        xp = ca.vec(self.reset(j, x))
+        if xp.numel() != self.nx:
+            raise ProblemError(f"reset of switch {j} returns {xp.numel()} components, expected {self.nx}")
+        return np.array([not ca.is_equal(xp[i], x[i]) for i in range(self.nx)])
 
     def subject_to_initial(self, fn: Callable[[ca.SX], ca.SX], name: str = "initial") -> "Problem":
         """Boundary condition α(x(t_0)) = 0 (paper eq. 4)."""
@@ -323,10 +355,10 @@ class NLP:
 
         self.points = []  # per phase: dict of symbolic point matrices and their tau and s
         cost = 0
-        h_s = None
         for j, ph in enumerate(problem.phases):
             n = ph.elements
-            h_s = 1.0 / (P * n)
+            h_tau = np.diff(ph.grid)  # (n,) element lengths in the phase fraction
+            h_s = ca.DM(h_tau / P).T  # (1, n) element lengths in s, broadcast over the state rows
             dur = bounds_t[j + 1] - bounds_t[j]
             dtds = P * dur  # paper §3.2: dt/ds = (N+1)(t_{j+1} - t_j)
             f = ca.Function("F", [xs, us, zs], [ph.dynamics(xs, us, zs)])
@@ -336,7 +368,11 @@ class NLP:
                 npts = 2 * n + 1  # knot, midpoint, knot, ..., interleaved in time order
             else:
                 npts = n + 1
-            tau = np.linspace(0.0, 1.0, npts)
+            if hs:  # knots at the grid, midpoints halfway
+                tau = np.empty(npts)
+                tau[0::2], tau[1::2] = ph.grid, 0.5 * (ph.grid[:-1] + ph.grid[1:])
+            else:
+                tau = ph.grid.copy()
             X = ca.SX.sym(f"X{j}", nx, npts)
             U = ca.SX.sym(f"U{j}", nu, npts)
             zfun = None
@@ -363,12 +399,14 @@ class NLP:
                 knot, mid, nxt = list(range(0, npts - 1, 2)), list(range(1, npts, 2)), list(range(2, npts, 2))
                 Xk, Xm, Xk1 = X[:, knot], X[:, mid], X[:, nxt]
                 Gk, Gm, Gk1 = G[:, knot], G[:, mid], G[:, nxt]
-                self._add_con(f"{ph.name}.collocation_mid", ca.vec(Xm - (Xk + Xk1) / 2 - h_s / 8 * (Gk - Gk1)), 0, 0)
-                self._add_con(f"{ph.name}.collocation", ca.vec(Xk1 - Xk - h_s / 6 * (Gk + 4 * Gm + Gk1)), 0, 0)
+                hx = ca.repmat(h_s, nx, 1)
+                self._add_con(f"{ph.name}.collocation_mid", ca.vec(Xm - (Xk + Xk1) / 2 - hx / 8 * (Gk - Gk1)), 0, 0)
+                self._add_con(f"{ph.name}.collocation", ca.vec(Xk1 - Xk - hx / 6 * (Gk + 4 * Gm + Gk1)), 0, 0)
                 Lk, Lmid, Lk1 = Lm[:, knot], Lm[:, mid], Lm[:, nxt]
                 cost = cost + ca.sum2(h_s / 6 * (Lk + 4 * Lmid + Lk1))
             else:
-                self._add_con(f"{ph.name}.defect", ca.vec(X[:, 1:] - X[:, :-1] - h_s / 2 * (G[:, 1:] + G[:, :-1])), 0, 0)
+                hx = ca.repmat(h_s, nx, 1)
+                self._add_con(f"{ph.name}.defect", ca.vec(X[:, 1:] - X[:, :-1] - hx / 2 * (G[:, 1:] + G[:, :-1])), 0, 0)
                 cost = cost + ca.sum2(h_s / 2 * (Lm[:, 1:] + Lm[:, :-1]))
             # path constraints at every point
             z_pt = zs if zfun is None else zfun(xs, us)
@@ -377,8 +415,8 @@ class NLP:
                 # A cubic lies within the convex hull of its Bézier control points, so a constant bound
                 # that holds at them holds along the whole element (the exported sub-points included),
                 # where two knots on a bound would otherwise let the cubic bulge past it.
-                P1 = X[:, knot] + h_s / 3 * G[:, knot]
-                P2 = X[:, nxt] - h_s / 3 * G[:, nxt]
+                P1 = X[:, knot] + hx / 3 * G[:, knot]
+                P2 = X[:, nxt] - hx / 3 * G[:, nxt]
                 for name, (lo, hi) in ph.state_bounds.items():
                     i = problem._names[name][1]
                     for side, b, sign in (("lower", lo, -1.0), ("upper", hi, 1.0)):
@@ -386,13 +424,15 @@ class NLP:
                             self._add_kind(f"{ph.name}.{name}_{side}@bezier",
                                            sign * (ca.horzcat(P1[i, :], P2[i, :]) - b), "<=")
             prev_names = {c.name for c in problem.phases[j - 1].path} if j > 0 and problem.linked else set()
+            jumps = problem._reset_changes(j - 1) if j > 0 and problem.linked else np.zeros(nx, bool)
             for c in ph.path:
                 expr = ca.vec(c.fn(pt_sym))
                 cf = ca.Function("c", [xs, us, zs, tau_s, dur_s], [expr])
                 lo, hi = 0, npts
                 if c.interior:
                     lo, hi = 1, npts - 1
-                elif c.name in prev_names and not (ca.depends_on(expr, us) or ca.depends_on(expr, zs)):
+                elif c.name in prev_names and not (ca.depends_on(expr, us) or ca.depends_on(expr, zs)) \
+                        and not (jumps.any() and ca.depends_on(expr, xs[np.flatnonzero(jumps).tolist()])):
                     lo = 1  # a state-only constraint already holds at the previous phase's last point
                 idx = [k for k in range(lo, hi) if c.when is None or bool(c.when(tau[k:k + 1])[0])]
                 if not idx:
@@ -405,13 +445,15 @@ class NLP:
                     cf = ca.Function("c", [xs, us, zs, tau_s, dur_s], [ca.vec(c.fn(pt_sym))])
                     self._add_kind(f"{ph.name}.{c.name}", cf(X[:, k], U[:, k], Z[:, k], tau[k], dur), c.kind)
             s0 = j / P
-            self.points.append(dict(X=X, U=U, Z=Z, tau=tau, s=s0 + tau / P, j=j, f=f, n=n))
+            self.points.append(dict(X=X, U=U, Z=Z, tau=tau, s=s0 + tau / P, j=j, f=f, n=n, grid=ph.grid))
             if j == 0:
                 for c in problem.initial:
                     self._add_kind(c.name, ca.vec(c.fn(Point(X[:, 0], U[:, 0], Z[:, 0], None, 0, dur, problem._names))), "==")
         if problem.linked:
             for j in range(P - 1):
                 a, b = self.points[j]["X"][:, -1], self.points[j + 1]["X"][:, 0]
+                if problem.reset is not None:
+                    a = ca.vec(problem.reset(j, a))
                 self._add_con(f"link_{j}_{j + 1}", a - b, 0, 0)
         last = self.points[-1]
         for c in problem.final:
@@ -462,11 +504,12 @@ class NLP:
         p = self.problem
         lb, ub = np.full((tau.size, p.nx), -np.inf), np.full((tau.size, p.nx), np.inf)
         prev = p.phases[j - 1].state_bounds if j > 0 and p.linked else {}
+        jumps = p._reset_changes(j - 1) if j > 0 and p.linked else np.zeros(p.nx, bool)
         for name, (lo, hi) in ph.state_bounds.items():
             i = p._names[name][1]
             lb[:, i] = np.broadcast_to(np.asarray(lo(tau) if callable(lo) else lo, float), tau.shape)
             ub[:, i] = np.broadcast_to(np.asarray(hi(tau) if callable(hi) else hi, float), tau.shape)
-            if name in prev:  # already bounded at the previous phase's last point, the same variable value
+            if name in prev and not jumps[i]:  # already bounded at the previous phase's last point (same value)
                 lb[0, i], ub[0, i] = -np.inf, np.inf
         return lb, ub
 
@@ -592,7 +635,11 @@ class NLP:
             tau = pts["tau"]
             if hs and refine != 2:
                 val, tau = self._refine_hs(pts, val, bt[j + 1] - bt[j], refine)
-            ts.append(bt[j] + tau * (bt[j + 1] - bt[j]))
+            tj = bt[j] + tau * (bt[j + 1] - bt[j])
+            # the phase's first and last points are exactly its switch times: bt[j] + 1·(bt[j+1] − bt[j])
+            # can differ from bt[j+1] by an ulp and make the duplicated switch knot go backwards
+            tj[0], tj[-1] = bt[j], bt[j + 1]
+            ts.append(tj)
             ss.append(j / len(self.points) + tau / len(self.points))
             ph_idx.append(np.full(tau.size, j))
             rows.append(val)
@@ -611,7 +658,8 @@ class NLP:
         Xd = np.asarray(pts["f"].map(X.shape[0])(X.T, U.T, Z.T)).T * duration  # dx/dτ
         k, m, k1 = np.arange(0, 2 * n, 2), np.arange(1, 2 * n, 2), np.arange(2, 2 * n + 1, 2)
         sig = np.arange(refine) / refine  # fraction within an element, excluding its end
-        h = 1.0 / n  # element length in τ
+        grid = pts["grid"]
+        h = np.diff(grid)[:, None, None]  # (n, 1, 1) element lengths in τ
         # cubic Hermite for states, quadratic Lagrange for inputs and algebraic variables
         h00, h10, h01, h11 = hermite_basis(sig)
         l0, lm, l1 = 2 * (sig - 0.5) * (sig - 1), -4 * sig * (sig - 1), 2 * sig * (sig - 0.5)
@@ -620,5 +668,5 @@ class NLP:
         uz = val[:, nx:]
         uzs = l0[None, :, None] * uz[k][:, None] + lm[None, :, None] * uz[m][:, None] + l1[None, :, None] * uz[k1][:, None]
         out = np.concatenate([np.concatenate([xs, uzs], axis=2).reshape(n * refine, -1), val[-1:]], axis=0)
-        tau = np.concatenate([((np.arange(n)[:, None] + sig[None, :]) * h).ravel(), [1.0]])
+        tau = np.concatenate([(grid[:-1, None] + sig[None, :] * h[:, :, 0]).ravel(), [1.0]])
         return out, tau
