@@ -21,7 +21,10 @@ Conventions the replay relies on:
 
 from __future__ import annotations
 
+import dataclasses
+import math
 from pathlib import Path
+from typing import Any, Mapping
 
 import mujoco
 import numpy as np
@@ -93,14 +96,131 @@ XML_PATH = Path(__file__).with_name("two_finger_disk.xml")
 SCENE_PATH = Path(__file__).with_name("scene.xml")
 
 JOINT_NAMES = ("disk_hinge", "finger1_x", "finger1_y", "finger2_x", "finger2_y")
+SLIDE_NAMES = JOINT_NAMES[1:]
+"""The finger slides, in the order of the plan's inputs (u1x, u1y, u2x, u2y)."""
 ACTUATOR_INPUT = {"finger1_x_act": "u1x", "finger1_y_act": "u1y", "finger2_x_act": "u2x", "finger2_y_act": "u2y"}
 """The force motor of each plan input (plan.json's `input_names`)."""
-ACTUATOR_NAMES = tuple(ACTUATOR_INPUT)
+SERVO_SLIDE = {f"{j}_servo": j for j in SLIDE_NAMES}
+"""The position servo (force kp·(ctrl − qpos), ctrl = the planned slide position) on each slide."""
+DAMPER_SLIDE = {f"{j}_damper": j for j in SLIDE_NAMES}
+"""The velocity servo (force kv·(ctrl − qvel), ctrl = the planned slide velocity) on each slide."""
+ACTUATOR_NAMES = tuple(ACTUATOR_INPUT) + tuple(SERVO_SLIDE) + tuple(DAMPER_SLIDE)
+FEEDBACK_SENSOR = {a: f"{a}_force" for a in (*SERVO_SLIDE, *DAMPER_SLIDE)}
+"""The actuatorfrc sensor of each servo: the feedback force it applied, N."""
 
 
 def ctrl_columns(model: mujoco.MjModel, input_names: tuple[str, ...]) -> np.ndarray:
-    """(nu,) for each actuator of `model`, by name, the column of the plan's u it is driven by."""
-    return np.array([input_names.index(ACTUATOR_INPUT[model.actuator(a).name]) for a in range(model.nu)])
+    """(n_motors,) for each force motor of `model` (in actuator order), by name, the column of the
+    plan's u it is driven by; `motor_indices` gives the motors' actuator indices."""
+    return np.array([input_names.index(ACTUATOR_INPUT[model.actuator(a).name]) for a in motor_indices(model)])
+
+
+def motor_indices(model: mujoco.MjModel) -> np.ndarray:
+    """Actuator indices of the four force motors, in actuator order."""
+    return np.array([a for a in range(model.nu) if model.actuator(a).name in ACTUATOR_INPUT], int)
+
+
+def servo_indices(model: mujoco.MjModel) -> tuple[np.ndarray, np.ndarray]:
+    """(position servos, velocity servos): actuator indices in slide order (finger1_x, ..., finger2_y)."""
+    pos = np.array([model.actuator(n).id for n in SERVO_SLIDE], int)
+    vel = np.array([model.actuator(n).id for n in DAMPER_SLIDE], int)
+    return pos, vel
+
+
+def control_matrix(model: mujoco.MjModel, u: np.ndarray, q_ref: np.ndarray | None = None,
+                   qd_ref: np.ndarray | None = None) -> np.ndarray:
+    """(n, nu) ctrl rows: the force motors from the plan's inputs u (n, 4) (columns u1x, u1y, u2x, u2y),
+    the position and velocity servos from the reference slide positions q_ref and velocities qd_ref
+    (n, 4), slide order; servos without a reference get ctrl 0 (idle at zero gain)."""
+    from graspgait.models.state import INPUT_NAMES
+
+    u = np.asarray(u, float)
+    out = np.zeros((u.shape[0], model.nu))
+    out[:, motor_indices(model)] = u[:, ctrl_columns(model, INPUT_NAMES)]
+    pos, vel = servo_indices(model)
+    if q_ref is not None:
+        out[:, pos] = q_ref
+    if qd_ref is not None:
+        out[:, vel] = qd_ref
+    return out
+
+
+def set_servo_gains(model: mujoco.MjModel, kp_N_per_m: tuple[float, float], kd_N_s_per_m: tuple[float, float]) -> None:
+    """Set the servo gains of finger 1 and finger 2 on a compiled model, through the actuators' names
+    (a position actuator applies gainprm[0]·ctrl + biasprm[1]·qpos, a velocity actuator
+    gainprm[0]·ctrl + biasprm[2]·qvel). Zero gains (the generated model's) make the servos idle."""
+    for name, slide in SERVO_SLIDE.items():
+        k = kp_N_per_m[int(slide[6]) - 1]
+        act = model.actuator(name)
+        act.gainprm[0], act.biasprm[1] = k, -k
+    for name, slide in DAMPER_SLIDE.items():
+        k = kd_N_s_per_m[int(slide[6]) - 1]
+        act = model.actuator(name)
+        act.gainprm[0], act.biasprm[2] = k, -k
+
+
+@dataclasses.dataclass(frozen=True)
+class SimSettings:
+    """The simulator's settings (not physics of the task): what `simulate(..., settings=)` varies and
+    report.json records. The defaults are the module constants, each explained above.
+
+    Attributes:
+        timestep_s: integration step.
+        contact_timeconst_s: solref[0] of the finger–disk pairs (MuJoCo raises it to 2 steps).
+        contact_dampratio: solref[1] (1: critically damped; > 1 over-damped).
+        contact_solimp: solimp (dmin, dmax, width_m, midpoint, power).
+        impratio: frictional to normal constraint impedance ratio.
+        integrator: MuJoCo integrator name.
+        cone: "elliptic" or "pyramidal".
+        solver_iterations, solver_tolerance: the constraint solver's Newton iterations and tolerance.
+    """
+
+    timestep_s: float = TIMESTEP_S
+    contact_timeconst_s: float = CONTACT_TIMECONST_S
+    contact_dampratio: float = CONTACT_DAMPRATIO
+    contact_solimp: tuple[float, float, float, float, float] = CONTACT_SOLIMP
+    impratio: float = IMPRATIO
+    integrator: str = INTEGRATOR
+    cone: str = CONE
+    solver_iterations: int = SOLVER_ITERATIONS
+    solver_tolerance: float = SOLVER_TOLERANCE
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "contact_solimp", tuple(float(v) for v in self.contact_solimp))
+        for name in ("timestep_s", "contact_timeconst_s", "contact_dampratio", "impratio", "solver_tolerance"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and v > 0):
+                raise ValueError(f"simulator setting {name}={v!r} is invalid: allowed a finite number > 0")
+        if len(self.contact_solimp) != 5:
+            raise ValueError(f"simulator setting contact_solimp={self.contact_solimp!r} is invalid: allowed 5 numbers")
+        if self.integrator not in ("Euler", "RK4", "implicit", "implicitfast"):
+            raise ValueError(f"simulator setting integrator={self.integrator!r} is invalid: allowed Euler, RK4, "
+                             f"implicit, implicitfast")
+        if self.cone not in ("elliptic", "pyramidal"):
+            raise ValueError(f"simulator setting cone={self.cone!r} is invalid: allowed elliptic or pyramidal")
+        if not (isinstance(self.solver_iterations, int) and self.solver_iterations >= 1):
+            raise ValueError(f"simulator setting solver_iterations={self.solver_iterations!r} is invalid: "
+                             f"allowed an integer >= 1")
+
+    @property
+    def effective_contact_timeconst_s(self) -> float:
+        """The time constant MuJoCo uses: solref[0] raised to 2 timesteps (its stability floor)."""
+        return max(self.contact_timeconst_s, 2 * self.timestep_s)
+
+    def replace(self, **changes: Any) -> "SimSettings":
+        return dataclasses.replace(self, **changes)
+
+    def to_dict(self) -> dict[str, Any]:
+        """report.json's "simulator" block (docs/formats.md)."""
+        d = dataclasses.asdict(self)
+        d["contact_solimp"] = list(self.contact_solimp)
+        d["effective_contact_timeconst_s"] = self.effective_contact_timeconst_s
+        return d
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> "SimSettings":
+        names = {f.name for f in dataclasses.fields(cls)}
+        return cls(**{k: v for k, v in d.items() if k in names})
 
 
 def _f(x: float) -> str:
@@ -140,6 +260,15 @@ _TEMPLATE = """\
         <joint type="slide" damping="0" armature="0" frictionloss="0"/>
         <!-- Force actuators: ctrl is the planner's u_i in N (gear 1), never clipped. -->
         <motor gear="1" ctrllimited="false"/>
+        <default class="servo">
+          <!-- Feedback servos beside each force motor, idle here (kp = kv = 0, set on each actuator: MuJoCo's
+               position shortcut ignores a default-class kp): a tracking replay sets
+               kp = m·w^2 on the position servo (ctrl = planned slide position) and kv = 2·zeta·m·w on the
+               velocity servo (ctrl = planned slide velocity), so the feedback runs inside MuJoCo's step
+               (implicitfast integrates the velocity servo's damping implicitly). -->
+          <position ctrllimited="false"/>
+          <velocity ctrllimited="false"/>
+        </default>
       </default>
       <default class="finger_disk_contact">
         <!-- condim 3: normal + 2 tangential friction. Torsional/rolling friction (condim 4/6) would act
@@ -206,6 +335,14 @@ _TEMPLATE = """\
     <motor name="finger1_y_act" class="finger" joint="finger1_y"/>
     <motor name="finger2_x_act" class="finger" joint="finger2_x"/>
     <motor name="finger2_y_act" class="finger" joint="finger2_y"/>
+    <position name="finger1_x_servo" class="servo" joint="finger1_x" kp="0"/>
+    <position name="finger1_y_servo" class="servo" joint="finger1_y" kp="0"/>
+    <position name="finger2_x_servo" class="servo" joint="finger2_x" kp="0"/>
+    <position name="finger2_y_servo" class="servo" joint="finger2_y" kp="0"/>
+    <velocity name="finger1_x_damper" class="servo" joint="finger1_x" kv="0"/>
+    <velocity name="finger1_y_damper" class="servo" joint="finger1_y" kv="0"/>
+    <velocity name="finger2_x_damper" class="servo" joint="finger2_x" kv="0"/>
+    <velocity name="finger2_y_damper" class="servo" joint="finger2_y" kv="0"/>
   </actuator>
 
   <sensor>
@@ -231,6 +368,15 @@ _TEMPLATE = """\
     <!-- Signed surface gap tip-disk (negative = penetration), reported up to the cutoff. -->
     <distance name="finger1_gap" geom1="finger1_tip" geom2="disk" cutoff="{gap_cutoff}"/>
     <distance name="finger2_gap" geom1="finger2_tip" geom2="disk" cutoff="{gap_cutoff}"/>
+    <!-- The force each feedback servo applied (zero while idle): the replay's u_feedback. -->
+    <actuatorfrc name="finger1_x_servo_force" actuator="finger1_x_servo"/>
+    <actuatorfrc name="finger1_y_servo_force" actuator="finger1_y_servo"/>
+    <actuatorfrc name="finger2_x_servo_force" actuator="finger2_x_servo"/>
+    <actuatorfrc name="finger2_y_servo_force" actuator="finger2_y_servo"/>
+    <actuatorfrc name="finger1_x_damper_force" actuator="finger1_x_damper"/>
+    <actuatorfrc name="finger1_y_damper_force" actuator="finger1_y_damper"/>
+    <actuatorfrc name="finger2_x_damper_force" actuator="finger2_x_damper"/>
+    <actuatorfrc name="finger2_y_damper_force" actuator="finger2_y_damper"/>
   </sensor>
 </mujoco>
 """
@@ -272,21 +418,23 @@ def _check_representable(task: Task) -> None:
             f"use a small tip radius such as 0.001 m to approximate the paper's point fingers")
 
 
-def model_xml(task: Task = Task()) -> str:
-    """The MJCF text (with comments) of the two-finger / disk model for `task`.
+def model_xml(task: Task = Task(), settings: SimSettings | None = None) -> str:
+    """The MJCF text (with comments) of the two-finger / disk model for `task` under `settings`
+    (default `SimSettings()`, the checked-in model's).
 
     Raises:
         ValueError: the task cannot be represented (tip_radius_m = 0 is not a valid sphere).
     """
     _check_representable(task)
+    st = settings or SimSettings()
     R, rho = task.disk_radius_m, task.tip_radius_m
     m1, m2 = task.finger_mass_kg
-    dmin, dmax, width, mid, power = CONTACT_SOLIMP
+    dmin = st.contact_solimp[0]
     return _TEMPLATE.format(
-        timestep=_f(TIMESTEP_S), timeconst=_f(CONTACT_TIMECONST_S), dampratio=_f(CONTACT_DAMPRATIO),
-        integrator=INTEGRATOR, cone=CONE, impratio=_f(IMPRATIO), iterations=SOLVER_ITERATIONS,
-        tolerance=_f(SOLVER_TOLERANCE), dmin=_f(dmin),
-        solimp=" ".join(_f(v) for v in CONTACT_SOLIMP),
+        timestep=_f(st.timestep_s), timeconst=_f(st.contact_timeconst_s), dampratio=_f(st.contact_dampratio),
+        integrator=st.integrator, cone=st.cone, impratio=_f(st.impratio), iterations=st.solver_iterations,
+        tolerance=_f(st.solver_tolerance), dmin=_f(dmin),
+        solimp=" ".join(_f(v) for v in st.contact_solimp),
         tip_radius=_f(rho), mu=_f(task.friction_coefficient),
         disk_mass=_f(DISK_MASS_KG), disk_inertia=_f(task.disk_inertia_kgm2),
         disk_ixx=_f(task.disk_inertia_kgm2 / 2), disk_radius=_f(R),
@@ -308,14 +456,14 @@ def scene_xml() -> str:
     return _SCENE
 
 
-def build_spec(task: Task = Task()) -> mujoco.MjSpec:
-    """An editable `mujoco.MjSpec` of the model for `task` (parsed from `model_xml(task)`)."""
-    return mujoco.MjSpec.from_string(model_xml(task))
+def build_spec(task: Task = Task(), settings: SimSettings | None = None) -> mujoco.MjSpec:
+    """An editable `mujoco.MjSpec` of the model for `task` (parsed from `model_xml(task, settings)`)."""
+    return mujoco.MjSpec.from_string(model_xml(task, settings))
 
 
-def compile_model(task: Task = Task()) -> mujoco.MjModel:
-    """The compiled `mujoco.MjModel` for `task`."""
-    return build_spec(task).compile()
+def compile_model(task: Task = Task(), settings: SimSettings | None = None) -> mujoco.MjModel:
+    """The compiled `mujoco.MjModel` for `task` under `settings` (default `SimSettings()`)."""
+    return build_spec(task, settings).compile()
 
 
 def contact_sensor_layout() -> dict[str, slice]:

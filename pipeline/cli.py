@@ -64,6 +64,11 @@ def _add_plan_options(p: argparse.ArgumentParser) -> None:
     g.add_argument("--friction", type=float, default=1.0, metavar="MU", help="friction coefficient (default 1)")
     g.add_argument("--min-normal-force", type=float, default=0.5, metavar="N",
                    help="least normal force of the finger on the disk, N (default 0.5)")
+    from graspgait.models.task import Task as _T
+
+    g.add_argument("--landing-speed", type=float, default=_T.landing_speed_m_s, metavar="M_S",
+                   help=f"radial speed of a guarded landing, m/s (default {_T.landing_speed_m_s:g}; 0 plans the "
+                        f"paper's no-impact landings)")
     s = p.add_argument_group("planner")
     s.add_argument("--solver", choices=("ipopt", "auglag"), default="ipopt",
                    help="NLP solver: IPOPT (default) or the paper's augmented Lagrangian with Newton steps")
@@ -82,7 +87,7 @@ def _task_from_args(a):
     try:
         return Task(workspace_half_angle_rad=math.radians(a.alpha), rotation_rad=math.radians(a.rotation),
                     duration_s=a.duration, disk_inertia_kgm2=a.inertia, friction_coefficient=a.friction,
-                    min_normal_force_N=a.min_normal_force,
+                    min_normal_force_N=a.min_normal_force, landing_speed_m_s=a.landing_speed,
                     n_switches=a.switches if isinstance(a.switches, int) else 2)
     except TaskError as e:
         raise CliError(str(e), EXIT_BAD_INPUT)
@@ -154,7 +159,37 @@ def do_plan(a, out_path: Path | None):
     return p
 
 
-def do_simulate(plan, out_dir: Path, spawn: bool = False) -> int:
+def _add_sim_options(p: argparse.ArgumentParser) -> None:
+    from graspgait.models.mjcf import SimSettings
+    from graspgait.validate.control import CONTROL_MODES
+
+    d = SimSettings()
+    g = p.add_argument_group("replay")
+    g.add_argument("--control", choices=CONTROL_MODES, default="feedforward",
+                   help="feedforward (default: the plan's forces only, open loop — what validates a plan) or "
+                        "tracking (the plan's forces plus PD feedback on the fingers around the plan)")
+    g.add_argument("--timestep", type=float, default=d.timestep_s, metavar="S",
+                   help=f"MuJoCo timestep, s (default {d.timestep_s:g})")
+    g.add_argument("--contact-timeconst", type=float, default=None, metavar="S",
+                   help=f"contact solref time constant, s (default {d.contact_timeconst_s:g}; MuJoCo raises it "
+                        f"to 2 timesteps)")
+    g.add_argument("--contact-dampratio", type=float, default=d.contact_dampratio, metavar="X",
+                   help=f"contact solref damping ratio (default {d.contact_dampratio:g}; 1 is critical damping)")
+
+
+def _settings_from_args(a):
+    from graspgait.models.mjcf import SimSettings
+
+    try:
+        kw = {"timestep_s": a.timestep, "contact_dampratio": a.contact_dampratio}
+        if a.contact_timeconst is not None:
+            kw["contact_timeconst_s"] = a.contact_timeconst
+        return SimSettings(**kw)
+    except ValueError as e:
+        raise CliError(str(e), EXIT_BAD_INPUT)
+
+
+def do_simulate(plan, out_dir: Path, spawn: bool = False, a=None) -> int:
     """Replay `plan` (a Plan or a plan.json path) in MuJoCo, write report.json and the logs into out_dir,
     print the summary."""
     from graspgait.planner.planfile import PlanFileError
@@ -164,8 +199,10 @@ def do_simulate(plan, out_dir: Path, spawn: bool = False) -> int:
     from graspgait.validate.simulate import simulate
 
     _check_out_dir(out_dir)
+    settings = _settings_from_args(a) if a is not None else None
+    control = a.control if a is not None else "feedforward"
     try:
-        report = simulate(plan, progress=_say)
+        report = simulate(plan, control=control, settings=settings, progress=_say)
     except (PlanFileError, ReplayInputError) as e:
         raise CliError(str(e), EXIT_BAD_INPUT)
     _say("writing report.json, sim.mcap, session.rrd, figure5.png ...")
@@ -179,6 +216,57 @@ def do_simulate(plan, out_dir: Path, spawn: bool = False) -> int:
 
         print(spawn_viewer(paths["rrd"]))
     return EXIT_OK if report.passed else EXIT_VALIDATION_FAILED
+
+
+class _ProgressBar:
+    """A progress bar with ETA on stderr, redrawn in place on a terminal, every 10 % otherwise."""
+
+    WIDTH = 30
+
+    def __init__(self, what: str):
+        self.what, self.tty, self.shown = what, sys.stderr.isatty(), -1
+
+    def __call__(self, done: int, total: int, elapsed_s: float) -> None:
+        step = done * 10 // max(total, 1)
+        if not self.tty and step == self.shown and done != total:
+            return
+        self.shown = step
+        fill = self.WIDTH * done // max(total, 1)
+        eta = elapsed_s / done * (total - done) if done else float("nan")
+        line = (f"[{'#' * fill}{'.' * (self.WIDTH - fill)}] {done}/{total} {self.what}, {elapsed_s:.0f} s elapsed, "
+                f"ETA {eta:.0f} s")
+        print(("\r" + line) if self.tty else line, end="" if self.tty and done < total else "\n",
+              file=sys.stderr, flush=True)
+
+
+def do_robustness(a) -> int:
+    from graspgait.pipeline.robustness import run_study, summary_text, write_study
+    from graspgait.planner.planfile import PlanFileError, load_plan
+
+    if a.trials < 1:
+        raise CliError(f"--trials must be >= 1, got {a.trials}", EXIT_BAD_INPUT)
+    if a.workers is not None and a.workers < 1:
+        raise CliError(f"--workers must be >= 1, got {a.workers}", EXIT_BAD_INPUT)
+    if not a.plan.is_file():
+        raise CliError(f"plan file {str(a.plan)!r} does not exist (make one with graspgait plan)", EXIT_BAD_INPUT)
+    _check_out_dir(a.out)
+    settings = _settings_from_args(a)
+    try:
+        plan = load_plan(a.plan)
+    except PlanFileError as e:
+        raise CliError(str(e), EXIT_BAD_INPUT)
+    from graspgait.pipeline.executor import default_workers
+
+    k = a.workers or default_workers()
+    _say(f"robustness: {a.trials} trials of {a.plan.name} ({a.control}), seed {a.seed}, {k} worker"
+         f"{'s' if k != 1 else ''}")
+    study = run_study(plan, trials=a.trials, seed=a.seed, control=a.control, workers=k, settings=settings,
+                      plan_name=a.plan.name, progress=_ProgressBar("trials"))
+    paths = write_study(study, a.out)
+    print(summary_text(study))
+    print(f"study: {paths['json']}  (figure: {paths['figure']}); {study.wall_time_s:.1f} s on {k} worker"
+          f"{'s' if k != 1 else ''}")
+    return EXIT_OK
 
 
 def do_bench(a) -> int:
@@ -205,10 +293,22 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("plan", type=Path, metavar="PLAN.json")
     s.add_argument("--out", type=Path, default=Path("out"), metavar="DIR", help="output folder (default out)")
     s.add_argument("--spawn", action="store_true", help="open a Rerun viewer on the recording if possible")
+    _add_sim_options(s)
     r = sub.add_parser("run", help="plan then simulate (no arguments: the paper's α = 15° task)")
     _add_plan_options(r)
     r.add_argument("--out", type=Path, default=Path("out"), metavar="DIR", help="output folder (default out)")
     r.add_argument("--spawn", action="store_true", help="open a Rerun viewer on the recording if possible")
+    _add_sim_options(r)
+    m = sub.add_parser("robustness", help="Monte Carlo study of a plan under model error; write robustness.json "
+                                          "and robustness.png")
+    m.add_argument("plan", type=Path, metavar="PLAN.json")
+    m.add_argument("--trials", type=int, default=200, metavar="N", help="number of trials (default 200)")
+    m.add_argument("--seed", type=int, default=0, metavar="S",
+                   help="seed: trial i draws from numpy default_rng([S, i]) (default 0)")
+    m.add_argument("--workers", type=int, default=None, metavar="K",
+                   help="worker processes (default: the number of cores); the results do not depend on it")
+    m.add_argument("--out", type=Path, default=Path("out"), metavar="DIR", help="output folder (default out)")
+    _add_sim_options(m)
     b = sub.add_parser("bench", help="benchmark planning and replay; --json for machine-readable output")
     b.add_argument("--json", action="store_true", help="print one JSON object (docs/formats.md) instead of a table")
     b.add_argument("--runs", type=int, default=5, help="solves per configuration, >= 5 for a median (default 5)")
@@ -231,9 +331,10 @@ def main(argv: list[str] | None = None) -> int:
             if not a.plan.is_file():
                 raise CliError(f"plan file {str(a.plan)!r} does not exist (make one with graspgait plan)",
                                EXIT_BAD_INPUT)
-            return do_simulate(a.plan, a.out, a.spawn)
+            return do_simulate(a.plan, a.out, a.spawn, a)
         if a.command == "run":
             _check_out_dir(a.out)
+            _settings_from_args(a)  # bad simulator settings are refused before planning
             if a.constraints == "paper":
                 raise CliError("run: --constraints paper plans the paper's point fingers (r = R), which a MuJoCo "
                                "sphere cannot represent; reproduce the paper with `graspgait plan --constraints "
@@ -242,7 +343,9 @@ def main(argv: list[str] | None = None) -> int:
             from graspgait.planner.planfile import save_plan
 
             save_plan(p, a.out / "plan.json")
-            return do_simulate(p, a.out, a.spawn)
+            return do_simulate(p, a.out, a.spawn, a)
+        if a.command == "robustness":
+            return do_robustness(a)
         if a.command == "bench":
             if a.runs < 1 or any(n < 2 for n in a.elements):
                 raise CliError("--runs must be >= 1 and --elements >= 2", EXIT_BAD_INPUT)

@@ -118,6 +118,10 @@ def run_case(case: dict[str, Any]) -> dict[str, Any]:
     from graspgait.validate.simulate import simulate
 
     args = case["args"]
+    log = case.get("log")
+    if log:
+        with open(log, "a") as f:
+            f.write(f"start {args}\n")
     a = cli.build_parser().parse_args(["run", *shlex.split(args)])
     task, options = cli._task_from_args(a), cli._options_from_args(a)
     row: dict[str, Any] = {"args": args, "control": case.get("control", "feedforward")}
@@ -147,15 +151,18 @@ def run_case(case: dict[str, Any]) -> dict[str, Any]:
     row.update(status="replayed", passed=report.passed, failed=report.failed, metrics={k: m.get(k) for k in keep},
                events=[(e["finger"], e["kind"], e["error_ms"]) for e in report.switch_events],
                radial=_radial_errors(report), duration_s=p.task.duration_s)
+    if log:
+        with open(log, "a") as f:
+            f.write(f"done {'pass' if report.passed else 'FAIL'} {row['plan_s']:.1f}+{row['simulate_s']:.1f} s {args}\n")
     return row
 
 
 def sweep(args_list: list[str], control: str = "feedforward", settings: dict | None = None,
-          workers: int | None = None, progress=None) -> list[dict[str, Any]]:
+          workers: int | None = None, progress=None, log: str | None = None) -> list[dict[str, Any]]:
     """Run every option string of `args_list`; rows in order (a crashing case has "status": "error")."""
     from graspgait.pipeline.executor import map_ordered
 
-    cases = [{"args": a, "control": control, "settings": settings or {}} for a in args_list]
+    cases = [{"args": a, "control": control, "settings": settings or {}, "log": log} for a in args_list]
     rows = []
     for c, o in zip(cases, map_ordered(run_case, cases, workers=workers, progress=progress)):
         rows.append(o.value if o.ok else {"args": c["args"], "control": control, "status": "error",
@@ -192,12 +199,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--settings", default="", help="SimSettings fields as JSON, e.g. '{\"timestep_s\": 0.001}'")
     ap.add_argument("--workers", type=int, default=None)
     ap.add_argument("--json", default=None, help="write the rows here")
+    ap.add_argument("--log", default=None, help="append a line per case started and finished to this file")
     a = ap.parse_args(argv)
     cases = list(GRID) if a.which == "grid" else random_family(a.n, a.seed)
 
     def bar(done, total, el):
         print(f"\r{done}/{total} {el:.0f} s", end="", file=sys.stderr, flush=True)
-    rows = sweep(cases, a.control, json.loads(a.settings) if a.settings else None, a.workers, bar)
+    rows = sweep(cases, a.control, json.loads(a.settings) if a.settings else None, a.workers, bar, a.log)
     print(file=sys.stderr)
     if a.json:
         from graspgait.models.files import atomic_write_text

@@ -143,6 +143,35 @@ def _table(d: Mapping, names_key: str, data_key: str, required: tuple[str, ...],
     return arr[:, [names.index(s) for s in required]]
 
 
+SWITCH_KNOT_TOL = 1e-6
+"""A solved plan meets its constraints at every knot to this (SI units): the duplicated switch knots agree
+to it (docs/formats.md)."""
+
+
+def _check_switch_knots(task: Task, t: np.ndarray, phase: np.ndarray, x: np.ndarray) -> None:
+    """Each switch is a duplicated knot whose two rows of x agree, except that with guarded landings
+    (landing_speed_m_s > 0) the landing finger's radial speed jumps from −v_n to 0 (plastic impact)."""
+    from graspgait.models.state import FINGER
+
+    ends = np.flatnonzero(np.diff(phase) == 1)
+    for j, k in enumerate(ends, start=1):
+        if abs(t[k + 1] - t[k]) > 1e-9:
+            raise PlanFileError(f"plan switch {j}: the last knot of phase {j - 1} ({t[k]!r} s) and the first of "
+                                f"phase {j} ({t[k + 1]!r} s) must have the same time")
+        want = x[k].copy()
+        if task.landing_speed_m_s > 0:
+            col = FINGER[task.contact_finger(j)].r_dot
+            if abs(x[k, col] + task.landing_speed_m_s) > SWITCH_KNOT_TOL:
+                raise PlanFileError(f"plan switch {j}: the landing finger's radial speed before the switch is "
+                                    f"{x[k, col]:g} m/s, expected -landing_speed_m_s = {-task.landing_speed_m_s:g}")
+            want[col] = 0.0
+        bad = np.flatnonzero(np.abs(x[k + 1] - want) > SWITCH_KNOT_TOL)
+        if bad.size:
+            name = STATE_NAMES[bad[0]]
+            raise PlanFileError(f"plan switch {j}: state {name} jumps from {x[k, bad[0]]:g} to {x[k + 1, bad[0]]:g} "
+                                f"across the duplicated knot (only a guarded landing's radial speed may jump, to 0)")
+
+
 def from_json_dict(d: Any) -> Plan:
     """Validate and convert a plan.json object. Raises PlanFileError with one line on any defect."""
     if not isinstance(d, dict):
@@ -194,6 +223,8 @@ def from_json_dict(d: Any) -> Plan:
         status = Status(d.get("status", solver.get("status", "solved")))
     except ValueError:
         status = Status.FAILED
+    if status is Status.SOLVED:  # a failed solve keeps its last iterate, which need not be consistent
+        _check_switch_knots(task, t, phase, x)
     return Plan(status=status, message=str(d.get("message", "")), task=task, switch_times=sw, t=t,
                      phase=phase.astype(int), x=x, u=u, contact_force=f, cost=float(cost), solver=solver,
                      u_interpolation=d["u_interpolation"],

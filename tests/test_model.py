@@ -35,7 +35,7 @@ def test_model_compiles_and_steps_without_warnings(task):
     data = mujoco.MjData(model)
     rng = np.random.default_rng(0)
     for _ in range(200):
-        data.ctrl[:] = rng.normal(0, 1, 4)
+        data.ctrl[:] = mjcf.control_matrix(model, rng.normal(0, 1, (1, 4)))[0]
         mujoco.mj_step(model, data)
     assert np.all(data.warning.number == 0), data.warning.number
     assert np.all(np.isfinite(data.qpos)) and np.all(np.isfinite(data.qvel))
@@ -83,7 +83,7 @@ def test_physical_constants_come_from_the_task(task):
         assert model.pair_friction[p][:2] == pytest.approx([task.friction_coefficient] * 2, rel=1e-12)
         assert model.pair_dim[p] == 3
     assert np.allclose(model.opt.gravity, 0)
-    assert model.opt.timestep == mjcf.TIMESTEP_S
+    assert model.opt.timestep == mjcf.SimSettings().timestep_s == mjcf.TIMESTEP_S
     # qpos0 is the grasp: slide qpos = world xy of the tip centres
     data = mujoco.MjData(model)
     mujoco.mj_forward(model, data)
@@ -129,8 +129,8 @@ def _finger_qacc(model, data, finger):
 
 
 def _ctrl(model, u):
-    """ctrl from the plan's u, by actuator name."""
-    return u[mjcf.ctrl_columns(model, INPUT_NAMES)]
+    """ctrl from the plan's u, by actuator name (the servos idle)."""
+    return mjcf.control_matrix(model, np.asarray(u)[None, :])[0]
 
 
 @pytest.mark.parametrize("task", [Task(), OTHER_TASK], ids=["default", "other"])

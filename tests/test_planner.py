@@ -136,11 +136,14 @@ def test_default_plan_constraints_at_every_knot(default_plan):
         Fn, Ft = -(Fx * np.cos(th) + Fy * np.sin(th)), -Fx * np.sin(th) + Fy * np.cos(th)
         tau = (p.t[m] - bounds[j]) / (bounds[j + 1] - bounds[j])
         opts = PlannerOptions()
+        floor = p.solver["contact_floor_N"]
+        # the noise floor is sized from the plan's peak input (PlannerOptions.noise_sigmas·σ)
+        assert floor == pytest.approx(opts.noise_sigmas * opts.force_noise_fraction * p.solver["floor_peak_input_N"])
         # min_normal_force_N holds except where the force is unloaded toward a lift-off, and even there
-        # the finger still pushes with at least liftoff_normal_force_N
+        # the finger still pushes with at least the noise floor
         unloading = (tau > 1 - opts.unload_fraction) & (j < task.n_switches)
         assert np.all(Fn[~unloading] >= task.min_normal_force_N - KNOT_CONSTRAINT_TOL)
-        assert np.all(Fn >= opts.liftoff_normal_force_N - KNOT_CONSTRAINT_TOL)
+        assert np.all(Fn >= min(floor, task.min_normal_force_N) - KNOT_CONSTRAINT_TOL)
         assert np.all(np.abs(Ft) <= task.friction_coefficient * Fn + KNOT_CONSTRAINT_TOL)
         assert np.all(np.abs(F[m, f.f]) <= KNOT_CONSTRAINT_TOL), "free finger exerts no force"
         np.testing.assert_allclose(x[m, c.r], Rc, atol=KNOT_CONSTRAINT_TOL)
@@ -150,11 +153,20 @@ def test_default_plan_constraints_at_every_knot(default_plan):
         # the free finger is really clear mid-phase (not just touching)
         mid = (tau > 0.25) & (tau < 0.75)
         assert np.all(x[m, f.r][mid] > Rc + task.clearance_m / 2)
-    # each switch is a duplicated knot with equal state
-    for ts in p.switch_times:
+        # guarded landing: the free finger reaches the rim at the phase's end moving in at v_n
+        assert x[m, f.r][-1] == pytest.approx(Rc, abs=KNOT_CONSTRAINT_TOL)
+        assert x[m, f.r_dot][-1] == pytest.approx(-task.landing_speed_m_s, abs=KNOT_CONSTRAINT_TOL)
+    # each switch is a duplicated knot with equal state, but for the landing finger's radial speed,
+    # which the plastic impact takes from -v_n to 0
+    assert task.landing_speed_m_s > 0
+    for j, ts in enumerate(p.switch_times, start=1):
         k = np.flatnonzero(np.abs(p.t - ts) < 1e-12)
-        assert len(k) == 2 and p.phase[k[1]] == p.phase[k[0]] + 1
-        np.testing.assert_allclose(x[k[0]], x[k[1]], atol=KNOT_CONSTRAINT_TOL)
+        assert len(k) == 2 and p.phase[k[1]] == p.phase[k[0]] + 1 and p.t[k[0]] == p.t[k[1]] == ts
+        col = FINGER[task.contact_finger(j)].r_dot
+        assert x[k[0], col] == pytest.approx(-task.landing_speed_m_s, abs=KNOT_CONSTRAINT_TOL)
+        assert x[k[1], col] == pytest.approx(0.0, abs=KNOT_CONSTRAINT_TOL)
+        same = [i for i in range(len(STATE_NAMES)) if i != col]
+        np.testing.assert_allclose(x[k[0], same], x[k[1], same], atol=KNOT_CONSTRAINT_TOL)
     assert np.all(np.diff(p.t) >= 0) and p.t[0] == 0 and abs(p.t[-1] - task.duration_s) < 1e-12
     assert np.all(np.isfinite(x)) and np.all(np.isfinite(p.u)) and np.all(np.isfinite(F))
 

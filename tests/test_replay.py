@@ -22,7 +22,8 @@ from graspgait.validate.simulate import simulate
 # --- a small synthetic plan (no planner needed) -------------------------------------------------------
 def _toy_plan(task: Task = Task(), u_interpolation: str = "linear") -> Plan:
     """Both fingers resting on a disk at rest, finger 2 pressing with the minimum normal force: the
-    physics is trivial, but the file is a complete, valid plan (two switches)."""
+    physics is trivial, but the file is a complete, valid plan (two switches, no-impact landings)."""
+    task = task.replace(landing_speed_m_s=0.0)
     T = task.duration_s
     sw = np.array([T / 3, 2 * T / 3])
     t = np.array([0, T / 6, sw[0], sw[0], T / 2, sw[1], sw[1], 5 * T / 6, T])

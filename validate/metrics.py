@@ -136,6 +136,8 @@ class Report:
         contact_events: every observed make/break, in time order.
         contact_intervals: each maximal run in contact with its slip (dicts).
         control: how the plan was executed ({"mode": "feedforward"} or the tracking gains).
+        simulator: the simulator settings of the replay (report.json's "simulator").
+        perturbation: the model error of a robustness trial, or None (nominal model).
         duration_s: the plan's duration.
         plan_name: the plan file's name as report.json names it.
         plan: the plan that was replayed.
@@ -154,6 +156,8 @@ class Report:
     plan_name: str
     plan: Plan
     replay: Replay
+    simulator: dict[str, Any] | None = None
+    perturbation: dict[str, Any] | None = None
 
     @property
     def failed(self) -> list[str]:
@@ -171,6 +175,8 @@ class Report:
             "contact_events": [{"time_s": e.time_s, "finger": e.finger, "kind": e.kind} for e in self.contact_events],
             "contact_intervals": [dict(c) for c in self.contact_intervals],
             **({"control": dict(self.control)} if self.control is not None else {}),
+            **({"simulator": dict(self.simulator)} if self.simulator is not None else {}),
+            **({"perturbation": dict(self.perturbation)} if self.perturbation is not None else {}),
             "thresholds": dict(self.thresholds),
             "passed": dict(self.checks),
             "ok": self.passed,
@@ -178,7 +184,8 @@ class Report:
 
 
 def compute_report(plan: Plan, replay: Replay, plan_name: str = "plan.json",
-                   control: dict[str, Any] | None = None) -> Report:
+                   control: dict[str, Any] | None = None, simulator: dict[str, Any] | None = None,
+                   perturbation: dict[str, Any] | None = None) -> Report:
     """Score one replay of `plan`: metrics, planned against observed events, thresholds, verdict."""
     task = plan.task
     t, xs, xp = replay.t, replay.x_sim, replay.x_plan
@@ -255,7 +262,8 @@ def compute_report(plan: Plan, replay: Replay, plan_name: str = "plan.json",
     return Report(passed=all(checks.values()), checks=checks, metrics=m, thresholds=dict(THRESHOLDS),
                   switch_events=tuple(switch_events), contact_events=tuple(observed),
                   contact_intervals=tuple(intervals), control=control,
-                  duration_s=float(task.duration_s), plan_name=str(plan_name), plan=plan, replay=replay)
+                  duration_s=float(task.duration_s), plan_name=str(plan_name), plan=plan, replay=replay,
+                  simulator=simulator, perturbation=perturbation)
 
 
 def report_text(report: Report) -> str:

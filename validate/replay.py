@@ -1,4 +1,10 @@
-"""Open-loop MuJoCo replay of a grasp-gait plan with its feedforward forces.
+"""MuJoCo replay of a grasp-gait plan: open loop with its feedforward forces, or with feedback.
+
+Control modes (`validate.control`): "feedforward" applies the plan's forces only; "tracking" adds
+MuJoCo's own position and velocity servos on each finger slide, fed the planned slide positions and
+velocities as ctrl, so the feedback runs inside the same rollout. A `Perturbation`
+(`validate.perturb`) builds the simulated model from a perturbed task and perturbed simulator settings,
+and adds force noise, a command delay and initial offsets; the plan and the controller stay nominal.
 
 The whole control sequence is computed from the plan up front and the simulation runs in C through
 `mujoco.rollout`, which returns every step's sensor readings; all derived quantities (polar state,
@@ -20,10 +26,21 @@ Initial state: the plan's state at t = 0, except that a finger that pushes at t 
 force > 0) starts at the penetration MuJoCo's soft contact needs to carry that force (a few
 nanometres to micrometres), so the replay neither starts with a contact transient nor reports a
 spurious break/make pair at t = 0.
+
+Servo references (tracking): the planned tip position and velocity at the start of each step; after the
+plan's end the final planned position at rest. In contact the reference is the rim itself: the finger
+sits its penetration depth (nanometres) inside it, which the servo's Kp turns into ~2e-4 of the
+planned normal force (validate.control), so the feedback does not fight the contact.
+
+Commands: rows of ctrl (force motors, servo references) are computed for every step up front; a command
+delay of d steps shifts every row d steps later (the first row fills the gap); force noise is added to
+the force motors only. A duration that is not a whole number of steps is rounded up to the next step
+(the plan holds its final state beyond its end).
 """
 
 from __future__ import annotations
 
+import copy
 import math
 import time
 from typing import Callable
@@ -33,12 +50,15 @@ import numpy as np
 from mujoco import rollout as mj_rollout
 
 from graspgait.models import mjcf
+from graspgait.models.mjcf import SimSettings
 from graspgait.models.state import (FINGER, FINGERS, PHI, PHI_DOT, R_COLS, THETA_COLS, cartesian_to_polar,
                                     normal_tangential, polar_to_cartesian, polar_to_world)
 from graspgait.models.task import Task
 from graspgait.planner.dynamics import dynamics_function
 from graspgait.planner.interp import hermite_sample, knot_interval, sample_knots
 from graspgait.planner.planfile import Plan
+from graspgait.validate.control import Control, resolve_control
+from graspgait.validate.perturb import Perturbation, perturbed_settings, perturbed_task
 from graspgait.validate.types import ContactEvent, Replay
 
 Progress = Callable[[str], None] | None
@@ -46,6 +66,11 @@ Progress = Callable[[str], None] | None
 ROLLOUT_STATE = mujoco.mjtState.mjSTATE_FULLPHYSICS  # what rollout starts from (time, qpos, qvel, act, ...)
 SEED_ITERATIONS = 4  # secant steps to find the initial penetration (force is affine in depth: 2 suffice)
 SETTLE_S = 0.1  # s simulated past the plan's end, holding the final grasp, so its last landing is seen
+REFERENCE_BLEND_S = 0.2
+"""Tracking references join the plan from the fingers' measured initial positions over this time. A
+smooth step's peak acceleration is 6·e0/T²; for the robustness study's initial offsets (3σ = 0.15 mm)
+moving a holding finger and the disk (≈ 2 kg at the default task) that costs 6·1.5e-4/0.2²·2 ≈ 0.045 N,
+within the 20 % friction reserve of a 0.5 N contact (0.1 N); a step would ask Kp·e0 ≈ 1.5 N at once."""
 
 
 class ReplayInputError(ValueError):
@@ -62,31 +87,34 @@ def _sensor(model: mujoco.MjModel, name: str) -> slice:
     return slice(int(s.adr[0]), int(s.adr[0] + s.dim[0]))
 
 
-def _check_plan(plan: Plan, model: mujoco.MjModel | None) -> None:
+def _check_plan(plan: Plan, model: mujoco.MjModel | None, sim_task: Task | None = None) -> None:
     task = plan.task
     if task.tip_radius_m <= 0:
         raise ReplayInputError(
             f"tip_radius_m={task.tip_radius_m!r}: a point finger cannot be a MuJoCo sphere (radius must be > 0); "
             f"plan with a small tip radius, e.g. 0.001 m, to approximate the paper's point fingers")
     if model is not None:
+        want = sim_task or task
         checks = {
-            "disk_radius_m": (float(model.geom("disk").size[0]), task.disk_radius_m),
-            "tip_radius_m": (float(model.geom("finger1_tip").size[0]), task.tip_radius_m),
-            "disk_inertia_kgm2": (float(model.body("disk").inertia[2]), task.disk_inertia_kgm2),
-            "finger_mass_kg[0]": (float(model.body("finger1").mass[0]), task.finger_mass_kg[0]),
-            "finger_mass_kg[1]": (float(model.body("finger2").mass[0]), task.finger_mass_kg[1]),
+            "disk_radius_m": (float(model.geom("disk").size[0]), want.disk_radius_m),
+            "tip_radius_m": (float(model.geom("finger1_tip").size[0]), want.tip_radius_m),
+            "disk_inertia_kgm2": (float(model.body("disk").inertia[2]), want.disk_inertia_kgm2),
+            "finger_mass_kg[0]": (float(model.body("finger1").mass[0]), want.finger_mass_kg[0]),
+            "finger_mass_kg[1]": (float(model.body("finger2").mass[0]), want.finger_mass_kg[1]),
         }
-        for name, (got, want) in checks.items():
-            if not math.isclose(got, want, rel_tol=1e-9, abs_tol=1e-12):
-                raise ReplayInputError(f"the given model has {name}={got:g} but the plan's task has {want:g}; "
+        for name, (got, want_v) in checks.items():
+            if not math.isclose(got, want_v, rel_tol=1e-9, abs_tol=1e-12):
+                raise ReplayInputError(f"the given model has {name}={got:g} but the plan's task has {want_v:g}; "
                                        f"build the model from the plan's task (models.mjcf.compile_model)")
-    dt = mjcf.TIMESTEP_S if model is None else float(model.opt.timestep)
-    n = task.duration_s / dt
-    if abs(n - round(n)) > 1e-6:
-        raise ReplayInputError(f"duration_s={task.duration_s:g} is not a whole number of {dt:g} s steps; "
-                               f"use a duration that is a multiple of the timestep")
-    if task.duration_s / dt > 5e7:
-        raise ReplayInputError(f"duration_s={task.duration_s:g} needs more than 5e7 steps of {dt:g} s")
+
+
+def _n_steps(duration_s: float, dt: float) -> int:
+    """Steps that cover the plan: duration/dt, rounded up unless it is a whole number (to 1e-6)."""
+    n = duration_s / dt
+    steps = int(round(n)) if abs(n - round(n)) <= 1e-6 else int(math.ceil(n))
+    if steps > 5e7:
+        raise ReplayInputError(f"duration_s={duration_s:g} needs more than 5e7 steps of {dt:g} s")
+    return steps
 
 
 def control_averages(plan: Plan, t0: np.ndarray, dt: float) -> np.ndarray:
@@ -197,12 +225,64 @@ def contact_events(t: np.ndarray, in_contact: np.ndarray, initial: np.ndarray) -
 
 
 # --- the replay -----------------------------------------------------------------------------------------
-def replay(plan: Plan, *, model: mujoco.MjModel | None = None, progress: Progress = None) -> Replay:
-    """Replay `plan` open loop in MuJoCo and record the time series (see module docstring).
+def _initial_offsets(x0: np.ndarray, p: Perturbation) -> np.ndarray:
+    """x0 with the perturbation's initial disk angle and finger displacements along the rim."""
+    x0 = x0.copy()
+    x0[PHI] += p.initial_angle_rad
+    for i, off in ((1, p.finger1_offset_m), (2, p.finger2_offset_m)):
+        x0[FINGER[i].theta] += off / x0[FINGER[i].r]
+    return x0
+
+
+def _blend_from_start(q_ref: np.ndarray, qd_ref: np.ndarray, q0: np.ndarray, t: np.ndarray):
+    """Servo references that start at the fingers' actual initial positions q0 (4,) and join the plan
+    smoothly over REFERENCE_BLEND_S (a smooth step), so an initial offset is not corrected by a step."""
+    e0 = q0 - q_ref[0]
+    x = np.clip(t / REFERENCE_BLEND_S, 0.0, 1.0)
+    w = 1 - x * x * (3 - 2 * x)  # 1 → 0, zero slope at both ends
+    wd = -6 * x * (1 - x) / REFERENCE_BLEND_S
+    return q_ref + w[:, None] * e0[None, :], qd_ref + wd[:, None] * e0[None, :]
+
+
+def _delayed(rows: np.ndarray, steps: int) -> np.ndarray:
+    """rows shifted `steps` later in time, the first row filling the gap."""
+    if steps <= 0:
+        return rows
+    return np.vstack([np.repeat(rows[:1], steps, axis=0), rows[:-steps]])
+
+
+def simulation_model(plan: Plan, control: Control, settings: SimSettings, perturbation: Perturbation | None,
+                     model: mujoco.MjModel | None = None) -> mujoco.MjModel:
+    """The model a replay steps: `model` or one generated from the (perturbed) task and settings, with
+    the servo gains of `control` set (on a copy when `model` was given)."""
+    sim_task = plan.task if perturbation is None else perturbed_task(plan.task, perturbation)
+    if model is None:
+        sim_settings = settings if perturbation is None else perturbed_settings(settings, perturbation)
+        try:
+            model = mjcf.compile_model(sim_task, sim_settings)
+        except ValueError as e:  # the task cannot be a MuJoCo model (tip radius 0, ...)
+            raise ReplayInputError(str(e)) from None
+    else:
+        _check_plan(plan, model, sim_task)
+        if control.tracking:
+            model = copy.deepcopy(model)
+    if control.tracking:
+        mjcf.set_servo_gains(model, control.kp_N_per_m, control.kd_N_s_per_m)
+    return model
+
+
+def replay(plan: Plan, *, model: mujoco.MjModel | None = None, control: Control | str | None = None,
+           settings: SimSettings | None = None, perturbation: Perturbation | None = None,
+           progress: Progress = None) -> Replay:
+    """Replay `plan` in MuJoCo and record the time series (see module docstring).
 
     Args:
         plan: the grasp-gait plan; its task defines the model unless `model` is given.
-        model: a compiled model of the same task (e.g. from `models.mjcf.compile_model(plan.task)`).
+        model: a compiled model of the (perturbed) task, e.g. `models.mjcf.compile_model(plan.task)`;
+            default: generated from the task and `settings`.
+        control: "feedforward" (default), "tracking" (the derived gains) or a `Control`.
+        settings: simulator settings of the generated model (default `SimSettings()`).
+        perturbation: model error, noise, delay and initial offsets (default: none).
         progress: called with short status messages.
 
     Raises:
@@ -210,29 +290,44 @@ def replay(plan: Plan, *, model: mujoco.MjModel | None = None, progress: Progres
         ReplayDivergedError: the simulation became non-finite or MuJoCo warned.
     """
     say = progress or (lambda msg: None)
-    _check_plan(plan, model)
+    _check_plan(plan, None)
     task: Task = plan.task
-    if model is None:
-        model = mjcf.compile_model(task)
+    ctl = resolve_control(control, task)
+    settings = settings or SimSettings()
+    model = simulation_model(plan, ctl, settings, perturbation, model)
+    pert = perturbation or Perturbation()
     data = mujoco.MjData(model)
     dt = float(model.opt.timestep)
-    n_steps = int(round(task.duration_s / dt))
-    t = np.arange(n_steps + 1) * dt  # samples t_0 .. t_N = duration; N+1 steps give N+1 sensor rows
+    n_steps = _n_steps(task.duration_s, dt)
+    n_settle = int(round(SETTLE_S / dt))
+    n_run = n_steps + 1 + n_settle
+    t_run = np.arange(n_run) * dt
+    t = t_run[: n_steps + 1]  # samples t_0 .. t_N; N+1 steps give N+1 sensor rows
 
     ctrl = control_averages(plan, t, dt)
-    n_settle = int(round(SETTLE_S / dt))
     u_run = np.vstack([ctrl, np.repeat(hold_controls(plan)[None, :], n_settle, axis=0)])
-    ctrl_run = u_run[:, mjcf.ctrl_columns(model, plan.input_names)]
-    x0 = np.asarray(plan.x[0], float)
+    x_plan_run = sample_plan_states(plan, t_run)
+    x_plan = x_plan_run[: n_steps + 1]
+    x0 = _initial_offsets(np.asarray(plan.x[0], float), pert)
+    q_ref = qd_ref = None
+    if ctl.tracking:
+        x_ref = x_plan_run.copy()
+        x_ref[n_steps + 1:, [PHI_DOT] + [FINGER[i].r_dot for i in FINGERS] + [FINGER[i].theta_dot for i in FINGERS]] = 0
+        pos_ref, vel_ref = polar_to_cartesian(x_ref)
+        q_ref, qd_ref = pos_ref.reshape(n_run, 4), vel_ref.reshape(n_run, 4)  # slide order = input order
+        q_ref, qd_ref = _blend_from_start(q_ref, qd_ref, polar_to_cartesian(x0)[0].reshape(4), t_run)
+    if pert.force_noise_fraction > 0:
+        sigma = pert.force_noise_fraction * float(np.max(np.abs(plan.u)))
+        u_run = u_run + np.random.default_rng(pert.noise_seed).normal(0.0, sigma, u_run.shape)
+    ctrl_run = _delayed(mjcf.control_matrix(model, u_run, q_ref, qd_ref), pert.control_delay_steps)
     x0 = _seed_penetration(model, data, plan, x0, ctrl_run[0])
     _set_plan_state(model, data, x0)
     state0 = np.empty(mujoco.mj_stateSize(model, ROLLOUT_STATE))
     mujoco.mj_getState(model, data, state0, ROLLOUT_STATE)
 
-    say(f"replaying {n_steps} steps of {dt * 1e3:g} ms in MuJoCo {mujoco.__version__}")
+    say(f"replaying {n_steps} steps of {dt * 1e3:g} ms in MuJoCo {mujoco.__version__} ({ctl.mode})")
     wall0 = time.perf_counter()
-    _, sens_run = mj_rollout.rollout(model, data, state0[None, :], ctrl_run[None, :, :],
-                                     nstep=n_steps + 1 + n_settle)
+    _, sens_run = mj_rollout.rollout(model, data, state0[None, :], ctrl_run[None, :, :], nstep=n_run)
     wall = time.perf_counter() - wall0
     sens_run = sens_run[0]
     sens = sens_run[: n_steps + 1]
@@ -246,7 +341,6 @@ def replay(plan: Plan, *, model: mujoco.MjModel | None = None, progress: Progres
     phi, phi_dot = col("disk_angle")[:, 0], col("disk_rate")[:, 0]
     pos = np.stack([np.hstack([col(f"finger{i}_x_pos"), col(f"finger{i}_y_pos")]) for i in FINGERS], axis=1)
     vel = np.stack([np.hstack([col(f"finger{i}_x_vel"), col(f"finger{i}_y_vel")]) for i in FINGERS], axis=1)
-    x_plan = sample_plan_states(plan, t)
     x_sim = cartesian_to_polar(phi, phi_dot, pos, vel, tuple(x_plan[0, THETA_COLS]))
     pos_plan, _ = polar_to_cartesian(x_plan)
 
@@ -263,22 +357,29 @@ def replay(plan: Plan, *, model: mujoco.MjModel | None = None, progress: Progres
         force[:, FINGER[i].f] = np.where(found[:, None], fw[:, :2], 0.0)
         in_contact[:, k] = found & (dist < 0)
         penetration[:, k] = np.where(in_contact[:, k], -dist, 0.0)
+    u_feedback = None
+    if ctl.tracking:  # servo + damper force on each slide, slide order = input order
+        u_feedback = np.column_stack([
+            col(mjcf.FEEDBACK_SENSOR[f"{j}_servo"])[:, 0] + col(mjcf.FEEDBACK_SENSOR[f"{j}_damper"])[:, 0]
+            for j in mjcf.SLIDE_NAMES])
 
     initial = plan.x[0, R_COLS] <= task.contact_radius_m + 1e-9
     # events from the whole run, the settling window included (the plan's last landing is due at its
     # very end); every time series stops at the plan's duration
-    t_run = np.arange(n_steps + 1 + n_settle) * dt
     in_contact_run = np.zeros((len(t_run), 2), bool)
     for k, i in enumerate(FINGERS):
         c = sens_run[:, _sensor(model, f"finger{i}_contact")]
         in_contact_run[:, k] = (c[:, lay["found"]][:, 0] > 0) & (c[:, lay["dist"]][:, 0] < 0)
     events = contact_events(t_run, in_contact_run, initial)
     say(f"replay done: {n_steps / max(wall, 1e-9):.3g} steps/s, {len(events)} contact events")
+    motors = mjcf.motor_indices(model)
+    u_applied = np.zeros_like(ctrl)
+    u_applied[:, mjcf.ctrl_columns(model, plan.input_names)] = ctrl_run[: n_steps + 1][:, motors]
     return Replay(
-        t=t, x_sim=x_sim, x_plan=x_plan, finger_pos_sim=pos, finger_pos_plan=pos_plan, u=ctrl,
+        t=t, x_sim=x_sim, x_plan=x_plan, finger_pos_sim=pos, finger_pos_plan=pos_plan, u=u_applied,
         contact_force_sim=force, contact_force_plan=sample_knots(plan.t, plan.contact_force, t),
         in_contact=in_contact, penetration_m=penetration, mode=planned_mode(plan, t),
-        contact_events=events, timestep_s=dt, wall_time_s=wall)
+        contact_events=events, timestep_s=dt, wall_time_s=wall, u_feedback=u_feedback)
 
 
 def mj_step_rate(model: mujoco.MjModel, n_steps: int = 20000, plan: Plan | None = None) -> float:
@@ -296,7 +397,7 @@ def mj_step_rate(model: mujoco.MjModel, n_steps: int = 20000, plan: Plan | None 
     else:
         dt = float(model.opt.timestep)
         t = np.arange(n_steps) * dt
-        ctrl = control_averages(plan, t, dt)[:, mjcf.ctrl_columns(model, plan.input_names)]
+        ctrl = mjcf.control_matrix(model, control_averages(plan, t, dt))
         x0 = _seed_penetration(model, data, plan, np.asarray(plan.x[0], float), ctrl[0])
         _set_plan_state(model, data, x0)
     step = mujoco.mj_step

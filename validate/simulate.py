@@ -8,26 +8,35 @@ from typing import Callable
 
 import mujoco
 
-from graspgait.models import mjcf
+from graspgait.models.mjcf import SimSettings
 from graspgait.planner.planfile import Plan, load_plan
+from graspgait.validate.control import Control, resolve_control
 from graspgait.validate.metrics import Report, compute_report
-from graspgait.validate.replay import ReplayInputError, replay
+from graspgait.validate.perturb import Perturbation
+from graspgait.validate.replay import replay
 
 
 def simulate(plan: Plan | str | os.PathLike, *, model: mujoco.MjModel | None = None,
+             control: Control | str | None = None, settings: SimSettings | None = None,
+             perturbation: Perturbation | None = None,
              progress: Callable[[str], None] | None = None) -> Report:
-    """Replay `plan` open loop in MuJoCo with its feedforward forces and score it.
+    """Replay `plan` in MuJoCo and score it: open loop with its feedforward forces (the default), or
+    with tracking feedback.
 
     Writes nothing (see `write_logs` for report.json and the recordings).
 
     Args:
         plan: a Plan, or the path of a plan.json (validated on reading).
-        model: a compiled model of the plan's task; default: generated from the plan's task.
+        model: a compiled model of the plan's task; default: generated from the plan's task and `settings`.
+        control: "feedforward" (default), "tracking" (derived gains, `validate.control`) or a `Control`.
+        settings: simulator settings (default `SimSettings()`); recorded in report.json.
+        perturbation: a model error for robustness trials (`validate.perturb`); default none.
         progress: called with short status lines (library code does not print).
 
     Raises:
         PlanFileError: `plan` is a path to an invalid plan file.
         ReplayInputError: the MuJoCo model cannot represent the plan (e.g. tip radius 0).
+        ControlError: an unknown control mode.
 
     Returns:
         The Report: `report.passed` says whether every threshold holds.
@@ -37,12 +46,13 @@ def simulate(plan: Plan | str | os.PathLike, *, model: mujoco.MjModel | None = N
     if not isinstance(plan, Plan):
         plan_name = Path(plan).name
         plan = load_plan(plan)
-    if model is None:
-        try:
-            model = mjcf.compile_model(plan.task)
-        except ValueError as e:  # the task cannot be a MuJoCo model (tip radius 0, ...)
-            raise ReplayInputError(str(e)) from None
+    ctl = resolve_control(control, plan.task)
+    settings = settings or SimSettings()
     say(f"plan: {len(plan.t)} knots, modes {'-'.join(plan.modes)}, "
         f"switches at {', '.join(f'{t:.3f}' for t in plan.switch_times) or 'none'} s")
-    rep = replay(plan, model=model, progress=progress)
-    return compute_report(plan, rep, plan_name=plan_name)
+    rep = replay(plan, model=model, control=ctl, settings=settings, perturbation=perturbation, progress=progress)
+    simulator = settings.to_dict() if model is None else {"model": "given"}
+    if model is None:
+        simulator["timestep_s"] = rep.timestep_s
+    return compute_report(plan, rep, plan_name=plan_name, control=ctl.to_dict(), simulator=simulator,
+                          perturbation=None if perturbation is None else perturbation.to_dict())

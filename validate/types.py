@@ -37,6 +37,8 @@ class Replay:
         contact_events: every observed make/break, in time order.
         timestep_s: the simulator step.
         wall_time_s: wall-clock seconds the stepping loop took.
+        u_feedback: (n, 4) N, the tracking servos' force on each slide (u1x, u1y, u2x, u2y order), kept
+            apart from the feedforward `u`; None for an open-loop (feedforward) replay.
     """
 
     t: np.ndarray
@@ -53,3 +55,4 @@ class Replay:
     contact_events: tuple[ContactEvent, ...]
     timestep_s: float
     wall_time_s: float
+    u_feedback: np.ndarray | None = None
