@@ -107,8 +107,60 @@ def bench_replay(runs: int = 5) -> tuple[dict, dict]:
             {k: med(v) for k, v in stages.items()})
 
 
+def bench_tracking(runs: int = 5) -> dict:
+    """Tracking replay throughput beside the feedforward replay's, same plan and model, steps/s
+    (medians; each replay alone, without metrics)."""
+    from graspgait.planner.grasp import plan_grasp_gait
+    from graspgait.validate.replay import replay
+
+    plan = plan_grasp_gait(Task())
+    rates = {"feedforward": [], "tracking": []}
+    for _ in range(runs):
+        for mode in rates:  # interleaved, so load changes hit both alike
+            rep = replay(plan, control=mode)
+            rates[mode].append((len(rep.t) - 1) / rep.wall_time_s)
+    med = statistics.median
+    ff, tr = med(rates["feedforward"]), med(rates["tracking"])
+    return {"feedforward_steps_per_s": ff, "tracking_steps_per_s": tr, "tracking_to_feedforward_ratio": tr / ff,
+            "runs": runs}
+
+
+def bench_robustness(trials: int = 200, workers: int | None = None, serial_trials: int = 5) -> dict:
+    """A robustness study of the default plan on K workers beside K-way ideal scaling of one trial.
+
+    trial_s_median is the median wall time of one trial (`run_trial`: model build, replay, metrics) run
+    serially in this process, the first `serial_trials` trials of the same study; the study's ideal
+    time is trials × trial_s_median / K and `overhead_ratio` is the study's time over it.
+    """
+    from graspgait.pipeline.executor import default_workers
+    from graspgait.pipeline.robustness import run_study, run_trial
+    from graspgait.planner.grasp import plan_grasp_gait
+    from graspgait.validate.control import resolve_control
+    from graspgait.validate.perturb import DEFAULT_DISTRIBUTION
+    from graspgait.models.mjcf import SimSettings
+
+    plan = plan_grasp_gait(Task())
+    k = workers or default_workers()
+    settings = SimSettings()
+    ctl = resolve_control("tracking", plan.task)
+    serial = []
+    for i in range(serial_trials):
+        job = {"plan": plan, "control": ctl, "settings": settings,
+               "perturbation": DEFAULT_DISTRIBUTION.sample(0, i, settings.timestep_s)}
+        t0 = time.perf_counter()
+        run_trial(job)
+        serial.append(time.perf_counter() - t0)
+    one = statistics.median(serial)
+    study = run_study(plan, trials=trials, seed=0, control="tracking", workers=k)
+    ideal = trials * one / k
+    return {"trials": trials, "workers": k, "control": "tracking", "study_s": study.wall_time_s,
+            "trial_s_median": one, "ideal_s": ideal, "overhead_ratio": study.wall_time_s / ideal,
+            "success_rate": study.success_rate}
+
+
 def run_bench(runs: int = 5, elements: tuple[int, ...] = (30, 60, 120),
-              progress: Callable[[str], None] | None = None) -> dict:
+              progress: Callable[[str], None] | None = None, trials: int = 200,
+              workers: int | None = None) -> dict:
     """The benchmark object `graspgait bench --json` prints (docs/formats.md)."""
     say = progress or (lambda _m: None)
     plan_rows = []
@@ -120,7 +172,13 @@ def run_bench(runs: int = 5, elements: tuple[int, ...] = (30, 60, 120),
     solvers = bench_solvers(runs)
     say(f"bench: replay and run stages, {runs} runs ...")
     replay, stages = bench_replay(runs)
-    return {"plan": plan_rows, "solvers": solvers, "replay": replay, "run_stages_s": stages}
+    say(f"bench: tracking against feedforward replay, {runs} runs ...")
+    tracking = bench_tracking(runs)
+    out = {"plan": plan_rows, "solvers": solvers, "replay": replay, "run_stages_s": stages, "tracking": tracking}
+    if trials > 0:
+        say(f"bench: robustness study, {trials} trials ...")
+        out["robustness"] = bench_robustness(trials, workers)
+    return out
 
 
 def format_table(res: dict) -> str:
@@ -143,4 +201,13 @@ def format_table(res: dict) -> str:
                  f"({rp['logging_s'] / rp['replay_s']:.2f}× replay), figure5.png {rp['figure_s']:.3f} s")
     st = res["run_stages_s"]
     lines.append("run stages (median s): " + ", ".join(f"{k} {v:.3f}" for k, v in st.items()))
+    tr = res.get("tracking")
+    if tr:
+        lines.append(f"tracking replay: {tr['tracking_steps_per_s']:,.0f} steps/s vs feedforward "
+                     f"{tr['feedforward_steps_per_s']:,.0f} steps/s (ratio {tr['tracking_to_feedforward_ratio']:.2f})")
+    rb = res.get("robustness")
+    if rb:
+        lines.append(f"robustness: {rb['trials']} {rb['control']} trials on {rb['workers']} workers in "
+                     f"{rb['study_s']:.1f} s; one trial {rb['trial_s_median']:.3f} s, ideal {rb['ideal_s']:.1f} s "
+                     f"(ratio {rb['overhead_ratio']:.2f}); success {100 * rb['success_rate']:.1f} %")
     return "\n".join(lines)

@@ -272,7 +272,8 @@ def do_robustness(a) -> int:
 def do_bench(a) -> int:
     from graspgait.pipeline.bench import format_table, run_bench
 
-    res = run_bench(runs=a.runs, elements=tuple(a.elements), progress=None if a.json else _say)
+    res = run_bench(runs=a.runs, elements=tuple(a.elements), progress=None if a.json else _say, trials=a.trials,
+                    workers=a.workers)
     if a.json:
         print(json.dumps(res, indent=1))
     else:
@@ -314,6 +315,10 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--runs", type=int, default=5, help="solves per configuration, >= 5 for a median (default 5)")
     b.add_argument("--elements", type=int, nargs="+", default=[30, 60, 120], metavar="N",
                    help="elements per phase to benchmark (default 30 60 120)")
+    b.add_argument("--trials", type=int, default=200, metavar="N",
+                   help="trials of the robustness-study row (default 200; 0 skips it)")
+    b.add_argument("--workers", type=int, default=None, metavar="K",
+                   help="workers of the robustness-study row (default: the number of cores)")
     return top
 
 
@@ -347,8 +352,8 @@ def main(argv: list[str] | None = None) -> int:
         if a.command == "robustness":
             return do_robustness(a)
         if a.command == "bench":
-            if a.runs < 1 or any(n < 2 for n in a.elements):
-                raise CliError("--runs must be >= 1 and --elements >= 2", EXIT_BAD_INPUT)
+            if a.runs < 1 or any(n < 2 for n in a.elements) or a.trials < 0 or (a.workers is not None and a.workers < 1):
+                raise CliError("--runs must be >= 1, --elements >= 2, --trials >= 0 and --workers >= 1", EXIT_BAD_INPUT)
             return do_bench(a)
     except CliError as e:
         print(f"error: {e}", file=sys.stderr)

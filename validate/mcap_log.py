@@ -15,6 +15,8 @@ Topics (t = simulated time since the start of the run; log_time = publish_time =
     /tracking_error             graspgait.TrackingError  LOG_RATE_HZ    sim − plan per state, finger position error
     /plan/contact, /sim/contact graspgait.Contact        LOG_RATE_HZ    F1x..F2y, normal, |tangential|, μ·normal, ...
     /input                      graspgait.Input          LOG_RATE_HZ    feedforward forces u1x..u2y
+    /feedback                   graspgait.Input          LOG_RATE_HZ    tracking feedback forces u1x..u2y
+                                                                        (only in a tracking replay)
     /tf                         foxglove.FrameTransforms SCENE_RATE_HZ  world→disk (simulated φ), world→disk_plan
     /scene/dynamic              foxglove.SceneUpdate     SCENE_RATE_HZ  fingers (sim, plan ghost), force arrows
     /points/fingers             foxglove.PointCloud      SCENE_RATE_HZ  the four finger tips as points
@@ -86,6 +88,8 @@ STATIC_TOPICS = {"/scene/static": "foxglove.SceneUpdate", "/points/disk": "foxgl
                  "/points/disk_plan": "foxglove.PointCloud", "/points/workspace": "foxglove.PointCloud"}
 EVENT_TOPICS = {"/events": "foxglove.Log"}
 TOPICS = {**NUMERIC_TOPICS, **SCENE_TOPICS, **STATIC_TOPICS, **EVENT_TOPICS}
+FEEDBACK_TOPICS = {"/feedback": "graspgait.Input"}
+"""Written only when the replay has a feedback force (tracking): the servos' force, apart from /input."""
 
 def _numeric_file_descriptor() -> descriptor_pb2.FileDescriptorProto:
     fdp = descriptor_pb2.FileDescriptorProto(name="graspgait/telemetry.proto", package="graspgait",
@@ -199,6 +203,7 @@ def numeric_tables(plan: Plan, replay: Replay, idx: np.ndarray) -> dict[str, np.
         "/sim/contact": _contact_table(replay.contact_force_sim[idx], xs[:, THETA_COLS], replay.in_contact[idx],
                                        replay.penetration_m[idx], mu),
         "/input": np.asarray(replay.u, float)[idx],
+        **({"/feedback": np.asarray(replay.u_feedback, float)[idx]} if replay.u_feedback is not None else {}),
     }
 
 
@@ -476,7 +481,7 @@ def write_mcap(plan: Plan, replay: Replay, path: str | os.PathLike, *, rate_hz: 
         "task": json.dumps(task.to_dict(), sort_keys=True),
     }
     # merge every topic into one time-ordered stream (stable: topic order breaks ties)
-    order_topics = list(TOPICS)
+    order_topics = list(TOPICS) + [tp for tp in FEEDBACK_TOPICS if tp in payloads]
     all_t = np.concatenate([payloads[tp][0] for tp in order_topics])
     all_rank = np.concatenate([np.full(payloads[tp][0].size, r) for r, tp in enumerate(order_topics)])
     all_seq = np.concatenate([np.arange(payloads[tp][0].size) for tp in order_topics])
@@ -484,7 +489,7 @@ def write_mcap(plan: Plan, replay: Replay, path: str | os.PathLike, *, rate_hz: 
     for tp in order_topics:
         datas += payloads[tp][1]
     order = np.lexsort((all_rank, all_t))
-    data = mcap_bytes(schemas, {tp: TOPICS[tp] for tp in order_topics}, metadata,
+    data = mcap_bytes(schemas, {tp: {**TOPICS, **FEEDBACK_TOPICS}[tp] for tp in order_topics}, metadata,
                              channel=all_rank[order] + 1, log_time=all_t[order], sequence=all_seq[order],
                              payloads=[datas[i] for i in order.tolist()])
     atomic_write_bytes(path, data)

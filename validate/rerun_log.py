@@ -14,6 +14,7 @@ Entity tree (the blueprint's views are rooted at these):
     plots/velocities      paper Fig. 5(b): φ̇, θ̇1, θ̇2 in deg/s, plan and MuJoCo
     plots/tracking_error  φ error (deg), finger position errors (mm)
     plots/contact/finger1, plots/contact/finger2   normal, |tangential| and μ·normal (N), sim and plan
+    plots/feedback        the tracking servos' force u1x..u2y (N), beside the feedforward (tracking only)
     modes/planned         StateChange lane of the planned mode (D1/D2, which finger holds the disk)
     modes/contact         StateChange lanes of the observed contacts of finger 1 and finger 2
     events                TextLog: contact make/break, planned switches, switch-timing errors, verdict
@@ -67,7 +68,7 @@ def _recording_id(plan: Plan, replay: Replay) -> str:
     return str(h)
 
 
-def _blueprint():
+def _blueprint(feedback: bool = False):
     import rerun.blueprint as rrb
 
     R = 1.0  # the camera distance below is in disk radii
@@ -82,7 +83,9 @@ def _blueprint():
             rrb.TimeSeriesView(origin="plots/contact/finger1", name="Finger 1 contact force vs friction cone (N)"),
             rrb.TimeSeriesView(origin="plots/contact/finger2", name="Finger 2 contact force vs friction cone (N)"),
         ),
-        row_shares=[3, 3, 2, 3],
+        *([rrb.TimeSeriesView(origin="plots/feedback", name="Forces: feedforward and tracking feedback (N)")]
+          if feedback else []),
+        row_shares=[3, 3, 2, 3] + ([2] if feedback else []),
     )
     left = rrb.Vertical(
         scene,
@@ -130,7 +133,7 @@ def write_rrd(plan: Plan, replay: Replay, report: Report | None, path: str | os.
     """
     with atomic_path(path) as tmp:
         rec = rr.RecordingStream(APPLICATION_ID, recording_id=_recording_id(plan, replay), send_properties=True)
-        rec.save(str(tmp), default_blueprint=_blueprint())
+        rec.save(str(tmp), default_blueprint=_blueprint(replay.u_feedback is not None))
         _log_all(rec, rr, plan, replay, report)
         rec.flush()
         rec.disconnect()
@@ -220,6 +223,12 @@ def _log_all(rec, rr, plan: Plan, replay: Replay, report: Report | None) -> None
                 ["normal plan", "normal MuJoCo", "|tangential| plan", "|tangential| MuJoCo", "μ·normal MuJoCo"],
                 [_FINGER_RGB[i], _light(_FINGER_RGB[i]), _MARK_RGB, _light(_MARK_RGB), _NEUTRAL_RGB],
                 [_PLAN_W, _SIM_W, _PLAN_W, _SIM_W, 1.0])
+    if replay.u_feedback is not None:  # the feedback force, kept apart from the feedforward one
+        ff, fb = np.asarray(replay.u, float)[ip], np.asarray(replay.u_feedback, float)[ip]
+        names = [f"{n} {k}" for n in ("u1x", "u1y", "u2x", "u2y") for k in ("feedforward", "feedback")]
+        vals = np.column_stack([c for j in range(4) for c in (ff[:, j], fb[:, j])])
+        colors = [c for j in range(4) for c in (_FINGER_RGB[j // 2], _light(_FINGER_RGB[j // 2]))]
+        _series(rec, rr, "plots/feedback", tp, vals, names, colors, [_PLAN_W, _SIM_W] * 4)
 
     # --- modes, contacts, events, report ---------------------------------------------------------------
     starts = np.concatenate([[0.0], np.asarray(plan.switch_times, float)])
