@@ -15,6 +15,7 @@ figures the landing and lift-off margins are derived from).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import shlex
@@ -108,6 +109,29 @@ def _radial_errors(report) -> dict[str, list[float]]:
     return out
 
 
+def open_loop_growth(plan) -> float:
+    """Σ_j λ_j·T_j over the contact phases: the e-foldings by which an open-loop replay amplifies an error.
+
+    A finger that pushes the disk with a world-fixed force F toward the axis is unstable in rolling: turned
+    by δ with the disk, the force gains a tangential part F·δ, so (R+ρ)·(m + I/R²)·δ̈ = F·δ, growth rate
+    λ = sqrt(F / ((R+ρ)(m + I/R²))) with F the planned push (−u·e_r, its mean over the phase).
+    """
+    from graspgait.models.state import FINGER, PolarFrame
+
+    task = plan.task
+    bounds = np.concatenate([[0.0], plan.switch_times, [task.duration_s]])
+    total = 0.0
+    for j in range(task.n_switches + 1):
+        c = task.contact_finger(j)
+        f = FINGER[c]
+        m = plan.phase == j
+        u_r, _ = PolarFrame(plan.x[m, f.theta]).to_polar(plan.u[m, f.ux], plan.u[m, f.uy])
+        push = max(float(np.mean(-u_r)), 0.0)
+        inertia = task.finger_mass_kg[c - 1] + task.disk_inertia_kgm2 / task.disk_radius_m**2
+        total += math.sqrt(push / (task.contact_radius_m * inertia)) * (bounds[j + 1] - bounds[j])
+    return total
+
+
 def run_case(case: dict[str, Any]) -> dict[str, Any]:
     """Plan and replay one case {"args": "...", "control": "feedforward"|"tracking", "settings": {...}}
     as `graspgait run` would; a row of figures (module docstring). Picklable, for the executor."""
@@ -124,6 +148,8 @@ def run_case(case: dict[str, Any]) -> dict[str, Any]:
             f.write(f"start {args}\n")
     a = cli.build_parser().parse_args(["run", *shlex.split(args)])
     task, options = cli._task_from_args(a), cli._options_from_args(a)
+    if case.get("max_solve_s"):  # a measurement budget: a solve that needs more counts as "no plan"
+        options = dataclasses.replace(options, solver_options=(("ipopt.max_cpu_time", float(case["max_solve_s"])),))
     row: dict[str, Any] = {"args": args, "control": case.get("control", "feedforward")}
     t0 = time.perf_counter()
     try:
@@ -132,6 +158,7 @@ def run_case(case: dict[str, Any]) -> dict[str, Any]:
         return {**row, "status": "infeasible", "passed": False, "failed": ["plan"], "message": str(e)}
     row["plan_s"] = time.perf_counter() - t0
     row["n_switches"] = p.task.n_switches
+    row["open_loop_growth"] = open_loop_growth(p) if p.ok else None
     if not p.ok:
         return {**row, "status": "no plan", "passed": False, "failed": ["plan"], "message": p.message}
     kw = {}
@@ -154,15 +181,18 @@ def run_case(case: dict[str, Any]) -> dict[str, Any]:
     if log:
         with open(log, "a") as f:
             f.write(f"done {'pass' if report.passed else 'FAIL'} {row['plan_s']:.1f}+{row['simulate_s']:.1f} s {args}\n")
+            f.write("row " + json.dumps(row) + "\n")
     return row
 
 
 def sweep(args_list: list[str], control: str = "feedforward", settings: dict | None = None,
-          workers: int | None = None, progress=None, log: str | None = None) -> list[dict[str, Any]]:
+          workers: int | None = None, progress=None, log: str | None = None,
+          max_solve_s: float | None = None) -> list[dict[str, Any]]:
     """Run every option string of `args_list`; rows in order (a crashing case has "status": "error")."""
     from graspgait.pipeline.executor import map_ordered
 
-    cases = [{"args": a, "control": control, "settings": settings or {}, "log": log} for a in args_list]
+    cases = [{"args": a, "control": control, "settings": settings or {}, "log": log, "max_solve_s": max_solve_s}
+             for a in args_list]
     rows = []
     for c, o in zip(cases, map_ordered(run_case, cases, workers=workers, progress=progress)):
         rows.append(o.value if o.ok else {"args": c["args"], "control": control, "status": "error",
@@ -200,12 +230,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--workers", type=int, default=None)
     ap.add_argument("--json", default=None, help="write the rows here")
     ap.add_argument("--log", default=None, help="append a line per case started and finished to this file")
+    ap.add_argument("--max-solve-s", type=float, default=None, help="IPOPT CPU-time budget per solve, s")
     a = ap.parse_args(argv)
     cases = list(GRID) if a.which == "grid" else random_family(a.n, a.seed)
 
     def bar(done, total, el):
         print(f"\r{done}/{total} {el:.0f} s", end="", file=sys.stderr, flush=True)
-    rows = sweep(cases, a.control, json.loads(a.settings) if a.settings else None, a.workers, bar, a.log)
+    rows = sweep(cases, a.control, json.loads(a.settings) if a.settings else None, a.workers, bar, a.log,
+                 a.max_solve_s)
     print(file=sys.stderr)
     if a.json:
         from graspgait.models.files import atomic_write_text

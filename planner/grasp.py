@@ -189,6 +189,12 @@ def _guess_duration(task: Task) -> float:
     return task.duration_s / (task.n_switches + 1)
 
 
+def _window_widths(task: Task, options: PlannerOptions, j: int) -> tuple[float, float]:
+    """(departure, approach) window widths of phase j in its phase fraction (no departure in phase 0)."""
+    dur = _guess_duration(task)
+    return (options.departure_window_s / dur if j > 0 else 0.0), options.approach_window_s / dur
+
+
 def _smoothstep(x):
     """0 for x <= 0, 1 for x >= 1, 3x² − 2x³ between (zero slope at both ends); numpy or CasADi."""
     if isinstance(x, (int, float, np.ndarray, np.generic)):
@@ -209,17 +215,24 @@ def _approach_window(task: Task, phase, finger: int, options: PlannerOptions, fl
 
     Over the window the finger moves with the rim, (R+ρ)·θ̇ = R·φ̇ (a state constraint: the inputs stay
     continuous where it begins; at the landing itself the contact phase's start imposes it), and
-    pushes toward the axis with floor + hold_factor·m·r·θ̇² weighted by w, a smooth step from 0 at the
-    window's start to 1 over its first half (a push that began abruptly would need a jump of u).
+    pushes toward the axis with min(floor + hold_factor·m·r·θ̇², m·v_n/(0.75·window)) weighted by w, a
+    smooth step from 0 at the window's start to 1 over its first half (a push that began abruptly would
+    need a jump of u).
     """
     R, Rc = task.disk_radius_m, task.contact_radius_m
     m = task.finger_mass_kg[finger - 1]
     width = options.approach_window_s / _guess_duration(task)
 
+    # The push may not exceed what still lets the finger descend through the whole window: a push that
+    # over 3/4 of the window (the smooth step's weight) changed ṙ by more than v_n would have it rise at
+    # the window's start. Fast tasks (large θ̇, so a large hold) are capped there instead of infeasible.
+    cap = m * task.landing_speed_m_s / (0.75 * options.approach_window_s)
+
     def guard(p):
         hold = options.contact_hold_factor * m * p[f"r{finger}"] * p[f"theta{finger}_dot"] ** 2
         w = _smoothstep(2 * (p.tau - (1 - width)) / width)
-        return m * p.dot(f"r{finger}_dot") + (floor_N + hold) * w
+        room = max(cap - floor_N, 0.0)  # the hold, saturated smoothly at what the cap leaves
+        return m * p.dot(f"r{finger}_dot") + (min(floor_N, cap) + hold * room / (hold + room + 1e-12)) * w
     phase.subject_to_path("landing_guard", guard, kind="<=", when=_window_mask(1 - width, 1.0, False, True))
     phase.subject_to_path("landing_with_rim", lambda p: Rc * p[f"theta{finger}_dot"] - R * p["phi_dot"],
                           when=_window_mask(1 - width, 1.0, True, False))
@@ -377,8 +390,15 @@ def build_problem(task: Task, options: PlannerOptions = PlannerOptions(), peak_i
                 _approach_window(task, ph, fr, options, floor)
                 if j > 0:
                     _departure_window(task, ph, fr, options, floor)
-            # clear of the disk mid-phase; the bound and its slope vanish at the switches
-            ph.bound(f"r{fr}", lambda tau: _interior(tau, Rc + clear * (4 * tau * (1 - tau)) ** 2))
+            # clear of the disk mid-phase; the bound and its slope vanish at the switches (with guarded
+            # landings: at the edges of the approach and departure windows, where the windows' own
+            # constraints shape the path near the rim)
+            lo, hi = _window_widths(task, options, j) if grid is not None else (0.0, 0.0)
+
+            def clearance(tau, lo=lo, hi=hi):
+                s = np.clip((tau - lo) / (1 - lo - hi), 0.0, 1.0)
+                return _interior(tau, Rc + clear * (4 * s * (1 - s)) ** 2)
+            ph.bound(f"r{fr}", clearance)
         else:
             ph.bound(f"r{fr}", lambda tau: _interior(tau, np.full_like(tau, Rc)))
         ph.set_guess(guesses[j])

@@ -13,7 +13,7 @@ from graspgait.models.task import Task, TaskError
 from oracles import reintegrate
 from graspgait.planner.dynamics import finger_disk_rhs
 from graspgait.planner.grasp import InfeasibleTaskError, PlannerOptions, build_problem, plan_grasp_gait
-from graspgait.planner.ocp import Problem
+from graspgait.planner.ocp import HS_EXPORT_REFINE, Problem
 from graspgait.models.state import (CONE_AXIS_RAD, CONTACT_FORCE_NAMES, FINGER, FINGERS, INPUT_NAMES, PHI, PHI_DOT,
                                     STATE_NAMES)
 from graspgait.planner.ocp import Status
@@ -121,7 +121,9 @@ def test_default_plan_converges_with_paper_behaviour(default_plan):
 
 
 def test_default_plan_constraints_at_every_knot(default_plan):
-    """Friction cone, minimum normal force, workspace, clearance, sticking contact, at every knot."""
+    """Friction cone, minimum normal force, workspace, clearance, sticking contact, at every collocation
+    point (Hermite–Simpson element knots and midpoints: every HS_EXPORT_REFINE/2-th exported row; the
+    rows between are the transcription's interpolation)."""
     p, task = default_plan, default_plan.task
     Rc, R, a = task.contact_radius_m, task.disk_radius_m, task.workspace_half_angle_rad
     x, F = p.x, p.contact_force
@@ -129,7 +131,8 @@ def test_default_plan_constraints_at_every_knot(default_plan):
         assert np.all(np.abs(x[:, FINGER[i].theta] - CONE_AXIS_RAD[i]) <= a + KNOT_CONSTRAINT_TOL)
     bounds = np.concatenate([[0.0], p.switch_times, [task.duration_s]])
     for j in range(task.n_switches + 1):
-        m = p.phase == j
+        rows = np.flatnonzero(p.phase == j)
+        m = rows[::HS_EXPORT_REFINE // 2]
         c, f = FINGER[task.contact_finger(j)], FINGER[3 - task.contact_finger(j)]
         th = x[m, c.theta]
         Fx, Fy = F[m, c.fx], F[m, c.fy]
@@ -148,12 +151,18 @@ def test_default_plan_constraints_at_every_knot(default_plan):
         assert np.all(np.abs(F[m, f.f]) <= KNOT_CONSTRAINT_TOL), "free finger exerts no force"
         np.testing.assert_allclose(x[m, c.r], Rc, atol=KNOT_CONSTRAINT_TOL)
         np.testing.assert_allclose(Rc * x[m, c.theta_dot], R * x[m, PHI_DOT], atol=KNOT_CONSTRAINT_TOL)
-        clear = Rc + task.clearance_m * (4 * tau * (1 - tau)) ** 2
+        # the clearance bump spans the phase between its departure and approach windows (sized from the
+        # guessed phase length), zero with zero slope at their edges
+        guess = task.duration_s / (task.n_switches + 1)
+        lo, hi = (opts.departure_window_s / guess if j > 0 else 0.0), opts.approach_window_s / guess
+        sb = np.clip((tau - lo) / (1 - lo - hi), 0.0, 1.0)
+        clear = Rc + task.clearance_m * (4 * sb * (1 - sb)) ** 2
         assert np.all(x[m, f.r] >= clear - KNOT_CONSTRAINT_TOL)
         # the free finger is really clear mid-phase (not just touching)
         mid = (tau > 0.25) & (tau < 0.75)
         assert np.all(x[m, f.r][mid] > Rc + task.clearance_m / 2)
         # guarded landing: the free finger reaches the rim at the phase's end moving in at v_n
+        assert m[-1] == rows[-1]  # the phase's last row is a knot
         assert x[m, f.r][-1] == pytest.approx(Rc, abs=KNOT_CONSTRAINT_TOL)
         assert x[m, f.r_dot][-1] == pytest.approx(-task.landing_speed_m_s, abs=KNOT_CONSTRAINT_TOL)
     # each switch is a duplicated knot with equal state, but for the landing finger's radial speed,
