@@ -66,7 +66,7 @@ class Task:
     duration_s: float = 10.0
     n_switches: int = 2
     clearance_m: float = 0.01
-    landing_speed_m_s: float = 0.005
+    landing_speed_m_s: float = 0.003
 
     def __post_init__(self) -> None:
         masses = self.finger_mass_kg

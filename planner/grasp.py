@@ -88,7 +88,7 @@ class PlannerOptions:
     contact_hold_factor: float = 8.0
     # Fraction of μ the plan may use: at the edge of its cone a soft friction contact creeps, and the tip
     # slides off the rim (seen as chatter in fast tasks).
-    friction_margin: float = 0.8
+    friction_margin: float = 0.6
     # Guarded landings (landing_speed_m_s > 0): over the last approach_window_s before a landing the free
     # finger moves with the rim tangentially (equal tangential acceleration) and pushes toward the axis
     # with at least the noise floor plus the contact hold, so a finger that touches early stays on and

@@ -118,7 +118,7 @@ def test_switch_knot_rule_of_plan_files(default_plan, tmp_path):
     with pytest.raises(PlanFileError, match="phi_dot jumps"):
         from_json_dict(bad)
     bad = json.loads(json.dumps(d))
-    bad["task"]["landing_speed_m_s"] = 0.004  # the knots say 0.005
+    bad["task"]["landing_speed_m_s"] = 0.004  # the knots say 0.003
     with pytest.raises(PlanFileError, match="radial speed before the switch"):
         from_json_dict(bad)
     assert t[k] == t[k + 1]
