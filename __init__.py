@@ -8,6 +8,7 @@ The package face — everything a script needs::
     task = Task(workspace_half_angle_rad=math.radians(15), rotation_rad=math.radians(60))
     p = plan(task, switches="auto")          # the variational planner; p.switch_times, p.cost
     report = simulate(p)                     # MuJoCo replay of the plan's feedforward forces
+    tracked = simulate(p, control="tracking")  # ... with feedback around the plan
     print(report.passed, report.metrics["final_angle_error_deg"])
     write_logs(report, "out")                # report.json, sim.mcap, session.rrd, figure5.png
 
@@ -36,11 +37,19 @@ _EXPORTS = {
     "Report": "graspgait.validate.metrics",
     "ReplayInputError": "graspgait.validate.replay",
     "write_logs": "graspgait.validate.logs",
+    "SimSettings": "graspgait.models.mjcf",
+    "Control": "graspgait.validate.control",
+    "Perturbation": "graspgait.validate.perturb",
+    "run_study": "graspgait.pipeline.robustness",
 }
 __all__ = ["__version__", *_EXPORTS]
 
 if TYPE_CHECKING:  # pragma: no cover - for type checkers and IDEs only
+    from graspgait.models.mjcf import SimSettings
     from graspgait.models.task import Task, TaskError
+    from graspgait.pipeline.robustness import run_study
+    from graspgait.validate.control import Control
+    from graspgait.validate.perturb import Perturbation
     from graspgait.planner.grasp import InfeasibleTaskError, PlannerOptions, plan
     from graspgait.planner.ocp import Status
     from graspgait.planner.planfile import Plan, PlanFileError, load_plan, save_plan

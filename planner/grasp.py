@@ -98,6 +98,11 @@ class PlannerOptions:
     approach_window_s: float = 0.04
     departure_window_s: float = 0.02
     window_elements: int = 4
+    # A finger that has just landed pushes with at least landing_push_s_inv × m × v_n over the departure
+    # window (the other finger's), so the impact cannot rebound: at damping ratio 1 (the robustness
+    # study's lowest) drop tests need 0.5 N at 3 mm/s with a 1 kg finger (≈ 170 s⁻¹ × m·v_n); 250 s⁻¹
+    # keeps a 1.5× margin. 0 disables it.
+    landing_push_s_inv: float = 250.0
 
 
 PEAK_FORCE_RESOLVE_RTOL = 0.1
@@ -187,6 +192,11 @@ def _free_phase_grid(task: Task, options: PlannerOptions, j: int) -> np.ndarray 
 
 def _guess_duration(task: Task) -> float:
     return task.duration_s / (task.n_switches + 1)
+
+
+def landing_push_N(task: Task, options: PlannerOptions, finger: int) -> float:
+    """The least normal force of `finger` just after a guarded landing, N (see PlannerOptions)."""
+    return options.landing_push_s_inv * task.finger_mass_kg[finger - 1] * task.landing_speed_m_s
 
 
 def _window_widths(task: Task, options: PlannerOptions, j: int) -> tuple[float, float]:
@@ -379,10 +389,14 @@ def build_problem(task: Task, options: PlannerOptions = PlannerOptions(), peak_i
         if realistic:
             lifts = j < task.n_switches  # the contact finger lifts off at this phase's end
             w = options.unload_fraction
+            push = landing_push_N(task, options, c) if (j > 0 and grid is not None) else 0.0
+            push_width = _window_widths(task, options, j)[0] if push > 0 else 1.0
 
-            def cone(p, c=c, lifts=lifts):
+            def cone(p, c=c, lifts=lifts, push=push, push_width=push_width):
                 fn_, ft = normal_tangential(p[f"theta{c}"], p[f"F{c}x"], p[f"F{c}y"])
                 lower = _unload_profile(p.tau, fmin, floor, w, lifts)
+                if push > 0:  # just landed: press hard enough that the impact cannot rebound
+                    lower = ca.fmax(lower, push * _smoothstep(2 * (push_width - p.tau) / push_width))
                 hold = options.contact_hold_factor * task.finger_mass_kg[c - 1] * p[f"r{c}"] * p[f"theta{c}_dot"] ** 2
                 return ca.vertcat(lower - fn_, ft - mu * fn_, -ft - mu * fn_, hold - fn_)
             ph.subject_to_path("contact_force_cone", cone, kind="<=")

@@ -58,6 +58,12 @@ def test_one_switch_at_25_deg_solves(tmp_path):
     (["simulate", "does-not-exist.json"], "does not exist"),
     (["run", "--constraints", "paper"], "point fingers"),
     (["plan", "--out", "."], "is a directory"),
+    (["run", "--timestep", "0"], "timestep_s"),
+    (["run", "--control", "pid"], "invalid choice"),
+    (["run", "--landing-speed", "-1"], "landing_speed_m_s"),
+    (["robustness", "missing.json"], "does not exist"),
+    (["robustness", "missing.json", "--trials", "0"], "--trials"),
+    (["bench", "--trials", "-1"], "--trials"),
 ])
 def test_bad_options_exit_2_with_one_line(argv, fragment, capsys, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
@@ -71,8 +77,10 @@ def test_console_script_help_documents_options():
     exe = Path(sys.executable).with_name("graspgait")
     cmd = [str(exe)] if exe.exists() else [sys.executable, "-m", "pipeline.cli"]
     out = subprocess.run(cmd + ["plan", "--help"], capture_output=True, text=True, check=True).stdout
-    for opt in ("--alpha", "--switches", "--solver", "--transcription", "--elements", "--constraints", "--out"):
-        assert opt in out
+    for opt in ("--alpha", "--switches", "--solver", "--transcription", "--elements", "--constraints", "--out",
+                "--landing-speed", "--control", "--timestep", "--contact-timeconst", "--contact-dampratio"):
+        assert opt in out.replace("\n", " ") or opt in subprocess.run(
+            cmd + ["run", "--help"], capture_output=True, text=True, check=True).stdout
 
 
 @pytest.mark.parametrize("content, fragment", [

@@ -201,11 +201,20 @@ def _seed_penetration(model, data, plan: Plan, x0: np.ndarray, u0: np.ndarray) -
 
 def hold_controls(plan: Plan) -> np.ndarray:
     """(4,) N, controls after the plan ends: each finger pushes min_normal_force_N toward the disk axis
-    from its planned final angle, the grasp a controller would hold (no torque on the disk)."""
+    from its planned final angle, the grasp a controller would hold (no torque on the disk); the finger
+    that lands at the end pushes at least its landing push (`planner.grasp.landing_push_N`), as it would
+    after a landing at a switch."""
+    from graspgait.planner.grasp import PlannerOptions, landing_push_N
+
+    task = plan.task
+    last = 3 - task.contact_finger(task.n_switches)
     u = np.zeros(len(plan.input_names))
     for i in FINGERS:
         f = FINGER[i]
-        u[f.ux], u[f.uy] = polar_to_world(plan.x[-1, f.theta], -plan.task.min_normal_force_N, 0.0)
+        push = task.min_normal_force_N
+        if i == last:
+            push = max(push, landing_push_N(task, PlannerOptions(), i))
+        u[f.ux], u[f.uy] = polar_to_world(plan.x[-1, f.theta], -push, 0.0)
     return u
 
 

@@ -51,8 +51,6 @@ def simulate(plan: Plan | str | os.PathLike, *, model: mujoco.MjModel | None = N
     say(f"plan: {len(plan.t)} knots, modes {'-'.join(plan.modes)}, "
         f"switches at {', '.join(f'{t:.3f}' for t in plan.switch_times) or 'none'} s")
     rep = replay(plan, model=model, control=ctl, settings=settings, perturbation=perturbation, progress=progress)
-    simulator = settings.to_dict() if model is None else {"model": "given"}
-    if model is None:
-        simulator["timestep_s"] = rep.timestep_s
+    simulator = settings.to_dict() if model is None else {"model": "given", "timestep_s": rep.timestep_s}
     return compute_report(plan, rep, plan_name=plan_name, control=ctl.to_dict(), simulator=simulator,
                           perturbation=None if perturbation is None else perturbation.to_dict())
