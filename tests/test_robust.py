@@ -128,7 +128,7 @@ def test_guarded_plan_windows_hold_at_their_points(default_plan):
     """In the approach window before each landing the free finger moves with the rim and pushes in; in
     the departure window after each lift-off it moves with the rim and is pulled out."""
     from graspgait.planner.dynamics import dynamics_function
-    from graspgait.planner.grasp import PlannerOptions
+    from graspgait.planner.grasp import PlannerOptions, landing_push_N
 
     p, task, opts = default_plan, default_plan.task, PlannerOptions()
     R, Rc = task.disk_radius_m, task.contact_radius_m
@@ -155,6 +155,12 @@ def test_guarded_plan_windows_hold_at_their_points(default_plan):
             assert depart.sum() >= 3
             assert np.abs(Rc * x[depart, free.theta_dot] - R * x[depart, PHI + 1]).max() < KNOT_TOL
             assert mass * a[np.flatnonzero(tau == 0)[0], free.r_dot] >= floor - KNOT_TOL  # pulled out
+            # the finger that has just landed presses hard enough not to rebound
+            c = FINGER[task.contact_finger(j)]
+            k0 = col[np.flatnonzero(tau == 0)[0]]
+            fn0 = -(p.contact_force[k0, c.fx] * math.cos(p.x[k0, c.theta])
+                    + p.contact_force[k0, c.fy] * math.sin(p.x[k0, c.theta]))
+            assert fn0 >= landing_push_N(task, opts, task.contact_finger(j)) - KNOT_TOL
 
 
 # --- control ----------------------------------------------------------------------------------------------
