@@ -38,18 +38,26 @@ _EXPORTS = {
     "Report": "graspgait.validate.metrics",
     "ReplayInputError": "graspgait.validate.replay",
     "write_logs": "graspgait.validate.logs",
+    "SimSettings": "graspgait.models.mjcf",
+    "Control": "graspgait.validate.control",
+    "Perturbation": "graspgait.validate.perturb",
+    "run_study": "graspgait.pipeline.robustness",
 }
 __all__ = ["__version__", *_EXPORTS]
 
 if TYPE_CHECKING:  # pragma: no cover - for type checkers and IDEs only
     from graspgait.models.limits import LimitError
+    from graspgait.models.mjcf import SimSettings
     from graspgait.models.task import Task, TaskError
+    from graspgait.pipeline.robustness import run_study
     from graspgait.planner.grasp import InfeasibleTaskError, PlannerOptions, plan
     from graspgait.planner.ocp import Status
     from graspgait.planner.planfile import Plan, PlanFileError, load_plan, save_plan
     from graspgait.validate.logs import write_logs
     from graspgait.validate.metrics import Report
     from graspgait.validate.replay import ReplayInputError
+    from graspgait.validate.control import Control
+    from graspgait.validate.perturb import Perturbation
     from graspgait.validate.simulate import simulate
 
 

@@ -28,6 +28,9 @@ treats a mass or inertia as zero (a task must be one MuJoCo can simulate)."""
 SIM_MAX_VALUE = 1e10
 """Largest magnitude of any task number: MuJoCo's mjMAXVAL, beyond which the simulator flags a value as
 bad. Within [SIM_MIN_VALUE, SIM_MAX_VALUE] every product the planner and the replay form stays finite."""
+MAX_LANDING_SPEED_M_S = 0.05
+"""The fastest guarded landing a Task accepts, m/s: beyond it the soft contact rebounds even under a
+0.5 N push (measured in MuJoCo at the finger mass of 1 kg; see README "Guarded landings")."""
 
 
 class TaskError(ValueError):
@@ -111,6 +114,9 @@ class Task:
         n_switches: number of contact-mode switches; modes alternate D1, D2, D1, ... from D1.
         clearance_m: the free finger's minimum clearance above the disk at mid-phase; the bound
             shrinks smoothly (as (4τ(1−τ))², τ the phase fraction) to zero at the switches.
+        landing_speed_m_s: v_n, the radial speed at which a free finger lands on the disk (a guarded
+            landing: a plastic radial impact at the switch). 0 plans the paper's no-impact landings
+            (tangential arrival with matched velocity).
     """
 
     disk_radius_m: float = 1.0
@@ -124,6 +130,7 @@ class Task:
     duration_s: float = 10.0
     n_switches: int = 2
     clearance_m: float = 0.01
+    landing_speed_m_s: float = 0.003
 
     def __post_init__(self) -> None:
         # Types first, before any arithmetic: a string, bool, container or None is never a number, and
@@ -162,6 +169,8 @@ class Task:
         _check_range("duration_s", self.duration_s, low=lo, high=hi, unit="s", why=sim)
         _check_range("clearance_m", self.clearance_m, low=0.0, high=R, high_open=True, unit="m",
                      why="smaller than disk_radius_m")
+        _check_range("landing_speed_m_s", self.landing_speed_m_s, low=0.0, high=MAX_LANDING_SPEED_M_S, unit="m/s",
+                     why="0 plans no-impact landings; faster landings rebound")
         _check_range("n_switches", self.n_switches, low=0, high=MAX_SWITCHES)
         a = self.workspace_half_angle_rad
         if not (self.rotation_rad > 0 and self.reaches(MAX_SWITCHES)):
@@ -224,7 +233,7 @@ class Task:
         """Inverse of `to_dict`, strict: every field of Task must be present, of its JSON kind.
 
         The required fields and their kinds come from the dataclass itself (a field added to Task is
-        required at once). A float field takes a JSON number (not a bool, not a string); an int field a
+        required at once, unless LEGACY_DEFAULTS gives the value older files meant). A float field takes a JSON number (not a bool, not a string); an int field a
         JSON number with an integral value; `finger_mass_kg` a list of two numbers. Unknown keys are
         ignored; `modes`, if present, must equal the modes `n_switches` gives.
 
@@ -234,6 +243,7 @@ class Task:
         if not isinstance(d, Mapping):
             raise TaskError(f"task must be a JSON object with the fields {field_names()}, got "
                             f"{_kind(d)}")
+        d = {**{k: v for k, v in LEGACY_DEFAULTS.items() if k not in d}, **d}
         missing = [n for n in field_names() if n not in d]
         if missing:
             raise TaskError(f"task lacks required fields {missing} (every field of graspgait.Task is required)",
@@ -246,6 +256,11 @@ class Task:
                 raise TaskError(f"task field modes={modes!r} is invalid: allowed {list(task.modes)} "
                                 f"(alternating from D1, n_switches + 1 long)", "modes", modes)
         return task
+
+
+LEGACY_DEFAULTS = {"landing_speed_m_s": 0.0}
+"""Fields added after plan files were first written, with the value an older file meant: a plan from
+before guarded landings has no landing_speed_m_s and lands without impact (0)."""
 
 
 def field_names() -> list[str]:

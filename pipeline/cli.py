@@ -108,6 +108,11 @@ def _add_plan_options(p) -> None:
                    help="friction coefficient (default 1)")
     g.add_argument("--min-normal-force", type=_number(" of newtons"), default=0.5,
                    metavar="N", help="least normal force of the finger on the disk, N (default 0.5)")
+    from graspgait.models.task import Task
+
+    g.add_argument("--landing-speed", type=_number(" of m/s"), default=Task.landing_speed_m_s, metavar="M_S",
+                   help=f"radial speed of a guarded landing, m/s (default {Task.landing_speed_m_s:g}; 0 plans the "
+                        f"paper's no-impact landings)")
     s = p.add_argument_group("planner")
     s.add_argument("--solver", choices=("ipopt", "auglag"), default="ipopt",
                    help="NLP solver: IPOPT (default) or the paper's augmented Lagrangian with Newton steps")
@@ -119,6 +124,39 @@ def _add_plan_options(p) -> None:
     s.add_argument("--constraints", choices=CONSTRAINT_SETS, default="realistic",
                    help="realistic (default: unilateral contact, friction cone, clearance) or paper "
                         "(the paper's bilateral contact without friction limit, point fingers r = R)")
+
+
+def _add_sim_options(p) -> None:
+    from graspgait.models.mjcf import SimSettings
+    from graspgait.validate.control import CONTROL_MODES
+
+    d = SimSettings()
+    g = p.add_argument_group("replay")
+    g.add_argument("--control", choices=CONTROL_MODES, default="feedforward",
+                   help="feedforward (default: the plan's forces only, open loop — what validates a plan) or "
+                        "tracking (the plan's forces plus PD feedback on the fingers around the plan)")
+    g.add_argument("--timestep", type=_number(" of seconds"), default=d.timestep_s, metavar="S",
+                   help=f"MuJoCo timestep, s (default {d.timestep_s:g}); the duration must be a whole number of steps")
+    g.add_argument("--contact-timeconst", type=_number(" of seconds"), default=d.contact_timeconst_s, metavar="S",
+                   help=f"contact solref time constant, s (default {d.contact_timeconst_s:g}; MuJoCo raises it "
+                        f"to 2 timesteps)")
+    g.add_argument("--contact-dampratio", type=_number(""), default=d.contact_dampratio, metavar="X",
+                   help=f"contact solref damping ratio (default {d.contact_dampratio:g}; 1 is critical damping)")
+
+
+def _settings_from_args(a):
+    from graspgait.models.mjcf import SimSettings
+
+    try:
+        return SimSettings(timestep_s=a.timestep, contact_timeconst_s=a.contact_timeconst,
+                           contact_dampratio=a.contact_dampratio)
+    except ValueError as e:
+        option = {"timestep_s": "--timestep", "contact_timeconst_s": "--contact-timeconst",
+                  "contact_dampratio": "--contact-dampratio"}
+        text = str(e)
+        for field, opt in option.items():
+            text = text.replace(f"simulator setting {field}=", f"{opt} ")
+        raise CliError(text, EXIT_BAD_INPUT) from None
 
 
 def build_parser():
@@ -137,11 +175,32 @@ def build_parser():
     s.add_argument("--out", type=Path, default=Path("out"), metavar="DIR", help="output folder (default out)")
     s.add_argument("--spawn", action="store_true", help="open a Rerun viewer on the recording if possible")
     s.add_argument("--video", action="store_true", help=_VIDEO_HELP)
+    _add_sim_options(s)
     r = sub.add_parser("run", help="plan then simulate (no arguments: the paper's α = 15° task)")
     _add_plan_options(r)
     r.add_argument("--out", type=Path, default=Path("out"), metavar="DIR", help="output folder (default out)")
     r.add_argument("--spawn", action="store_true", help="open a Rerun viewer on the recording if possible")
     r.add_argument("--video", action="store_true", help=_VIDEO_HELP)
+    _add_sim_options(r)
+    m = sub.add_parser("robustness", help="Monte Carlo study of a plan under model error; robustness.json + "
+                                          "robustness.png",
+                       description="Replay a plan in many perturbed MuJoCo models (docs/formats.md lists the "
+                                   "distribution) and score each trial by report.json's thresholds.")
+    m.add_argument("plan", type=Path, metavar="PLAN.json")
+    m.add_argument("--trials", type=_count(), default=200, metavar="N", help="number of trials (default 200)")
+    m.add_argument("--seed", type=_count(), default=0, metavar="S",
+                   help="seed: trial i draws from numpy default_rng([S, i]) (default 0)")
+    m.add_argument("--out", type=Path, default=Path("robustness"), metavar="DIR",
+                   help="output folder (default robustness)")
+    m.add_argument("--executor", choices=("local", "ray"), default="local",
+                   help="local processes (default) or a Ray cluster (pip install 'graspgait[ray]')")
+    m.add_argument("--address", metavar="auto|ray://HOST:PORT",
+                   help="with --executor ray: join a running cluster (default: start a private local one)")
+    m.add_argument("--workers", type=_count(), default=None, metavar="K",
+                   help="worker processes (default: the core count); the results do not depend on it")
+    m.add_argument("--task-timeout", type=_number(" of seconds"), metavar="S",
+                   help="record a trial that runs longer as failed (timed out)")
+    _add_sim_options(m)
     w = sub.add_parser("sweep", help="plan (and replay) every task of a grid; sweep.parquet + sweep.png",
                        description="Plan every task of a grid of options, optionally replay each plan, on local "
                                    "processes or a Ray cluster.")
@@ -167,6 +226,10 @@ def build_parser():
                    help="solves per configuration, >= 5 for a median (default 5)")
     b.add_argument("--elements", type=_count(), nargs="+", default=[30, 60, 120], metavar="N",
                    help="elements per phase to benchmark (default 30 60 120)")
+    b.add_argument("--trials", type=_count(), default=200, metavar="N",
+                   help="trials of the robustness-study row (default 200; 0 skips it)")
+    b.add_argument("--workers", type=_count(), default=None, metavar="K",
+                   help="workers of the robustness-study row (default: the core count)")
     c = sub.add_parser("cache", help="the planner's compiled kernels on disk: info (default) or clear")
     c.add_argument("action", nargs="?", choices=("info", "clear"), default="info",
                    help="info: where the cache is and what it holds; clear: remove every compiled library")
@@ -182,6 +245,7 @@ _OPTION_OF = {  # Task field -> (option, attribute of the parsed args, SI -> opt
     "friction_coefficient": ("--friction", "friction", 1.0, ""),
     "min_normal_force_N": ("--min-normal-force", "min_normal_force", 1.0, " N"),
     "n_switches": ("--switches", "switches", 1.0, ""),
+    "landing_speed_m_s": ("--landing-speed", "landing_speed", 1.0, " m/s"),
 }
 
 
@@ -217,7 +281,7 @@ def _task_from_args(a):
     try:
         return Task(workspace_half_angle_rad=math.radians(a.alpha), rotation_rad=math.radians(a.rotation),
                     duration_s=a.duration, disk_inertia_kgm2=a.inertia, friction_coefficient=a.friction,
-                    min_normal_force_N=a.min_normal_force,
+                    min_normal_force_N=a.min_normal_force, landing_speed_m_s=a.landing_speed,
                     n_switches=a.switches if isinstance(a.switches, int) else 2)
     except TaskError as e:
         raise _option_error(e.field, a, e.low, e.high, e.low_open, e.high_open, e.why, fallback=str(e)) from None
@@ -245,13 +309,12 @@ def _options_from_args(a, task):
     return options
 
 
-def _replay_steps(duration_s: float, subject: str) -> None:
+def _replay_steps(duration_s: float, subject: str, timestep_s: float) -> None:
     """Refuse, before any work, a duration the replay cannot run (not whole steps, or beyond the budget)."""
-    from graspgait.models import mjcf
     from graspgait.models.limits import LimitError, replay_steps
 
     try:
-        replay_steps(duration_s, mjcf.TIMESTEP_S)
+        replay_steps(duration_s, timestep_s)
     except LimitError as e:
         raise CliError(f"{subject} {e.reason}", EXIT_BAD_INPUT) from None
 
@@ -432,7 +495,7 @@ def do_plan(a, out_path):
     return p
 
 
-def _simulate(plan):
+def _simulate(plan, control: str = "feedforward", settings=None):
     """Replay `plan` in memory; a plan the simulator cannot run is bad input (exit 2)."""
     import warnings
 
@@ -449,7 +512,7 @@ def _simulate(plan):
         with warnings.catch_warnings(record=True) as caught:  # numerical warnings are not the user's to read
             warnings.simplefilter("always")
             try:
-                report = simulate(plan, progress=_say)
+                report = simulate(plan, control=control, settings=settings, progress=_say)
             except (ReplayInputError, PlanFileError) as e:
                 raise CliError(str(e), EXIT_BAD_INPUT) from None
             except ReplayDivergedError as e:
@@ -466,12 +529,12 @@ def _simulate(plan):
     return report
 
 
-def _replayable(plan) -> None:
+def _replayable(plan, settings) -> None:
     """What the replay will refuse, said before anything is simulated or written."""
     if not plan.ok:
         raise CliError(f"plan status is {plan.status.value!r} ({plan.message or 'no message'}): only a solved plan "
                        f"can be replayed; plan again with graspgait plan", EXIT_BAD_INPUT)
-    _replay_steps(plan.task.duration_s, f"the plan's duration_s = {plan.task.duration_s!r} s")
+    _replay_steps(plan.task.duration_s, f"the plan's duration_s = {plan.task.duration_s!r} s", settings.timestep_s)
 
 
 def _check_video() -> None:
@@ -522,12 +585,13 @@ def _write_outputs(report, out_dir, spawn: bool, plan_line: str | None = None, v
     return EXIT_OK if report.passed else EXIT_VALIDATION_FAILED
 
 
-def do_simulate(plan, out_dir, spawn: bool = False, video: bool = False) -> int:
+def do_simulate(plan, out_dir, spawn: bool = False, video: bool = False, a=None) -> int:
     """Replay `plan` (a Plan or a plan.json path) in MuJoCo; write report.json and the logs (and with
     `video` replay.mp4) into out_dir once the replay worked; print the summary."""
     from graspgait.planner.planfile import Plan, PlanFileError, load_plan
 
     _check_out_dir(out_dir, OUTPUT_NAMES[1:] + ((VIDEO_NAME,) if video else ()))
+    settings = _settings_from_args(a)
     if video:
         _check_video()
     if not isinstance(plan, Plan):
@@ -535,8 +599,8 @@ def do_simulate(plan, out_dir, spawn: bool = False, video: bool = False) -> int:
             plan = load_plan(plan)
         except PlanFileError as e:
             raise CliError(str(e), EXIT_BAD_INPUT) from None
-    _replayable(plan)
-    report = _simulate(plan)
+    _replayable(plan, settings)
+    report = _simulate(plan, a.control, settings)
     return _write_outputs(report, out_dir, spawn, video=video)
 
 
@@ -549,14 +613,15 @@ def do_run(a) -> int:
                        "sphere cannot represent; reproduce the paper with `graspgait plan --constraints "
                        "paper`, or simulate the realistic set (the default)", EXIT_BAD_INPUT)
     _check_out_dir(a.out, OUTPUT_NAMES + ((VIDEO_NAME,) if a.video else ()))
+    settings = _settings_from_args(a)
     if a.video:
         _check_video()
     task = _task_from_args(a)
     options = _options_from_args(a, task)
-    _replay_steps(task.duration_s, f"--duration {a.duration!r}")
+    _replay_steps(task.duration_s, f"--duration {a.duration!r}", settings.timestep_s)
     p = _plan(a, task, options)
-    _replayable(p)
-    report = _simulate(p)
+    _replayable(p, settings)
+    report = _simulate(p, a.control, settings)
     return _write_outputs(report, a.out, a.spawn, plan_line=_plan_line(p, Path(a.out) / "plan.json"), video=a.video)
 
 
@@ -566,14 +631,15 @@ def do_bench(a) -> int:
     from graspgait.models.limits import LimitError, check_planner_size
     from graspgait.pipeline.bench import format_table, run_bench
 
-    if a.runs < 1 or any(n < 2 for n in a.elements):
-        raise CliError("--runs must be >= 1 and --elements >= 2", EXIT_BAD_INPUT)
+    if a.runs < 1 or any(n < 2 for n in a.elements) or a.trials < 0 or (a.workers is not None and a.workers < 1):
+        raise CliError("--runs must be >= 1, --elements >= 2, --trials >= 0 and --workers >= 1", EXIT_BAD_INPUT)
     for n in a.elements:
         try:
             check_planner_size(n, 3, "hermite-simpson")  # the bench plans the default two-switch task
         except LimitError as e:
             raise CliError(f"--elements {n} {e.reason}", EXIT_BAD_INPUT) from None
-    res = run_bench(runs=a.runs, elements=tuple(a.elements), progress=None if a.json else _say)
+    res = run_bench(runs=a.runs, elements=tuple(a.elements), progress=None if a.json else _say, trials=a.trials,
+                    workers=a.workers)
     if a.json:
         print(json.dumps(res, indent=1))
     else:
@@ -675,9 +741,50 @@ def do_sweep(a) -> int:
     return EXIT_OK
 
 
+def do_robustness(a) -> int:
+    """`graspgait robustness`: the Monte Carlo study of one plan on the chosen executor."""
+    from graspgait.pipeline.executor import ExecutorError, make_executor
+    from graspgait.pipeline.robustness import FIGURE_NAME, JSON_NAME, run_study, summary_text, write_study
+    from graspgait.planner.planfile import PlanFileError, load_plan
+
+    if a.trials < 1:
+        raise CliError(f"--trials must be >= 1, got {a.trials}", EXIT_BAD_INPUT)
+    if a.seed < 0:
+        raise CliError(f"--seed must be an integer >= 0, got {a.seed}", EXIT_BAD_INPUT)
+    if a.task_timeout is not None and not a.task_timeout > 0:
+        raise CliError(f"--task-timeout must be > 0 s, got {a.task_timeout}", EXIT_BAD_INPUT)
+    _check_out_dir(a.out, (JSON_NAME, FIGURE_NAME))
+    settings = _settings_from_args(a)
+    try:
+        plan = load_plan(a.plan)
+    except PlanFileError as e:
+        raise CliError(str(e), EXIT_BAD_INPUT) from None
+    _replayable(plan, settings)
+    try:
+        engine = make_executor(a.executor, workers=a.workers, address=a.address)  # checks Ray before any work
+        what = engine.describe()
+        engine.close()
+    except ExecutorError as e:
+        raise CliError(str(e), EXIT_BAD_INPUT) from None
+    _say(f"robustness: {a.trials} trials of {a.plan.name} ({a.control}), seed {a.seed}; executor {what}")
+    try:
+        study = run_study(plan, trials=a.trials, seed=a.seed, control=a.control, workers=a.workers,
+                          executor=a.executor, address=a.address, task_timeout_s=a.task_timeout,
+                          settings=settings, plan_name=a.plan.name, progress=progress_bar("trials"))
+    except ExecutorError as e:
+        raise CliError(str(e), EXIT_BAD_INPUT) from None
+    SIGNALS.check()
+    paths = write_study(study, a.out)
+    print(summary_text(study))
+    print(f"study: {paths['json']}  (figure: {paths['figure']}); {study.wall_time_s:.1f} s, executor {what}")
+    return EXIT_OK
+
+
 _NUMERIC_OPTIONS = {"alpha": "--alpha", "rotation": "--rotation", "duration": "--duration", "inertia": "--inertia",
                     "friction": "--friction", "min_normal_force": "--min-normal-force", "elements": "--elements",
-                    "runs": "--runs"}
+                    "runs": "--runs", "landing_speed": "--landing-speed", "timestep": "--timestep",
+                    "contact_timeconst": "--contact-timeconst", "contact_dampratio": "--contact-dampratio",
+                    "trials": "--trials", "seed": "--seed"}
 
 
 def _dispatch(argv: list[str] | None) -> int:
@@ -702,13 +809,15 @@ def _dispatch(argv: list[str] | None) -> int:
         do_plan(a, a.out)
         return EXIT_OK
     if a.command == "simulate":
-        return do_simulate(a.plan, a.out, a.spawn, a.video)
+        return do_simulate(a.plan, a.out, a.spawn, a.video, a)
     if a.command == "run":
         return do_run(a)
     if a.command == "cache":
         return do_cache(a)
     if a.command == "sweep":
         return do_sweep(a)
+    if a.command == "robustness":
+        return do_robustness(a)
     return do_bench(a)
 
 

@@ -18,6 +18,9 @@ What differs between the two NLPs (rockit cannot pose the grasp gait identically
   stage times t0, T are free variables linked by tf_j = t0_{j+1}; graspgait shares the switch knot and
   carries the switch times themselves;
 - the clearance bound and the unloading ramp read the phase fraction (t − t0)/T in both.
+- landings: both plan the paper's no-impact landings (`--landing-speed 0`); rockit's unload floor is
+  graspgait's first-solve floor (graspgait may solve once more with the floor of its plan's peak input,
+  and its time includes that solve);
 Everything else is the same: eqs. 17–18 with the sticking contact force, ½∫|u|² dt, the landing,
 workspace, friction-cone, normal-force and hold conditions, the same initial guess and switch guess.
 """
@@ -45,7 +48,7 @@ def rockit_child(elements: int) -> dict:
     from graspgait.models.state import CONE_AXIS_RAD, FINGER, FINGERS, NX, PHI, PHI_DOT, normal_tangential, other
     from graspgait.models.task import Task
     from graspgait.planner.dynamics import finger_disk_rhs, sticking_contact_force
-    from graspgait.planner.grasp import MIN_PHASE_FRACTION, PlannerOptions, _guess, initial_state
+    from graspgait.planner.grasp import MIN_PHASE_FRACTION, PlannerOptions, _guess, contact_floor_N, initial_state
     from graspgait.planner.ocp import IPOPT_DEFAULTS
 
     import rockit.direct_collocation as rdc
@@ -53,10 +56,12 @@ def rockit_child(elements: int) -> dict:
     if not hasattr(rdc, "kron"):  # rockit 0.6.7's DirectCollocation.set_initial calls kron without importing it
         rdc.kron = ca.kron
     t0 = time.perf_counter()
-    task, opts = Task(), PlannerOptions()
+    task, opts = Task(landing_speed_m_s=0.0), PlannerOptions()  # no-impact landings (rockit has no reset map here)
     R, Rc, alpha = task.disk_radius_m, task.contact_radius_m, task.workspace_half_angle_rad
     mu, fmin = task.friction_coefficient * opts.friction_margin, task.min_normal_force_N
-    f_lift, w_unload = min(opts.liftoff_normal_force_N, fmin), opts.unload_fraction
+    # the floor of graspgait's first solve (f_min as the peak-input estimate); graspgait may solve once more
+    # with the floor of the plan's own peak input, which its timing includes
+    f_lift, w_unload = min(contact_floor_N(task, opts, fmin), fmin), opts.unload_fraction
     guesses, switch_guess = _guess(task)
     bt = np.concatenate([[0.0], switch_guess, [task.duration_s]])
     ocp = rockit.Ocp()
@@ -144,7 +149,8 @@ def compare(runs: int = 3, elements: int = 60, progress=None) -> dict:
     with tempfile.TemporaryDirectory() as d:
         env = {"GRASPGAIT_CACHE": str(Path(d) / "cache")}
         plan_path = Path(d) / "plan.json"
-        gg = [sys.executable, "-m", "graspgait.pipeline.cli", "plan", "--elements", str(elements), "--out", str(plan_path)]
+        gg = [sys.executable, "-m", "graspgait.pipeline.cli", "plan", "--elements", str(elements), "--landing-speed", "0",
+              "--out", str(plan_path)]
         say(f"graspgait: filling the kernel cache for {elements} elements/phase ...")
         _wall(gg, env)
         rk = [sys.executable, "-m", "graspgait.pipeline.rockit_compare", "--child", "--elements", str(elements)]

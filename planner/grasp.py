@@ -7,9 +7,17 @@ is zero (eq. 25). r = R + ρ and (R + ρ)·θ̇ = R·φ̇ are imposed where the 
 transcriptions integrate the zero second derivatives exactly, so the contact never drifts and no
 constraint is imposed twice.
 
+Landings: with task.landing_speed_m_s = 0 the paper's no-impact landing (the free finger arrives with
+matched velocity, ṙ = 0). With v_n > 0 a *guarded landing*: the finger arrives with ṙ = −v_n and a
+plastic radial impact (a reset map of the planner, `impact_reset`) zeroes ṙ at the switch; the impulse
+is radial, through the disk's axis, so the disk gets no torque and the tangential velocities match.
+Approach and departure windows around each event are resolved by short elements (`phase_grid`).
+
 Constraint sets:
-    realistic (default): normal force ≥ f_min, friction cone |F_t| ≤ μ F_n, the free finger at
-        least clearance·(4τ(1−τ))² above the disk (zero, with zero slope, at the switches), workspace cones.
+    realistic (default): normal force ≥ f_min (unloaded to a noise floor before a lift-off, pressed after
+        a guarded landing), friction cone |F_t| ≤ margin·μ F_n, the free finger at least
+        clearance·(4s(1−s))² above the disk between its windows (zero, with zero slope, at their
+        edges), guarded approach and departure windows, workspace cones.
     paper: the paper's own set: bilateral contact without friction limit, the free finger outside the
         disk (r ≥ R + ρ), workspace cones.
 """
@@ -46,10 +54,13 @@ MIN_PHASE_FRACTION = 0.02  # each phase lasts at least this fraction of the dura
 
 TASK_PARAMETERS = ("disk_radius_m", "disk_inertia_kgm2", "finger1_mass_kg", "finger2_mass_kg", "tip_radius_m",
                    "workspace_half_angle_rad", "friction_coefficient", "min_normal_force_N", "rotation_rad",
-                   "duration_s", "clearance_m")
-"""Task constants the NLP takes as parameters (finger_mass_kg as one parameter per finger)."""
-MARGIN_PARAMETERS = ("liftoff_normal_force_N", "unload_fraction", "contact_hold_factor", "friction_margin")
+                   "duration_s", "clearance_m", "landing_speed_m_s")
+"""Task constants the NLP takes as parameters (finger_mass_kg as one parameter per finger). With guarded
+landings the windows' grid depends on duration_s too, so the duration is then also part of the structure."""
+MARGIN_PARAMETERS = ("unload_fraction", "contact_hold_factor", "friction_margin", "landing_push_s_inv")
 """PlannerOptions margins the NLP takes as parameters: changing them needs no new transcription."""
+DERIVED_PARAMETERS = ("contact_floor_N",)
+"""Parameters computed from the task, the options and the plan's peak input (`contact_floor_N`)."""
 SENSITIVITY_FIELDS = ("duration_s", "rotation_rad", "disk_inertia_kgm2", "friction_coefficient",
                       "min_normal_force_N", "workspace_half_angle_rad")
 """Task fields whose cost sensitivity dJ/d(field) a plan records."""
@@ -85,19 +96,143 @@ class PlannerOptions:
     solver: str = "ipopt"
     constraints: str = "realistic"
     solver_options: tuple = ()  # (key, value) pairs passed to the NLP solver
-    # Realistic set only: the margins a soft-contact simulator needs (measured in MuJoCo, see README).
-    # A loaded contact stores strain that kicks a lifting finger off, and an open-loop free flight turns
-    # the kick into a late landing: the normal force is unloaded over the last `unload_fraction` of a
-    # contact phase to `liftoff_normal_force_N` (default task: latest landing 15.5 ms late at 0.5 N,
-    # 9.2 ms at 0.05 N).
-    liftoff_normal_force_N: float = 0.05
+    # Realistic set only: the margins a soft-contact simulator needs, each derived or measured (README,
+    # "Guarded landings").
+    # Actuator force noise the contact events must survive: white, σ = force_noise_fraction × the plan's
+    # largest input magnitude, per simulator step (the robustness study's default). A contact whose
+    # normal force stays above noise_sigmas·σ does not flicker; the same force floors a lift-off's
+    # unload, the outward pull that starts the departure, and the inward push of a landing finger.
+    force_noise_fraction: float = 0.01
+    noise_sigmas: float = 4.0
+    # None: the floor is noise_sigmas × σ as above; a number fixes it, N.
+    liftoff_normal_force_N: float | None = None
+    # The normal force is unloaded from f_min to the floor over the last unload_fraction of a contact phase
+    # (a loaded contact returns its stored force as an outward impulse ≈ F·timeconst at release).
     unload_fraction: float = 0.1
     # MuJoCo's contact keeps a tip that turns with the disk only while F_n exceeds about 5·m·r·θ̇² (its
     # contact acceleration omits the curvature term): the plan keeps F_n ≥ this factor × m·r·θ̇².
     contact_hold_factor: float = 8.0
-    # Fraction of μ the plan may use: at the edge of its cone a soft friction contact creeps, and the tip
-    # slides off the rim (seen as chatter in fast tasks).
-    friction_margin: float = 0.8
+    # Fraction of μ the plan may use: the robustness study draws μ × U(0.7, 1.3), so a plan must hold at
+    # 0.7 μ, with a 15 % reserve for the tangential force the tracking servo and a ±10 % inertia error add.
+    friction_margin: float = 0.6
+    # Guarded landings (landing_speed_m_s > 0): over the last approach_window_s before a landing the free
+    # finger moves with the rim and pushes toward the axis, so a finger that touches early stays on and
+    # hits radially; over the first departure_window_s after a lift-off it moves with the rim and is pulled
+    # outward with at least the floor. Each window is resolved by window_elements short elements (a
+    # constraint on the inputs over a window one long element spans is met by a jump of u inside it).
+    approach_window_s: float = 0.04
+    departure_window_s: float = 0.02
+    window_elements: int = 4
+    # A finger that has just landed pushes with at least landing_push_s_inv × m × v_n over the departure
+    # window, so the impact cannot rebound: at damping ratio 1 (the robustness study's lowest) drop tests
+    # need 0.5 N at 3 mm/s with a 1 kg finger (≈ 170 s⁻¹ × m·v_n); 250 s⁻¹ keeps a 1.5× margin. 0 disables it.
+    landing_push_s_inv: float = 250.0
+
+
+PEAK_FORCE_RESOLVE_RTOL = 0.1
+"""The noise floor is sized from the plan's largest input, known only after solving: the planner solves
+with an estimate (f_min) and solves once more when the plan's peak input exceeds it by more than this
+fraction (the floor then sits within 10 % of noise_sigmas·σ, i.e. at ≥ 3.6σ)."""
+GRID_GROWTH = 2.0
+"""Between a window's short elements and the phase's equal elements each element is at most this many
+times its neighbour: the inputs bend where a window's constraints begin, and an element that is long
+beside that bend carries its curvature into the exported (piecewise-linear) inputs."""
+
+
+def guarded(task: Task, options: PlannerOptions) -> bool:
+    """Whether the plan lands its fingers with guarded landings (v_n > 0, realistic constraint set)."""
+    return task.landing_speed_m_s > 0 and options.constraints == "realistic"
+
+
+def contact_floor_N(task: Task, options: PlannerOptions, peak_input_N: float) -> float:
+    """The least normal force of a loaded contact near a lift-off and of a landing finger's push, N:
+    `options.liftoff_normal_force_N` if given, else noise_sigmas × force_noise_fraction × peak input."""
+    if options.liftoff_normal_force_N is not None:
+        return float(options.liftoff_normal_force_N)
+    return float(options.noise_sigmas * options.force_noise_fraction * peak_input_N)
+
+
+def landing_push_N(push_s_inv, finger_mass_kg, landing_speed_m_s):
+    """The least normal force of a finger just after a guarded landing, N: push_s_inv × m × v_n
+    (`PlannerOptions.landing_push_s_inv`); numbers or CasADi expressions."""
+    return push_s_inv * finger_mass_kg * landing_speed_m_s
+
+
+def peak_input_N(u: np.ndarray) -> float:
+    """The largest input magnitude of a plan, max |u| over every knot and input column, N (the force
+    noise of the robustness study is a fraction of it)."""
+    return float(np.max(np.abs(u))) if np.size(u) else 0.0
+
+
+def _graded(h0: float, h: float, growth: float) -> list[float]:
+    """Element lengths growing geometrically from h0 toward h (exclusive), e.g. 2, 4 for (1, 6, 2)."""
+    out = []
+    while h0 * growth < h:
+        h0 *= growth
+        out.append(h0)
+    return out
+
+
+def _guess_duration(task: Task) -> float:
+    """Each phase's guessed length, s: the windows are sized in the phase fraction from it."""
+    return task.duration_s / (task.n_switches + 1)
+
+
+def window_widths(task: Task, options: PlannerOptions, j: int) -> tuple[float, float]:
+    """(departure, approach) window widths of phase j in its phase fraction (no departure in phase 0;
+    (0, 0) without guarded landings)."""
+    if not guarded(task, options):
+        return 0.0, 0.0
+    dur = _guess_duration(task)
+    return (options.departure_window_s / dur if j > 0 else 0.0), options.approach_window_s / dur
+
+
+def phase_grid(task: Task, options: PlannerOptions, j: int) -> np.ndarray | None:
+    """Element boundaries (in the phase fraction) of phase j: with guarded landings, window_elements
+    short elements over the departure window at its start (after a lift-off, j > 0) and over the
+    approach window at its end, elements growing by at most GRID_GROWTH from them, and `options.elements`
+    equal elements in between, sized from the guessed phase duration. None (equal elements) otherwise.
+
+    Raises:
+        InfeasibleTaskError: the phases are too short for the windows.
+    """
+    if not guarded(task, options):
+        return None
+    dur = _guess_duration(task)
+    m, n = options.window_elements, options.elements
+    h_main = dur / n
+    tail = [options.approach_window_s / m] * m
+    tail = tail + _graded(tail[-1], h_main, GRID_GROWTH)
+    head: list[float] = []
+    if j > 0:
+        head = [options.departure_window_s / m] * m
+        head = head + _graded(head[-1], h_main, GRID_GROWTH)
+    rest = dur - sum(head) - sum(tail)
+    if rest < 0.5 * dur:
+        raise InfeasibleTaskError(f"phases of about {dur:g} s are too short for the {options.approach_window_s:g} s "
+                                  f"approach and {options.departure_window_s:g} s departure windows of guarded "
+                                  f"landings; lengthen the duration, use fewer switches, or plan no-impact landings "
+                                  f"(--landing-speed 0)")
+    lengths = np.array(head + [rest / n] * n + tail[::-1])
+    grid = np.concatenate([[0.0], np.cumsum(lengths) / dur])
+    grid[-1] = 1.0
+    return grid
+
+
+def _smoothstep(x):
+    """0 for x <= 0, 1 for x >= 1, 3x² − 2x³ between (zero slope at both ends); numpy or CasADi."""
+    if isinstance(x, (int, float, np.ndarray, np.generic)):
+        x = np.clip(x, 0.0, 1.0)
+    else:
+        x = ca.fmin(ca.fmax(x, 0), 1)
+    return x * x * (3 - 2 * x)
+
+
+def _window_mask(lo: float, hi: float, closed_lo: bool, closed_hi: bool) -> Callable[[np.ndarray], np.ndarray]:
+    """The points of a window [lo, hi] in the phase fraction (each end open or closed), as `when=`."""
+    eps = 1e-12
+    return lambda tau: ((tau >= lo - eps) if closed_lo else (tau > lo + eps)) & \
+        ((tau <= hi + eps) if closed_hi else (tau < hi - eps))
 
 
 def _rotation_split(task: Task) -> np.ndarray:
@@ -172,30 +307,53 @@ class _SymbolicTask:
         self.workspace_half_angle_rad = p["workspace_half_angle_rad"]
         self.friction_coefficient, self.min_normal_force_N = p["friction_coefficient"], p["min_normal_force_N"]
         self.rotation_rad, self.duration_s, self.clearance_m = p["rotation_rad"], p["duration_s"], p["clearance_m"]
+        self.landing_speed_m_s = p["landing_speed_m_s"]
 
     @property
     def contact_radius_m(self):
         return self.disk_radius_m + self.tip_radius_m
 
 
-def parameter_values(task: Task, options: PlannerOptions) -> dict[str, float]:
-    """The NLP parameters' values for a task and planner options (TASK_PARAMETERS, MARGIN_PARAMETERS)."""
+def parameter_values(task: Task, options: PlannerOptions, peak_input: float | None = None) -> dict[str, float]:
+    """The NLP parameters' values for a task and planner options (TASK_PARAMETERS, MARGIN_PARAMETERS,
+    DERIVED_PARAMETERS); `peak_input` (N) sizes the contact floor (default: the task's f_min, the
+    estimate the planner starts from)."""
     v = {name: getattr(task, name) for name in TASK_PARAMETERS if hasattr(task, name)}
     v["finger1_mass_kg"], v["finger2_mass_kg"] = task.finger_mass_kg
     v.update({name: getattr(options, name) for name in MARGIN_PARAMETERS})
-    return {name: float(v[name]) for name in TASK_PARAMETERS + MARGIN_PARAMETERS}
+    v["contact_floor_N"] = contact_floor_N(task, options, task.min_normal_force_N if peak_input is None else peak_input)
+    return {name: float(v[name]) for name in TASK_PARAMETERS + MARGIN_PARAMETERS + DERIVED_PARAMETERS}
+
+
+def impact_reset(task: Task, options: PlannerOptions):
+    """The reset map of the planner's switches: switch j lands finger task.contact_finger(j + 1) with a
+    plastic radial impact, ṙ → 0. The impulse is radial, through the disk's axis: φ̇ and the tangential
+    velocities are unchanged (they match at landing). None (continuity) without guarded landings."""
+    if not guarded(task, options):
+        return None
+
+    def reset(j, x):
+        col = FINGER[task.contact_finger(j + 1)].r_dot
+        return ca.vertcat(*[0 if i == col else x[i] for i in range(NX)])
+    return reset
 
 
 def build_problem(task: Task, options: PlannerOptions = PlannerOptions()) -> Problem:
     """The grasp-gait variational problem for `task` (paper §4), on the general planner.
 
     Every task constant and margin is a parameter of the problem (set to `task`'s and `options`'
-    values), so its transcription serves every task with the same switch count, grid, transcription
-    and constraint set.
+    values), so its transcription serves every task with the same structure (`structure_key`: switch
+    count, grid, transcription, constraint set, landing kind).
+
+    Raises:
+        InfeasibleTaskError: the phases are too short for the guarded landings' windows.
     """
     if options.constraints not in CONSTRAINT_SETS:
         raise ValueError(f"unknown constraint set {options.constraints!r}; use one of {CONSTRAINT_SETS}")
     realistic = options.constraints == "realistic"
+    if not realistic and task.landing_speed_m_s != 0:
+        raise ValueError("the paper constraint set plans no-impact landings: use landing_speed_m_s = 0")
+    guard = guarded(task, options)
     values = parameter_values(task, options)
     ocp = Problem(STATE_NAMES, INPUT_NAMES, CONTACT_FORCE_NAMES, t_initial=0.0)
     prm = {name: ocp.parameter(name, v) for name, v in values.items()}
@@ -204,6 +362,7 @@ def build_problem(task: Task, options: PlannerOptions = PlannerOptions()) -> Pro
     ocp.min_phase_duration = MIN_PHASE_FRACTION * st.duration_s
     R, Rc, alpha = st.disk_radius_m, st.contact_radius_m, st.workspace_half_angle_rad
     mu, fmin, clear = st.friction_coefficient * prm["friction_margin"], st.min_normal_force_N, st.clearance_m
+    vn, floor = st.landing_speed_m_s, prm["contact_floor_N"]
 
     def dynamics(x, u, z):  # eqs. 17–18 with the contact force z the sticking contact determines
         return finger_disk_rhs(st, x, u, z)
@@ -211,54 +370,118 @@ def build_problem(task: Task, options: PlannerOptions = PlannerOptions()) -> Pro
     def energy(x, u, z):  # eq. 21
         return 0.5 * ca.sumsqr(u)
 
+    def hold(p, i):  # the normal force that keeps a tip turning with the disk in MuJoCo's contact
+        return prm["contact_hold_factor"] * st.finger_mass_kg[i - 1] * p[f"r{i}"] * p[f"theta{i}_dot"] ** 2
+
     guesses, switch_guess = _guess(task)
+    phases = []
     for j, mode in enumerate(task.modes):
         c = task.contact_finger(j)
         fr = other(c)
-        ph = ocp.add_phase(mode, dynamics, energy, elements=options.elements)
+        ph = ocp.add_phase(mode, dynamics, energy, elements=options.elements, grid=phase_grid(task, options, j))
+        phases.append(ph)
         # The contact force is the one that keeps the contact finger sticking, r̈ = 0 and (R+ρ)θ̈ = Rφ̈
         # (its position and velocity levels are imposed where it lands); the free finger exerts none
         # (eq. 25). Derived rather than free, the forces cost the NLP no variables or equality rows.
         ph.set_outputs(lambda x, u, c=c: sticking_contact_force(st, x, u, c))
-        if j > 0:  # the landing finger arrives at the rim with matched velocity: no impact (paper §4.1)
+        if j > 0:  # finger c lands at this switch: on the rim, with sticking tangential velocity
             ph.subject_to_start("landing_radius", lambda p, c=c: p[f"r{c}"] - Rc)
-            ph.subject_to_start("landing_radial_speed", lambda p, c=c: p[f"r{c}_dot"])
             ph.subject_to_start("landing_sticking", lambda p, c=c: Rc * p[f"theta{c}_dot"] - R * p["phi_dot"])
+            if guard:  # arriving at -v_n; the reset map's plastic impact zeroes ṙ at the switch
+                phases[j - 1].subject_to_end("landing_radial_speed", lambda p, c=c: p[f"r{c}_dot"] + vn)
+            else:  # no impact (paper §4.1)
+                ph.subject_to_start("landing_radial_speed", lambda p, c=c: p[f"r{c}_dot"])
         for i in FINGERS:  # workspace cones, eq. 20
             ph.bound(f"theta{i}", CONE_AXIS_RAD[i] - alpha, CONE_AXIS_RAD[i] + alpha)
         if realistic:
             lifts = j < task.n_switches  # the contact finger lifts off at this phase's end
-            # unloaded toward lift-off over the last unload_fraction of the phase (to f_lift <= f_min;
-            # where f_lift = f_min the ramp has zero height)
-            f_lift = ca.fmin(prm["liftoff_normal_force_N"], fmin)
             w = prm["unload_fraction"]
+            dep, app = window_widths(task, options, j)
+            push = landing_push_N(prm["landing_push_s_inv"], st.finger_mass_kg[c - 1], vn) if (guard and j > 0) else None
 
-            def cone(p, c=c, lifts=lifts):
+            def cone(p, c=c, lifts=lifts, push=push, dep=dep):
                 fn_, ft = normal_tangential(p[f"theta{c}"], p[f"F{c}x"], p[f"F{c}y"])
-                lower = f_lift + (fmin - f_lift) * ca.fmin(1, (1 - p.tau) / w) if lifts else fmin
-                hold = prm["contact_hold_factor"] * st.finger_mass_kg[c - 1] * p[f"r{c}"] * p[f"theta{c}_dot"] ** 2
-                return ca.vertcat(lower - fn_, ft - mu * fn_, -ft - mu * fn_, hold - fn_)
+                top = ca.fmax(fmin, floor)
+                # unloaded before a lift-off to the noise floor over the last unload_fraction of the phase
+                # (it releases little stored force yet never flickers)
+                lower = floor + (top - floor) * ca.fmin(1, (1 - p.tau) / w) if lifts else top
+                if push is not None:  # just landed: press hard enough that the impact cannot rebound
+                    lower = ca.fmax(lower, push * _smoothstep(2 * (dep - p.tau) / dep))
+                return ca.vertcat(lower - fn_, ft - mu * fn_, -ft - mu * fn_, hold(p, c) - fn_)
             ph.subject_to_path("contact_force_cone", cone, kind="<=")
-            # clear of the disk mid-phase; the bound and its slope vanish at the switches, where the
-            # finger leaves or lands with zero radial speed (so it is left out there)
-            ph.bound(f"r{fr}", lambda tau: Rc + clear * ca.DM((4 * tau * (1 - tau)) ** 2), interior=True)
+            if guard:
+                _approach_window(ph, fr, app, st, prm, floor, hold)
+                if j > 0:
+                    _departure_window(ph, fr, dep, st, floor)
+            # clear of the disk between the windows; the bound and its slope vanish at their edges (at
+            # the switches without guarded landings), where the windows' own constraints shape the path
+            # near the rim (so it is left out at the phase's ends)
+
+            def clearance(tau, lo=dep, hi=app):
+                sfrac = np.clip((tau - lo) / (1 - lo - hi), 0.0, 1.0)
+                return Rc + clear * ca.DM((4 * sfrac * (1 - sfrac)) ** 2)
+            ph.bound(f"r{fr}", clearance, interior=True)
         else:
             ph.bound(f"r{fr}", Rc, interior=True)
         ph.set_guess(guesses[j])
-    ocp.link_phases()
+    ocp.link_phases(impact_reset(task, options))
     x0 = ca.SX(ca.DM(initial_state(task)))
     for i in FINGERS:
         x0[FINGER[i].r] = Rc
     ocp.subject_to_initial(lambda x: x - x0, name="initial_state")
     # At the end the last phase's contact finger already sits on the rim with matched velocity (its
     # landing conditions and the sticking accelerations imply it), so only φ, φ̇ and the free finger's
-    # landing remain; constraining the rest again would make the equalities linearly dependent.
+    # landing remain; constraining the rest again would make the equalities linearly dependent. The
+    # free finger lands at the end like at a switch (ṙ = −v_n; the hold after the plan absorbs it).
     f_last = FINGER[other(task.contact_finger(task.n_switches))]
     final_idx = [PHI, PHI_DOT, f_last.r, f_last.r_dot, f_last.theta_dot]
-    xf = ca.vertcat(st.rotation_rad, 0, Rc, 0, 0)
+    xf = ca.vertcat(st.rotation_rad, 0, Rc, -vn if guard else 0, 0)
     ocp.subject_to_final(lambda x: x[final_idx] - xf, name="final_state")
     ocp.set_switch_guess(switch_guess)
     return ocp
+
+
+def _approach_window(phase, finger: int, width: float, st: "_SymbolicTask", prm: dict, floor, hold) -> None:
+    """The guarded approach of `finger`, which lands at the end of `phase`, over its last `width` (phase
+    fraction).
+
+    Over the window the finger moves with the rim, (R+ρ)·θ̇ = R·φ̇ (a state constraint, so the inputs stay
+    continuous where it begins; at the landing itself the contact phase's start imposes it), and pushes
+    toward the axis with min(floor + hold, m·v_n/(0.75·window)) weighted by a smooth step from 0 at the
+    window's start to 1 over its first half (a push that began abruptly would need a jump of u). The cap
+    is the largest push that still lets the finger descend through the whole window: one that over 3/4
+    of the window changed ṙ by more than v_n would have it rise at the window's start; fast tasks (a
+    large hold) are capped there instead of infeasible.
+    """
+    R, Rc = st.disk_radius_m, st.contact_radius_m
+    m = st.finger_mass_kg[finger - 1]
+    window_s = width * st.duration_s / len(phase.problem.phases)  # = approach_window_s (the grid's sizing)
+    cap = m * st.landing_speed_m_s / (0.75 * window_s)
+
+    def guard(p):
+        w = _smoothstep(2 * (p.tau - (1 - width)) / width)
+        room = ca.fmax(cap - floor, 0.0)  # the hold, saturated smoothly at what the cap leaves
+        hp = hold(p, finger)
+        return m * p.dot(f"r{finger}_dot") + (ca.fmin(floor, cap) + hp * room / (hp + room + 1e-12)) * w
+    phase.subject_to_path("landing_guard", guard, kind="<=", when=_window_mask(1 - width, 1.0, False, True))
+    phase.subject_to_path("landing_with_rim", lambda p: Rc * p[f"theta{finger}_dot"] - R * p["phi_dot"],
+                          when=_window_mask(1 - width, 1.0, True, False))
+
+
+def _departure_window(phase, finger: int, width: float, st: "_SymbolicTask", floor) -> None:
+    """The departure of `finger`, which lifted off at the start of `phase`, over its first `width`: it
+    moves with the rim (at the lift-off itself continuity from the contact phase implies it) and is
+    pulled outward with the floor weighted by a smooth step from 1 at the lift-off to 0 at the window's
+    end, so once the contact releases, force noise cannot press it back."""
+    R, Rc = st.disk_radius_m, st.contact_radius_m
+    m = st.finger_mass_kg[finger - 1]
+
+    def pull(p):
+        w = _smoothstep(2 * (width - p.tau) / width)
+        return floor * w - m * p.dot(f"r{finger}_dot")
+    phase.subject_to_path("liftoff_departure", pull, kind="<=", when=_window_mask(0.0, width, True, False))
+    phase.subject_to_path("liftoff_with_rim", lambda p: Rc * p[f"theta{finger}_dot"] - R * p["phi_dot"],
+                          when=_window_mask(0.0, width, False, True))
 
 
 _NLPS: "collections.OrderedDict[tuple, object]" = collections.OrderedDict()
@@ -267,8 +490,14 @@ _NLPS_LOCK = threading.Lock()
 
 def structure_key(task: Task, options: PlannerOptions) -> tuple:
     """What decides the NLP's structure (the rest are parameter values): switch count, grid,
-    transcription, constraint set."""
-    return (task.n_switches, options.elements, Transcription(options.transcription).value, options.constraints)
+    transcription, constraint set, and the landing kind; with guarded landings the windows' grid (it
+    depends on the duration and the window options)."""
+    key = (task.n_switches, options.elements, Transcription(options.transcription).value, options.constraints,
+           guarded(task, options))
+    if guarded(task, options):
+        grids = tuple(tuple(float(v) for v in phase_grid(task, options, j)) for j in range(task.n_switches + 1))
+        key += (grids, options.approach_window_s, options.departure_window_s)
+    return key
 
 
 def _assembly() -> str:
@@ -331,8 +560,9 @@ def to_plan(task: Task, res: OCPResult, options: PlannerOptions) -> Plan:
 
 
 def planning_task(task: Task, options: PlannerOptions) -> Task:
-    """The task as planned: the paper's constraint set uses the paper's point fingers (r = R, ρ = 0)."""
-    return task.replace(tip_radius_m=0.0) if options.constraints == "paper" else task
+    """The task as planned: the paper's constraint set uses the paper's point fingers (r = R, ρ = 0) and
+    its no-impact landings (landing_speed_m_s = 0)."""
+    return task.replace(tip_radius_m=0.0, landing_speed_m_s=0.0) if options.constraints == "paper" else task
 
 
 def _solver_options(options: PlannerOptions) -> dict:
@@ -349,8 +579,15 @@ def plan_grasp_gait(task: Task = Task(), options: PlannerOptions = PlannerOption
     reused; its compiled kernels come from the disk cache (`graspgait.planner.cache`), compiled on
     first use (`progress` is told).
 
+    The noise floor of the contact events (`contact_floor_N`, an NLP parameter) is sized from the plan's
+    peak input: the first solve assumes f_min; if the plan's peak input exceeds it by more than
+    PEAK_FORCE_RESOLVE_RTOL the task is solved once more, on the same NLP, with the floor of that peak.
+    `plan.solver` records the floor used (`contact_floor_N`) and the peak it was sized from
+    (`floor_peak_input_N`).
+
     Raises:
-        InfeasibleTaskError: the rotation is out of reach with task.n_switches switches.
+        InfeasibleTaskError: the rotation is out of reach with task.n_switches switches, or the phases
+            are too short for the guarded landings' windows.
         LimitError: the grid would need more memory than the budget (models/limits.py).
 
     Returns:
@@ -358,14 +595,29 @@ def plan_grasp_gait(task: Task = Task(), options: PlannerOptions = PlannerOption
     """
     task = planning_task(task, options)
     check_reachable(task)
-    check_planner_size(options.elements, task.n_switches + 1, options.transcription, options.solver)  # before building
+    grids = [phase_grid(task, options, j) for j in range(task.n_switches + 1)]  # InfeasibleTaskError first
+    most = max(options.elements if g is None else g.size - 1 for g in grids)
+    check_planner_size(most, task.n_switches + 1, options.transcription, options.solver)  # before building
     nlp, reused = transcribed(task, options, progress)
-    pv = np.array(list(parameter_values(task, options).values()))
     guesses, switch_guess = _guess(task)
-    w0 = nlp.initial_guess(guesses, switch_guess, p=pv)
-    res = nlp.solve(options.solver, _solver_options(options) or None, w0=w0, p=pv)
+
+    def solve(peak: float):
+        pv = np.array(list(parameter_values(task, options, peak).values()))
+        w0 = nlp.initial_guess(guesses, switch_guess, p=pv)
+        return nlp.solve(options.solver, _solver_options(options) or None, w0=w0, p=pv)
+
+    peak = task.min_normal_force_N
+    res = solve(peak)
+    sized = options.constraints == "realistic" and options.liftoff_normal_force_N is None
+    if sized and res.status is Status.SOLVED and peak_input_N(res.u) > peak * (1 + PEAK_FORCE_RESOLVE_RTOL):
+        first_s = res.stats["solve_time_s"]
+        peak = peak_input_N(res.u)
+        res = solve(peak)
+        res.stats["solve_time_s"] += first_s  # both solves made the plan
     res.stats["build_time_s"] = 0.0 if reused else nlp.build_time_s
     res.stats["nlp_reused"] = reused
+    floor = contact_floor_N(task, options, peak) if options.constraints == "realistic" else 0.0
+    res.stats["contact_floor_N"], res.stats["floor_peak_input_N"] = floor, peak
     return to_plan(task, res, options)
 
 
@@ -409,11 +661,19 @@ def plan(task: Task = Task(), options: PlannerOptions | None = None, *, switches
         say(tried[-1])
     result = None
     for n in range(first, min(first + AUTO_EXTRA_COUNTS, MAX_SWITCHES) + 1):
-        result = plan_grasp_gait(task.replace(n_switches=n), options, progress=progress)
+        try:
+            candidate = plan_grasp_gait(task.replace(n_switches=n), options, progress=progress)
+        except InfeasibleTaskError as e:  # e.g. phases too short for the landing windows
+            tried.append(f"{n} switches: {e}")
+            say(tried[-1])
+            break  # more switches only make the phases shorter
+        result = candidate
         tried.append(f"{n} switches: {'solved' if result.ok else result.message}")
         say(tried[-1])
         if result.ok:
             break
+    if result is None:
+        raise InfeasibleTaskError("no switch count gave a plan: " + "; ".join(tried))
     solver = dict(result.solver, switches_tried=tried)
     message = result.message if result.ok else "no switch count gave a plan: " + "; ".join(tried)
     return dataclasses.replace(result, solver=solver, message=message)

@@ -8,7 +8,8 @@ introduced in which phase j occupies the fixed interval [j/(N+1), (j+1)/(N+1)], 
 
     dx/ds = (N+1)(t_{j+1} − t_j) F_j(x, u, z),     Ĵ = ∫ (N+1)(t_{j+1} − t_j) L_j ds.
 
-The problem is transcribed on equal elements in s, either with the paper's finite elements (piecewise-
+The problem is transcribed on elements in s (equal by default; a phase may give its own grid, e.g. short
+elements where constraints act over a short window), either with the paper's finite elements (piecewise-
 linear shape functions, the dynamics integrated over each element: the trapezoid rule, eqs. 7–10) or with
 Hermite–Simpson collocation (cubic states, quadratic inputs; the default, far more accurate per element).
 
@@ -144,10 +145,18 @@ class _Constraint:
 class Phase:
     """One discrete state D_j: its dynamics, cost, path and boundary constraints, and its grid."""
 
-    def __init__(self, problem: "Problem", name: str, dynamics: Callable, cost: Callable | None, elements: int):
+    def __init__(self, problem: "Problem", name: str, dynamics: Callable, cost: Callable | None, elements: int,
+                 grid: Sequence[float] | None = None):
+        if grid is not None:
+            grid = np.array(grid, float)
+            if grid.ndim != 1 or grid.size < 2 or grid[0] != 0.0 or grid[-1] != 1.0 or np.any(np.diff(grid) <= 0):
+                raise ProblemError(f"phase {name!r}: grid must increase strictly from 0 to 1, got {grid}")
+            elements = grid.size - 1
         if elements < 1:
             raise ProblemError(f"phase {name!r}: elements must be >= 1, got {elements}")
         self.problem, self.name, self.dynamics, self.cost, self.elements = problem, name, dynamics, cost, elements
+        self.grid = np.linspace(0.0, 1.0, elements + 1) if grid is None else grid
+        """(elements + 1,) element boundaries in the phase fraction tau (equal elements by default)."""
         self.path: list[_Constraint] = []
         self.start: list[_Constraint] = []
         self.end: list[_Constraint] = []
@@ -349,9 +358,15 @@ class Problem:
         return float(f(self.parameter_values))
 
     # --- phases and conditions ----------------------------------------------------------------------
-    def add_phase(self, name: str, dynamics: Callable, cost: Callable | None = None, elements: int = 30) -> Phase:
-        """Append phase D_j with ẋ = dynamics(x, u, z) and running cost cost(x, u, z) (None: no cost)."""
-        ph = Phase(self, name, dynamics, cost, elements)
+    def add_phase(self, name: str, dynamics: Callable, cost: Callable | None = None, elements: int = 30,
+                  grid: Sequence[float] | None = None) -> Phase:
+        """Append phase D_j with ẋ = dynamics(x, u, z) and running cost cost(x, u, z) (None: no cost).
+
+        `grid` optionally gives the element boundaries in the phase fraction tau, strictly increasing
+        from 0 to 1 (it then sets the element count): e.g. short elements where constraints act over a
+        short window. Default: `elements` equal elements.
+        """
+        ph = Phase(self, name, dynamics, cost, elements, grid)
         self.phases.append(ph)
         return ph
 
@@ -548,7 +563,12 @@ class NLP:
             self.xi.append(X)
             self.ui.append(U)
             self.zi.append(Z)
-            self.tau.append(np.linspace(0.0, 1.0, npts))
+            if hs:  # knots on the grid, collocation midpoints halfway between
+                tau = np.empty(npts)
+                tau[0::2], tau[1::2] = ph.grid, 0.5 * (ph.grid[:-1] + ph.grid[1:])
+            else:
+                tau = ph.grid.copy()
+            self.tau.append(tau)
             self.npts.append(npts)
             self.point_id.append(ids)
         self.nw = nxt[0]
@@ -619,7 +639,11 @@ class NLP:
         self.f_phase, self.z_phase = [], []
         for j, ph in enumerate(pr.phases):
             n, npts, tau = ph.elements, self.npts[j], self.tau[j]
-            h_s = 1.0 / (P * n)
+            # each element's length in tau is a per-instance constant of the element kernels (one kernel
+            # serves equal and graded grids); in s it is h_tau / P
+            h_tau = np.diff(ph.grid)[:, None]
+            h_sym = ca.SX.sym("h_tau")
+            h_s = h_sym / P
             tv = self._time_vars(j)
             tsym = ca.SX.sym("t", len(tv))
             t_start, t_end = self._phase_times(j, tsym, tv)
@@ -657,8 +681,8 @@ class NLP:
                 cost = h_s / 2 * dtds * (La + Lb)
                 v = ca.vertcat(*sa, *sb, tsym)
                 widx = np.hstack([self._point_widx(j, k0), self._point_widx(j, k0 + 1), tcols[:n]])
-            fn = ca.Function(f"{ph.name}_collocation_{j}", [v, p, ca.SX(0, 1)], [rows, cost])
-            self._add_group(f"{ph.name}.collocation", j, fn, widx, np.zeros((n, 0)), None, np.ones(rows.numel(), bool),
+            fn = ca.Function(f"{ph.name}_collocation_{j}", [v, p, h_sym], [rows, cost])
+            self._add_group(f"{ph.name}.collocation", j, fn, widx, h_tau, None, np.ones(rows.numel(), bool),
                             tau[k0], has_cost=ph.cost is not None)
             # Bézier control points of each element's cubic within its tau-independent state bounds
             if hs and ph.state_bounds:
@@ -676,9 +700,9 @@ class NLP:
                             rows += [sign * (P1[i] - _sx(b)), sign * (P2[i] - _sx(b))]
                 if rows:
                     v = ca.vertcat(*sa, *sb, tsym)
-                    fn = ca.Function(f"{ph.name}_bezier_{j}", [v, p, ca.SX(0, 1)], [ca.vertcat(*rows), ca.SX(0)])
+                    fn = ca.Function(f"{ph.name}_bezier_{j}", [v, p, h_sym], [ca.vertcat(*rows), ca.SX(0)])
                     widx = np.hstack([self._point_widx(j, k0), self._point_widx(j, k0 + 2), tcols[:n]])
-                    self._add_group(f"{ph.name}.state_bounds@bezier", j, fn, widx, np.zeros((n, 0)), None,
+                    self._add_group(f"{ph.name}.state_bounds@bezier", j, fn, widx, h_tau, None,
                                     np.zeros(len(rows), bool), tau[k0])
             # point constraints: path (at the points it selects), start, end
             seg, x, u, z, F, _ = point_terms("")
@@ -1319,7 +1343,7 @@ class NLP:
                          sensitivity=dict(sensitivity or {}), worst=dict(worst or {}))
 
     def _refine_hs(self, j: int, val: np.ndarray, duration: float, refine: int, pv: np.ndarray):
-        """Resample one Hermite–Simpson phase at `refine` equal sub-intervals per element."""
+        """Resample one Hermite–Simpson phase at `refine` equal sub-intervals of each element."""
         p = self.problem
         nx, nu = p.nx, p.nu
         n = p.phases[j].elements
@@ -1328,7 +1352,8 @@ class NLP:
         Xd = np.asarray(self.f_phase[j].map(X.shape[0])(X.T, U.T, Zf.T, pv)).T * duration  # dx/dτ
         k, m, k1 = np.arange(0, 2 * n, 2), np.arange(1, 2 * n, 2), np.arange(2, 2 * n + 1, 2)
         sig = np.arange(refine) / refine  # fraction within an element, excluding its end
-        h = 1.0 / n  # element length in τ
+        grid = p.phases[j].grid
+        h = np.diff(grid)[:, None, None]  # (n, 1, 1) element lengths in τ
         # cubic Hermite for states, quadratic Lagrange for inputs and algebraic variables
         h00, h10, h01, h11 = hermite_basis(sig)
         l0, lm, l1 = 2 * (sig - 0.5) * (sig - 1), -4 * sig * (sig - 1), 2 * sig * (sig - 0.5)
@@ -1337,5 +1362,5 @@ class NLP:
         uz = val[:, nx:]
         uzs = l0[None, :, None] * uz[k][:, None] + lm[None, :, None] * uz[m][:, None] + l1[None, :, None] * uz[k1][:, None]
         out = np.concatenate([np.concatenate([xs, uzs], axis=2).reshape(n * refine, -1), val[-1:]], axis=0)
-        tau = np.concatenate([((np.arange(n)[:, None] + sig[None, :]) * h).ravel(), [1.0]])
+        tau = np.concatenate([(grid[:-1, None] + sig[None, :] * h[:, :, 0]).ravel(), [1.0]])
         return out, tau

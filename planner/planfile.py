@@ -401,11 +401,35 @@ def from_json_dict(d: Any) -> Plan:
             k = int(inside[0])
             raise PlanFileError(f"plan key 'x' knot {k}: r{i} = {r[k]:.6g} m puts finger {i}'s tip inside the disk; "
                                 f"r{i} >= disk_radius_m + tip_radius_m = {task.contact_radius_m:.6g} m")
+    if m.status == Status.SOLVED.value:  # a failed solve keeps its last iterate, which need not be consistent
+        _check_switch_knots(task, starts, x)
     mv = m.max_constraint_violation
     return Plan(status=Status(m.status), message=m.message, task=task, switch_times=sw, t=t, phase=phase.astype(int),
                 x=x, u=u, contact_force=f, cost=float(m.cost), solver=dict(m.solver),
                 u_interpolation=m.u_interpolation, max_violation=float("nan") if mv is None else float(mv),
                 sensitivity=dict(m.sensitivity), planner=dict(m.planner))
+
+
+def _check_switch_knots(task: Task, starts: np.ndarray, x: np.ndarray) -> None:
+    """Each switch is a duplicated knot whose two rows of x agree to STATE_TOL, except that with guarded
+    landings (landing_speed_m_s > 0) the landing finger's radial speed jumps from −v_n to 0 (the plastic
+    radial impact of the planner's reset map)."""
+    vn = task.landing_speed_m_s
+    for j, i in enumerate(starts, start=1):
+        before, want = x[i - 1], x[i - 1].copy()
+        if vn > 0:
+            col = FINGER[task.contact_finger(j)].r_dot
+            if abs(before[col] + vn) > STATE_TOL:
+                raise PlanFileError(f"plan switch {j}: the landing finger's radial speed before the switch is "
+                                    f"{before[col]:.6g} m/s; a guarded landing arrives at -landing_speed_m_s = "
+                                    f"{-vn:.6g} m/s")
+            want[col] = 0.0
+        bad = np.flatnonzero(np.abs(x[i] - want) > STATE_TOL)
+        if bad.size:
+            k = int(bad[0])
+            raise PlanFileError(f"plan switch {j}: state {STATE_NAMES[k]} jumps from {before[k]:.6g} to {x[i, k]:.6g} "
+                                f"across the duplicated knot; the two knots of a switch carry the same state (only a "
+                                f"guarded landing's radial speed jumps, to 0)")
 
 
 _KINDS = ((stat.S_ISDIR, "a directory"), (stat.S_ISFIFO, "a FIFO (named pipe)"),

@@ -72,7 +72,7 @@ def _dict_mutations(d: dict) -> Iterator[tuple[str, Callable[[dict], Any]]]:
     for j in (1, 2):
         def move_knot(c, j=j):
             i = _switch_start(c, j)
-            c["t"][i] += 1e-3  # the two rows of a switch no longer carry the same t
+            c["t"][i] += 1e-5  # the two rows of a switch no longer carry the same t (still before the next knot)
 
         yield f"switch {j} knots differ", move_knot
     # switch times

@@ -60,10 +60,11 @@ def test_sensitivities_match_central_differences(default_plan):
 
 
 def test_one_solver_serves_every_task_of_a_structure():
-    """A reused solver gives the same plan as a freshly built one, and the switch rows are exact."""
+    """A reused solver gives the same plan as a freshly built one, and the switch rows are exact. (The
+    tasks share the duration: the guarded landings' windows are resolved on a grid sized from it.)"""
     rng = np.random.default_rng(11)
     tasks = [Task(workspace_half_angle_rad=math.radians(rng.uniform(14, 20)),
-                  rotation_rad=math.radians(rng.uniform(45, 65)), duration_s=rng.uniform(8, 12),
+                  rotation_rad=math.radians(rng.uniform(45, 65)),
                   disk_inertia_kgm2=rng.uniform(0.7, 1.5), friction_coefficient=rng.uniform(0.8, 1.2),
                   min_normal_force_N=rng.uniform(0.3, 0.7)) for _ in range(4)]
     plan_grasp_gait(Task())

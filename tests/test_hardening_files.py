@@ -14,7 +14,7 @@ import pytest
 
 from corpus import acceptable_plan_files, bad_plan_files, unreplayable_plans
 from graspgait.models import limits
-from graspgait.models.task import field_names
+from graspgait.models.task import Task, field_names
 from graspgait.planner.planfile import PlanFileError, from_json_dict, load_plan, to_json_dict
 from graspgait.pipeline.cli import EXIT_BAD_INPUT, main
 
@@ -89,10 +89,16 @@ def test_messages_name_the_key_and_what_is_valid(corpus, tmp_path, mutation, fra
 
 
 def test_every_task_field_is_required(good_dict):
-    """Derived from the dataclass: a field added to Task is required in plan.json at once."""
+    """Derived from the dataclass: a field added to Task is required in plan.json at once, except the
+    fields older files lack (LEGACY_DEFAULTS), which read as what those files meant."""
+    from graspgait.models.task import LEGACY_DEFAULTS
+
     for name in field_names():
         d = json.loads(json.dumps(good_dict))
         d["task"].pop(name)
+        if name in LEGACY_DEFAULTS:
+            assert getattr(Task.from_dict(d["task"]), name) == LEGACY_DEFAULTS[name]
+            continue
         with pytest.raises(PlanFileError, match=f"lacks required fields \\['{name}'\\]"):
             from_json_dict(d)
 

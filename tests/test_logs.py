@@ -9,7 +9,6 @@ import shutil
 import struct
 import subprocess
 import sys
-import types
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -378,7 +377,7 @@ def test_feedback_force_is_drawn_when_present(tmp_path, data):
     plan, replay, report = data
     fb = np.zeros((replay.t.size, 4))
     fb[:, 0] = 0.1 * np.sin(replay.t)
-    rep = types.SimpleNamespace(**{f.name: getattr(replay, f.name) for f in dataclasses.fields(replay)}, u_feedback=fb)
+    rep = dataclasses.replace(replay, u_feedback=fb)
     p = tmp_path / "fb.mcap"
     mcap_log.write_mcap(plan, rep, p, report=report)
     msgs, _ = _read(p)
