@@ -15,7 +15,8 @@ The contract:
   the batch goes on.
 - A worker that dies (killed, out of memory, a crash in native code) has its input retried once on a
   fresh worker (`TaskResult.retried`); dying twice is recorded as an error.
-- An input that runs longer than `task_timeout_s` has its worker stopped and is recorded as timed out.
+- An input that runs longer than `task_timeout_s` has its worker stopped and is recorded as timed out
+  (on Ray its time runs from submission, so it includes the scheduling and the start of a worker).
 - `on_result(result)` is called in the calling process as each input finishes (so a study can save it
   at once), then `progress(done, total)`; the engines never print.
 """

@@ -8,6 +8,9 @@ from batch_fns import always_die, pid_of_worker, square_or_fail
 from graspgait.pipeline.executor import ExecutorError, LocalExecutor, make_executor
 
 TIMEOUT_S = 3.0  # the hanging input sleeps 60 s; everything else returns in milliseconds
+RAY_TIMEOUT_S = 20.0
+"""On Ray a task's time runs from its submission, so it includes starting a worker process (importing
+numpy and graspgait: seconds on a loaded 2-core machine); still far below the hanging input's 60 s."""
 
 
 def _check_contract(results, n):
@@ -62,7 +65,7 @@ def test_ray_contract(tmp_path):
 
     ex = RayExecutor(workers=2, runtime_env={"env_vars": {"PYTHONPATH": str(Path(__file__).parent)}})
     try:
-        results = ex.map(square_or_fail, [(x, str(tmp_path)) for x in range(10)], task_timeout_s=TIMEOUT_S)
+        results = ex.map(square_or_fail, [(x, str(tmp_path)) for x in range(10)], task_timeout_s=RAY_TIMEOUT_S)
     finally:
         ex.close()
     _check_contract(results, 10)

@@ -21,7 +21,7 @@ Entity tree (the blueprint's views are rooted at these):
     plots/tracking_error/position  finger position errors (mm)
     plots/contact/finger1, plots/contact/finger2   normal, |tangential| (N), plan and MuJoCo, and the
                           friction limit the planner used (margin × μ × planned normal)
-    plots/feedback        |feedback force| per finger (N), only when the replay has feedback
+    plots/feedback        |feedforward| and |feedback| force per finger (N), only when the replay has feedback
     modes/planned         StateChange lane of the planned mode (D1/D2, which finger holds the disk)
     modes/contact/finger1, modes/contact/finger2   the observed contact of each finger
     events                TextLog: contact make/break, planned switches, switch-timing errors, verdict
@@ -144,7 +144,7 @@ def _blueprint(ranges: dict[str, tuple[float, float, str]], feedback: bool):
             ts("plots/tracking_error/angles", "Tracking error, angles (deg): MuJoCo − plan"),
             ts("plots/tracking_error/position", "Tracking error, finger positions (mm)"), *contact]
     if feedback:
-        grid.append(ts("plots/feedback", "Feedback force (N)"))
+        grid.append(ts("plots/feedback", "Force per finger, feedforward and feedback (N)"))
     right = rrb.Grid(*grid, grid_columns=2)
     left = rrb.Vertical(
         scene_view,
@@ -272,11 +272,13 @@ def _log_all(rec, plan: Plan, replay: Replay, report: Report | None, dry_run: bo
             colors.append(_rgb(palette.LIMIT))
             widths.append(1.2)
         plot(f"plots/contact/finger{i + 1}", np.column_stack(cols), names, colors, widths, floor_zero=True)
-    if fb is not None:
+    if fb is not None:  # each finger's |feedforward| beside its |feedback| force
         mag = np.linalg.norm(fb[ip].reshape(-1, 2, 2), axis=-1)
-        plot("plots/feedback", mag, ["finger 1", "finger 2"], [_rgb(palette.FEEDBACK_FORCE),
-                                                                  _light(palette.FEEDBACK_FORCE, 0.5)],
-             [1.5, 1.5], floor_zero=True)
+        ff = np.linalg.norm(np.asarray(replay.u, float)[ip].reshape(-1, 2, 2), axis=-1)
+        plot("plots/feedback", np.column_stack([ff[:, 0], mag[:, 0], ff[:, 1], mag[:, 1]]),
+             ["finger 1 feedforward", "finger 1 feedback", "finger 2 feedforward", "finger 2 feedback"],
+             [_rgb(palette.FINGER[1]), _rgb(palette.FEEDBACK_FORCE), _rgb(palette.FINGER[2]),
+              _light(palette.FEEDBACK_FORCE, 0.5)], [_PLAN_W, 1.5, _PLAN_W, 1.5], floor_zero=True)
     if dry_run:
         return ranges
 
