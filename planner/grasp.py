@@ -410,7 +410,7 @@ def build_problem(task: Task, options: PlannerOptions = PlannerOptions()) -> Pro
                 return ca.vertcat(lower - fn_, ft - mu * fn_, -ft - mu * fn_, hold(p, c) - fn_)
             ph.subject_to_path("contact_force_cone", cone, kind="<=")
             if guard:
-                _approach_window(ph, fr, app, st, prm, floor, hold)
+                _approach_window(ph, fr, app, options.approach_window_s, st, floor, hold)
                 if j > 0:
                     _departure_window(ph, fr, dep, st, floor)
             # clear of the disk between the windows; the bound and its slope vanish at their edges (at
@@ -441,9 +441,10 @@ def build_problem(task: Task, options: PlannerOptions = PlannerOptions()) -> Pro
     return ocp
 
 
-def _approach_window(phase, finger: int, width: float, st: "_SymbolicTask", prm: dict, floor, hold) -> None:
+def _approach_window(phase, finger: int, width: float, window_s: float, st: "_SymbolicTask", floor,
+                     hold) -> None:
     """The guarded approach of `finger`, which lands at the end of `phase`, over its last `width` (phase
-    fraction).
+    fraction), `window_s` seconds as the grid was sized.
 
     Over the window the finger moves with the rim, (R+ρ)·θ̇ = R·φ̇ (a state constraint, so the inputs stay
     continuous where it begins; at the landing itself the contact phase's start imposes it), and pushes
@@ -455,7 +456,6 @@ def _approach_window(phase, finger: int, width: float, st: "_SymbolicTask", prm:
     """
     R, Rc = st.disk_radius_m, st.contact_radius_m
     m = st.finger_mass_kg[finger - 1]
-    window_s = width * st.duration_s / len(phase.problem.phases)  # = approach_window_s (the grid's sizing)
     cap = m * st.landing_speed_m_s / (0.75 * window_s)
 
     def guard(p):

@@ -147,7 +147,13 @@ def test_guarded_plan_windows_hold_at_their_points(default_plan):
         approach = (tau > 1 - opts.approach_window_s / scale) & (tau < 1)
         full = tau >= 1 - opts.approach_window_s / scale / 2  # the guard at full strength
         assert full.sum() >= 3
-        assert np.all(mass * a[full, free.r_dot] <= -floor + KNOT_TOL)
+        # pushed in with the floor plus the contact hold, saturating at the cap m·v_n/(0.75·window)
+        cap = mass * task.landing_speed_m_s / (0.75 * opts.approach_window_s)
+        hold = opts.contact_hold_factor * mass * x[full, free.r] * x[full, free.theta_dot] ** 2
+        room = max(cap - floor, 0.0)
+        push = min(floor, cap) + hold * room / (hold + room + 1e-12)
+        assert np.all(mass * a[full, free.r_dot] <= -push + KNOT_TOL)
+        assert np.all(push >= floor - KNOT_TOL)
         assert np.abs(Rc * x[approach, free.theta_dot] - R * x[approach, PHI + 1]).max() < KNOT_TOL
         if j > 0:
             depart = (tau > 0) & (tau < opts.departure_window_s / scale)
