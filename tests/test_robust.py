@@ -306,11 +306,10 @@ def test_default_plan_with_common_user_settings(default_plan):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="open (issue 8): at the 1 ms step the replay's disk angle is ~40 urad off "
-                   "when finger 1 lifts off; open loop, that offset carries through its flight and puts it 27 um "
-                   "inside the plan at its final landing, so it touches 9 ms early, and at damping ratio 1 the "
-                   "approach push (<= m*v_n/(0.75*window) = 0.1 N) cannot hold an early touch: it rebounds once "
-                   "(make, break, make). Strict: this test fails the suite once the rebound is gone.")
+@pytest.mark.xfail(strict=True, reason="open (issue 8): at the 1 ms step finger 1 ends its 2.8 s open-loop flight "
+                   "45 um inside the plan, touches the rim 16 ms before its final landing, and at damping ratio 1 "
+                   "the approach push (<= m*v_n/(0.75*window) = 0.1 N) cannot hold an early touch: it rebounds "
+                   "once (make, break, make). Strict: this test fails the suite once the rebound is gone.")
 def test_default_plan_with_common_user_settings_has_no_spurious_events(default_plan):
     from graspgait.validate.simulate import simulate
 
