@@ -18,6 +18,8 @@ The contract:
 - An input that runs longer than `task_timeout_s` has its worker stopped and is recorded as timed out.
 - `on_result(result)` is called in the calling process as each input finishes (so a study can save it
   at once), then `progress(done, total)`; the engines never print.
+- Each worker runs its math libraries single-threaded (`WORKER_THREAD_CAPS`): the parallelism is the
+  workers.
 """
 
 from __future__ import annotations
@@ -26,6 +28,7 @@ import dataclasses
 import multiprocessing as mp
 import os
 import signal
+import threading
 import time
 import traceback
 from collections import deque
@@ -38,6 +41,13 @@ OnResult = Callable[["TaskResult"], None] | None
 EXECUTORS = ("local", "ray")
 POLL_S = 0.5
 """How often the local engine wakes to check timeouts when no worker reports (s)."""
+WORKER_THREAD_CAPS = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+"""Thread-pool sizes every worker starts with (a value the caller's environment sets wins). A worker
+runs one sequential solve at a time, and the batch already puts one worker on each core; a BLAS or
+OpenMP pool per worker would add up to cores × workers threads competing for the same cores (numpy's
+OpenBLAS starts one thread per core in every process that imports it; an MKL- or OpenMP-built MUMPS
+would do the same). The libraries read these variables once, when they load, so they are set in the
+worker's environment before it starts rather than from inside it."""
 
 
 class ExecutorError(RuntimeError):
@@ -78,6 +88,14 @@ def default_workers() -> int:
         return max(1, len(os.sched_getaffinity(0)))
     except AttributeError:  # not Linux
         return max(1, os.cpu_count() or 1)
+
+
+def worker_environment() -> dict[str, str]:
+    """The thread caps a worker gets: WORKER_THREAD_CAPS, except those this process's environment sets."""
+    return {k: os.environ.get(k, v) for k, v in WORKER_THREAD_CAPS.items()}
+
+
+_ENVIRON_LOCK = threading.Lock()
 
 
 # --- local processes -------------------------------------------------------------------------------
@@ -129,7 +147,20 @@ class LocalExecutor:
     def _start(self) -> _Worker:
         parent, child = self._ctx.Pipe()
         p = self._ctx.Process(target=_worker_main, args=(child,), daemon=True)
-        p.start()
+        # a spawned worker inherits the environment at start (multiprocessing takes no env argument):
+        # set the thread caps for the start only, so this process's own environment is left as it was
+        caps = worker_environment()
+        with _ENVIRON_LOCK:
+            saved = {k: os.environ.get(k) for k in caps}
+            os.environ.update(caps)
+            try:
+                p.start()
+            finally:
+                for k, v in saved.items():
+                    if v is None:
+                        os.environ.pop(k, None)
+                    else:
+                        os.environ[k] = v
         child.close()
         return _Worker(p, parent)
 
@@ -234,7 +265,10 @@ class RayExecutor:
             this node belongs to (`ray start`); "ray://HOST:PORT" connects through Ray Client.
         workers: CPUs of a private local instance (ignored when joining a cluster).
         runtime_env: Ray's runtime environment for the workers (e.g. {"env_vars": {"PYTHONPATH": ...}}
-            when the mapped function lives outside the installed packages).
+            when the mapped function lives outside the installed packages). Its env_vars start from the
+            thread caps (`worker_environment`); it applies when this executor starts or joins Ray, not
+            when Ray was already initialised in this process. The code itself is not shipped: every
+            node needs graspgait installed.
     """
 
     name = "ray"
@@ -247,8 +281,10 @@ class RayExecutor:
         self._ray = ray
         self.address = address
         if not ray.is_initialized():
+            env = dict(runtime_env or {})
+            env["env_vars"] = {**worker_environment(), **(env.get("env_vars") or {})}
             kwargs: dict[str, Any] = dict(include_dashboard=False, log_to_driver=False, ignore_reinit_error=True,
-                                          configure_logging=False, runtime_env=runtime_env)
+                                          configure_logging=False, runtime_env=env)
             if address is None:
                 kwargs["num_cpus"] = default_workers() if workers is None else int(workers)
             else:

@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import os
+
 import pytest
 
 from batch_fns import always_die, pid_of_worker, square_or_fail
-from graspgait.pipeline.executor import ExecutorError, LocalExecutor, make_executor
+from graspgait.pipeline.executor import WORKER_THREAD_CAPS, ExecutorError, LocalExecutor, make_executor
 
 TIMEOUT_S = 3.0  # the hanging input sleeps 60 s; everything else returns in milliseconds
 
@@ -44,6 +46,16 @@ def test_local_workers_serve_many_inputs():
     assert len(set(pids)) == 2  # two processes, each reused for several inputs (solver caches persist)
 
 
+def test_local_workers_start_with_single_threaded_math(monkeypatch):
+    for name in WORKER_THREAD_CAPS:
+        monkeypatch.delenv(name, raising=False)
+    monkeypatch.setenv("MKL_NUM_THREADS", "3")  # a value the caller sets is kept
+    names = list(WORKER_THREAD_CAPS)
+    seen = dict(zip(names, (r.value for r in LocalExecutor(2).map(os.getenv, names))))
+    assert seen == {**WORKER_THREAD_CAPS, "MKL_NUM_THREADS": "3"}
+    assert all(os.environ.get(n) is None for n in names if n != "MKL_NUM_THREADS")  # ours is left as it was
+
+
 def test_bad_executor_arguments():
     with pytest.raises(ExecutorError):
         make_executor("dask")
@@ -54,15 +66,19 @@ def test_bad_executor_arguments():
 
 
 @pytest.mark.slow
-def test_ray_contract(tmp_path):
+def test_ray_contract(tmp_path, monkeypatch):
     # Ray is installed by .ci/run: without it this test fails (ExecutorError), it is never skipped
     from pathlib import Path
 
     from graspgait.pipeline.executor import RayExecutor
 
+    for name in WORKER_THREAD_CAPS:
+        monkeypatch.delenv(name, raising=False)
     ex = RayExecutor(workers=2, runtime_env={"env_vars": {"PYTHONPATH": str(Path(__file__).parent)}})
     try:
         results = ex.map(square_or_fail, [(x, str(tmp_path)) for x in range(10)], task_timeout_s=TIMEOUT_S)
+        caps = [r.value for r in ex.map(os.getenv, list(WORKER_THREAD_CAPS))]
     finally:
         ex.close()
     _check_contract(results, 10)
+    assert caps == list(WORKER_THREAD_CAPS.values())  # the caps reach Ray's workers beside the caller's env_vars
