@@ -164,29 +164,51 @@ def random_tasks(n: int, seed: int = 0) -> list[Task]:
 
 
 def _reuse_child(n_tasks: int) -> None:
-    """In this process: plan `n_tasks` random tasks of one structure; print per-task seconds as JSON."""
+    """In this process: plan `n_tasks` random tasks of one structure, then the first one again; print
+    per-task seconds (wall, transcription, IPOPT solve) as JSON."""
     out = []
-    for task in random_tasks(n_tasks):
+    tasks = random_tasks(n_tasks)
+    for task in [*tasks, tasks[0]]:
         t0 = time.perf_counter()
         p = plan_grasp_gait(task)
-        out.append({"s": time.perf_counter() - t0, "ok": p.ok, "iterations": p.solver["iterations"]})
+        out.append({"s": time.perf_counter() - t0, "ok": p.ok, "iterations": p.solver["iterations"],
+                    "transcription_s": p.solver["build_time_s"], "solve_s": p.solver["solve_time_s"]})
     print(json.dumps(out))
 
 
+REUSE_CASES = {"cold_cache": "a new node: no disk cache, the first task transcribes and compiles the kernels",
+               "warm_cache": "kernels on disk: the first task transcribes and loads them"}
+"""The two first-task situations `bench_reuse` measures (labels of the table and JSON keys)."""
+
+
 def bench_reuse(n_tasks: int = REUSE_TASKS) -> dict:
-    """Per-task cost of planning many tasks of one structure in one (fresh) process: the first (which
-    transcribes, and compiles or loads the kernels) against the later ones (solver reused)."""
+    """Per-task cost of planning many tasks of one structure in one fresh process: the first (which
+    transcribes, and compiles or loads the kernels) against the later ones (solver reused).
+
+    Two fresh processes share one empty disk cache: the first meets the structure with no compiled
+    kernels (`cold_cache`, as a new cluster node does), the second with them on disk (`warm_cache`).
+    Each plans `n_tasks` different tasks, then the first task again (`same_task_again_s`: the same
+    work as the first with the solver reused, so its ratio to the first is what reuse saves without
+    the task-to-task spread of IPOPT's iteration counts). The first task's transcription and IPOPT
+    seconds are kept beside its wall time so what dominates it is visible.
+    """
     res = {}
     with tempfile.TemporaryDirectory() as cache_dir:
-        for label in ("cold_cache", "warm_cache"):
+        for label in REUSE_CASES:
             r = subprocess.run([sys.executable, "-c", f"from graspgait.pipeline.bench import _reuse_child; "
                                 f"_reuse_child({n_tasks})"], env={**os.environ, "GRASPGAIT_CACHE": cache_dir},
                                capture_output=True, text=True)
             if r.returncode != 0:
                 raise RuntimeError(f"bench reuse child failed: {r.stderr.strip()[-300:]}")
             rows = json.loads(r.stdout.strip().splitlines()[-1])
-            first, later = rows[0]["s"], statistics.median(x["s"] for x in rows[1:])
-            res[label] = {"first_s": first, "later_s_median": later, "later_to_first_ratio": later / first,
+            again, rows = rows[-1], rows[:-1]
+            first, later = rows[0], [x["s"] for x in rows[1:]]
+            later_s = statistics.median(later)
+            res[label] = {"first_s": first["s"], "first_transcription_s": first["transcription_s"],
+                          "first_solve_s": first["solve_s"], "later_s_median": later_s,
+                          "later_solve_s_median": statistics.median(x["solve_s"] for x in rows[1:]),
+                          "later_to_first_ratio": later_s / first["s"], "same_task_again_s": again["s"],
+                          "same_task_to_first_ratio": again["s"] / first["s"],
                           "solved": sum(x["ok"] for x in rows), "tasks": len(rows)}
     return res
 
@@ -255,39 +277,90 @@ def bench_replay(runs: int = 5) -> tuple[dict, dict]:
             {k: med(v) for k, v in stages.items()})
 
 
-SWEEP_BENCH_GRID = ("alpha=14:19:1", "rotation=45,50,55,60", "switches=2")
-"""The plan-only sweep `graspgait bench` times: 24 tasks of one NLP structure (two switches reach every
-rotation here), so each worker builds its solver once and reuses it."""
+SWEEP_BENCH_GRID = ("alpha=14:19:1", "rotation=45,50,55,60", "duration=9,11", "switches=2")
+"""The plan-only sweep `graspgait bench` times: 48 tasks (the size of the sweep tests' grid) of one NLP
+structure (two switches reach every rotation here), so each worker builds its solver once and reuses it."""
 
 
-def bench_sweep(runs: int = 3, workers: tuple[int, ...] = (1, 2)) -> dict:
+def _sweep_items() -> list:
+    """The run_point inputs of SWEEP_BENCH_GRID (plan only)."""
+    from graspgait.pipeline.grid import Grid, parse_axis
+
+    return [(p, ()) for p in Grid(tuple(parse_axis(a) for a in SWEEP_BENCH_GRID)).points()]
+
+
+CEILING_LOOP_ITERATIONS = 10_000_000
+"""Iterations of the pure-CPU loop that measures the machine's own parallel ceiling (~1 s)."""
+
+
+def _spin(n: int) -> float:
+    """Seconds a pure-Python integer loop of n iterations takes here (no memory traffic, no libraries)."""
+    t0 = time.perf_counter()
+    acc = 0
+    for i in range(n):
+        acc += i * i % 7
+    return time.perf_counter() - t0
+
+
+def _children_cpu_s() -> float:
+    t = os.times()
+    return t.children_user + t.children_system
+
+
+def bench_sweep(runs: int = 5, workers: tuple[int, ...] = (1, 2)) -> dict:
     """Tasks per second of a plan-only sweep on the local executor with 1 and with 2 workers.
 
-    The wall time includes starting the workers and each worker's first task of the structure (its
-    transcription, kernels loaded from the disk cache, which is filled first), as a user's sweep pays them.
+    The wall time is what a user's sweep pays: starting the workers (spawn, imports) and each worker's
+    first task of the structure (its transcription, kernels loaded from the disk cache, which is filled
+    first) included. Each run times every worker count back to back, in alternating order, so a run's
+    ratio compares figures taken under the same machine load; the speed-up is the median of the runs'
+    ratios. Beside it: the workers' CPU seconds per task (higher with more workers when the cores run
+    slower all busy: shared caches, memory bandwidth, clock, or a host's other guests), the seconds to
+    the first result (start-up), and the 1-minute load average before and after. The machine's own
+    ceiling is measured in each run too: the speed-up a pure-CPU loop with nothing shared gets from
+    running on k workers at once against one (each loop timed inside its worker, start-up excluded);
+    on a virtual machine whose cores are shared with other guests it is below k, and no sweep can beat it.
     """
     from graspgait.pipeline.executor import LocalExecutor
-    from graspgait.pipeline.grid import Grid, parse_axis
     from graspgait.pipeline.sweep import run_point
     from graspgait.planner.grasp import plan
 
-    grid = Grid(tuple(parse_axis(a) for a in SWEEP_BENCH_GRID))
-    items = [(p, ()) for p in grid.points()]
+    items = _sweep_items()
     plan(Task())  # fills the disk cache for the structure (the parent's own solver is not used below)
     rate: dict[int, list[float]] = {k: [] for k in workers}
-    for _ in range(runs):
-        for k in workers:
+    cpu: dict[int, list[float]] = {k: [] for k in workers}
+    first: dict[int, list[float]] = {k: [] for k in workers}
+    ceiling: dict[int, list[float]] = {k: [] for k in workers if k != 1}
+    load_before = os.getloadavg()[0] if hasattr(os, "getloadavg") else None
+    for run in range(runs):
+        for k in (workers if run % 2 == 0 else workers[::-1]):
+            first_at: list[float] = []
+            c0 = _children_cpu_s()
             t0 = time.perf_counter()
-            res = LocalExecutor(k).map(run_point, items)
+            res = LocalExecutor(k).map(run_point, items,
+                                       on_result=lambda _r: first_at or first_at.append(time.perf_counter()))
             wall = time.perf_counter() - t0
             if not all(r.ok and r.value["status"] == "solved" for r in res):
                 raise RuntimeError("bench sweep: a task did not solve")
             rate[k].append(len(items) / wall)
+            cpu[k].append((_children_cpu_s() - c0) / len(items))  # the workers are joined (reaped) by now
+            first[k].append(first_at[0] - t0)
+        alone = LocalExecutor(1).map(_spin, [CEILING_LOOP_ITERATIONS])[0].value
+        for k in ceiling:
+            together = statistics.mean(r.value for r in LocalExecutor(k).map(_spin, [CEILING_LOOP_ITERATIONS] * k))
+            ceiling[k].append(k * alone / together)
     med = statistics.median
     out = {"tasks": len(items), "grid": list(SWEEP_BENCH_GRID), "runs": runs,
-           "tasks_per_s_median": {str(k): med(v) for k, v in rate.items()}}
+           "tasks_per_s_median": {str(k): med(v) for k, v in rate.items()},
+           "worker_cpu_s_per_task_median": {str(k): med(v) for k, v in cpu.items()},
+           "first_result_s_median": {str(k): med(v) for k, v in first.items()},
+           "load_avg_1min": [load_before, os.getloadavg()[0] if hasattr(os, "getloadavg") else None],
+           "cpu_count": os.cpu_count()}
     if 1 in rate and len(rate) > 1:
-        out["speedup_median"] = {str(k): med(rate[k]) / med(rate[1]) for k in rate if k != 1}
+        per_run = {str(k): [a / b for a, b in zip(rate[k], rate[1])] for k in rate if k != 1}
+        out["speedup_per_run"] = per_run
+        out["speedup_median"] = {k: med(v) for k, v in per_run.items()}
+    out["machine_ceiling_speedup_median"] = {str(k): med(v) for k, v in ceiling.items()}
     return out
 
 
@@ -309,8 +382,8 @@ def run_bench(runs: int = 5, elements: tuple[int, ...] = (30, 60, 120),
     solvers = bench_solvers(runs)
     say(f"bench: replay and run stages, {runs} runs ...")
     replay, stages = bench_replay(runs)
-    say("bench: a plan-only sweep of 24 tasks on 1 and 2 local workers, 3 runs each ...")
-    sweep = bench_sweep()
+    say(f"bench: a plan-only sweep of {len(_sweep_items())} tasks on 1 and 2 local workers, {runs} runs each ...")
+    sweep = bench_sweep(runs)
     return {"plan": plan_rows, "solvers": solvers, "replay": replay, "run_stages_s": stages,
             "plan_process": process, "reuse": reuse, "sweep": sweep, "machine": machine}
 
@@ -345,9 +418,16 @@ def format_table(res: dict) -> str:
                      f"({pp['uncompiled_to_old_ratio']:.2f}× old)")
     ru = res.get("reuse")
     if ru:
-        lines.append("one process, tasks of one structure: " + "; ".join(
-            f"{k.replace('_', ' ')}: first {v['first_s']:.3f} s, later {v['later_s_median']:.3f} s "
-            f"({v['later_to_first_ratio']:.2f}× first), {v['solved']}/{v['tasks']} solved" for k, v in ru.items()))
+        n = next(iter(ru.values()))["tasks"]
+        lines.append(f"solver reuse: one fresh process plans {n} tasks of one structure (later = tasks 2..{n}):")
+        for k, v in ru.items():
+            split = (f" (transcription {v['first_transcription_s']:.3f} s, IPOPT {v['first_solve_s']:.3f} s)"
+                     if "first_transcription_s" in v else "")
+            again = (f"; the first task again {v['same_task_again_s']:.3f} s ({v['same_task_to_first_ratio']:.2f}×)"
+                     if "same_task_again_s" in v else "")
+            lines.append(f"  {k.replace('_', ' ')} ({REUSE_CASES.get(k, '')}): first {v['first_s']:.3f} s{split}, "
+                         f"later {v['later_s_median']:.3f} s median = {v['later_to_first_ratio']:.2f}× first{again}; "
+                         f"{v['solved']}/{v['tasks']} solved")
     lines.append("")
     for name, r in res["solvers"].items():
         newton = f", {r['newton_iterations']} Newton steps" if r.get("newton_iterations") else ""
@@ -363,8 +443,19 @@ def format_table(res: dict) -> str:
     sw = res.get("sweep")
     if sw:
         rates = ", ".join(f"{k} worker{'s' if k != '1' else ''} {v:.2f} tasks/s" for k, v in sw["tasks_per_s_median"].items())
-        sp = ", ".join(f"{v:.2f}× with {k}" for k, v in sw.get("speedup_median", {}).items())
-        lines.append(f"sweep ({sw['tasks']} plan-only tasks, local executor): {rates}; speed-up {sp}")
+        sp = ", ".join(f"{v:.2f}× with {k} (runs: {', '.join(f'{x:.2f}' for x in sw.get('speedup_per_run', {}).get(k, []))})"
+                       for k, v in sw.get("speedup_median", {}).items())
+        lines.append(f"sweep ({sw['tasks']} plan-only tasks, local executor, start-up included, median of {sw['runs']}): "
+                     f"{rates}; speed-up {sp}")
+        if sw.get("machine_ceiling_speedup_median"):
+            lines.append("  this machine's ceiling (a pure-CPU loop on k workers at once against one, same runs): "
+                         + ", ".join(f"{v:.2f}× with {k}" for k, v in sw["machine_ceiling_speedup_median"].items()))
+        if "worker_cpu_s_per_task_median" in sw:
+            load = sw.get("load_avg_1min") or [None, None]
+            lines.append("  worker CPU s per task: " + ", ".join(
+                f"{k} worker{'s' if k != '1' else ''} {v:.3f}" for k, v in sw["worker_cpu_s_per_task_median"].items())
+                + "; first result after: " + ", ".join(f"{v:.2f} s" for v in sw["first_result_s_median"].values())
+                + (f"; load average {load[0]:.2f} -> {load[1]:.2f} on {sw['cpu_count']} cores" if None not in load else ""))
     st = res["run_stages_s"]
     lines.append("run stages (median s): " + ", ".join(f"{k} {v:.3f}" for k, v in st.items()))
     return "\n".join(lines)
