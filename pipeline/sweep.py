@@ -69,7 +69,6 @@ def run_point(item: tuple[dict[str, Any], tuple[str, ...]]) -> dict[str, Any]:
 
     from graspgait.models.task import TaskError
     from graspgait.planner.grasp import InfeasibleTaskError, plan
-    from graspgait.validate.simulate import simulate
 
     point, controls = item
     t0 = time.perf_counter()
@@ -91,7 +90,9 @@ def run_point(item: tuple[dict[str, Any], tuple[str, ...]]) -> dict[str, Any]:
                iterations=int(p.solver.get("iterations", -1)), max_violation=float(p.max_violation),
                solve_time_s=float(p.solver.get("solve_time_s", float("nan"))),
                error=None if p.ok else p.message)
-    if p.ok:
+    if p.ok and controls:
+        from graspgait.validate.simulate import simulate  # MuJoCo: only a worker that replays loads it (~0.3 s)
+
         for control in controls:
             report = simulate(p) if control == "feedforward" else simulate(p, control=control)
             row[f"{control}_passed"] = bool(report.passed)
