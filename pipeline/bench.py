@@ -319,7 +319,8 @@ def bench_sweep(runs: int = 5, workers: tuple[int, ...] = (1, 2)) -> dict:
     the first result (start-up), and the 1-minute load average before and after. The machine's own
     ceiling is measured in each run too: the speed-up a pure-CPU loop with nothing shared gets from
     running on k workers at once against one (each loop timed inside its worker, start-up excluded);
-    on a virtual machine whose cores are shared with other guests it is below k, and no sweep can beat it.
+    on a virtual machine whose cores are shared with other guests it is below k, and a CPU-bound
+    sweep cannot expect more.
     """
     from graspgait.pipeline.executor import LocalExecutor
     from graspgait.pipeline.sweep import run_point
@@ -360,6 +361,7 @@ def bench_sweep(runs: int = 5, workers: tuple[int, ...] = (1, 2)) -> dict:
         per_run = {str(k): [a / b for a, b in zip(rate[k], rate[1])] for k in rate if k != 1}
         out["speedup_per_run"] = per_run
         out["speedup_median"] = {k: med(v) for k, v in per_run.items()}
+    out["machine_ceiling_speedup_per_run"] = {str(k): v for k, v in ceiling.items()}
     out["machine_ceiling_speedup_median"] = {str(k): med(v) for k, v in ceiling.items()}
     return out
 
@@ -449,7 +451,9 @@ def format_table(res: dict) -> str:
                      f"{rates}; speed-up {sp}")
         if sw.get("machine_ceiling_speedup_median"):
             lines.append("  this machine's ceiling (a pure-CPU loop on k workers at once against one, same runs): "
-                         + ", ".join(f"{v:.2f}× with {k}" for k, v in sw["machine_ceiling_speedup_median"].items()))
+                         + ", ".join(f"{v:.2f}× with {k} (runs: "
+                                     + ", ".join(f"{x:.2f}" for x in sw.get("machine_ceiling_speedup_per_run", {}).get(k, []))
+                                     + ")" for k, v in sw["machine_ceiling_speedup_median"].items()))
         if "worker_cpu_s_per_task_median" in sw:
             load = sw.get("load_avg_1min") or [None, None]
             lines.append("  worker CPU s per task: " + ", ".join(
