@@ -249,12 +249,16 @@ class LocalExecutor:
 
 
 # --- Ray -------------------------------------------------------------------------------------------
-def _ray_call(fn: Callable[[Any], Any], item: Any) -> tuple[bool, Any, float]:
+def _ray_call(fn: Callable[[Any], Any], item: Any):
+    """One input as a Ray task in two messages: None as soon as it runs (the caller's timeout clock
+    starts then, so waiting for a worker process to start is not counted as the input's time), then
+    (ok, value or error line, seconds)."""
+    yield None
     t0 = time.perf_counter()
     try:
-        return True, fn(item), time.perf_counter() - t0
+        yield True, fn(item), time.perf_counter() - t0
     except Exception as e:
-        return False, _error_line(e), time.perf_counter() - t0
+        yield False, _error_line(e), time.perf_counter() - t0
 
 
 class RayExecutor:
@@ -295,7 +299,7 @@ class RayExecutor:
                 raise ExecutorError(f"cannot start or reach Ray at {address or 'a local instance'}: "
                                     f"{_error_line(e)}") from None
         self.workers = max(1, int(ray.cluster_resources().get("CPU", 1)))
-        self._remote = ray.remote(max_retries=0)(_ray_call)
+        self._remote = ray.remote(num_returns="streaming", max_retries=0)(_ray_call)
 
     def describe(self) -> str:
         where = self.address or "a private local instance"
@@ -311,7 +315,7 @@ class RayExecutor:
         results: list[TaskResult | None] = [None] * n
         retried = [False] * n
         pending = deque(range(n))
-        inflight: dict[Any, tuple[int, float]] = {}
+        inflight: dict[Any, list] = {}  # task -> [index, submitted or (once it runs) started, running]
         fn_ref = ray.put(fn)
         done = 0
 
@@ -324,35 +328,51 @@ class RayExecutor:
             if progress:
                 progress(done, n)
 
+        def died(i: int, t0: float, now: float) -> None:
+            if retried[i]:
+                finish(TaskResult(i, None, "worker died twice", True, now - t0))
+            else:
+                retried[i] = True
+                pending.appendleft(i)
+
         try:
             while done < n:
                 while pending and len(inflight) < self.workers:
                     i = pending.popleft()
-                    inflight[self._remote.remote(fn_ref, items[i])] = (i, time.perf_counter())
+                    inflight[self._remote.remote(fn_ref, items[i])] = [i, time.perf_counter(), False]
                 ready, _ = ray.wait(list(inflight), num_returns=1, timeout=POLL_S)
                 now = time.perf_counter()
-                for ref in ready:
-                    i, t0 = inflight.pop(ref)
+                for task in ready:
+                    i, t0, _running = inflight[task]
                     try:
-                        ok, val, secs = ray.get(ref)
-                        finish(TaskResult(i, val if ok else None, None if ok else val, retried[i], secs))
+                        msg = ray.get(next(task))
+                    except StopIteration:  # ended without a result: its worker went away
+                        inflight.pop(task)
+                        died(i, t0, now)
+                        continue
                     except WorkerCrashedError:
-                        if retried[i]:
-                            finish(TaskResult(i, None, "worker died twice", True, now - t0))
-                        else:
-                            retried[i] = True
-                            pending.appendleft(i)
+                        inflight.pop(task)
+                        died(i, t0, now)
+                        continue
                     except (RayTaskError, TaskCancelledError) as e:
+                        inflight.pop(task)
                         finish(TaskResult(i, None, _error_line(e), retried[i], now - t0))
+                        continue
+                    if msg is None:  # it runs now: its timeout counts from here
+                        inflight[task] = [i, now, True]
+                        continue
+                    inflight.pop(task)
+                    ok, val, secs = msg
+                    finish(TaskResult(i, val if ok else None, None if ok else val, retried[i], secs))
                 if task_timeout_s is not None:
-                    for ref, (i, t0) in list(inflight.items()):
-                        if now - t0 > task_timeout_s:
-                            ray.cancel(ref, force=True)
-                            inflight.pop(ref)
+                    for task, (i, t0, running) in list(inflight.items()):
+                        if running and now - t0 > task_timeout_s:
+                            ray.cancel(task, force=True)
+                            inflight.pop(task)
                             finish(TaskResult(i, None, f"timed out after {task_timeout_s:g} s", retried[i], now - t0))
         except BaseException:
-            for ref in inflight:
-                ray.cancel(ref, force=True)
+            for task in inflight:
+                ray.cancel(task, force=True)
             raise
         return results  # type: ignore[return-value]
 
