@@ -261,6 +261,11 @@ def _ray_call(fn: Callable[[Any], Any], item: Any):
         yield False, _error_line(e), time.perf_counter() - t0
 
 
+def _ray_call_once(fn: Callable[[Any], Any], item: Any) -> tuple[bool, Any, float]:
+    """`_ray_call` as one message, for Ray Client (which has no streaming tasks)."""
+    return list(_ray_call(fn, item))[-1]
+
+
 class RayExecutor:
     """Ray Core tasks: each input is one task on the cluster (a worker process serves many tasks).
 
@@ -299,7 +304,12 @@ class RayExecutor:
                 raise ExecutorError(f"cannot start or reach Ray at {address or 'a local instance'}: "
                                     f"{_error_line(e)}") from None
         self.workers = max(1, int(ray.cluster_resources().get("CPU", 1)))
-        self._remote = ray.remote(num_returns="streaming", max_retries=0)(_ray_call)
+        from ray.util.client import ray as client
+
+        # through Ray Client (ray://) a task cannot report that it started: its timeout counts from submission
+        self._streaming = not client.is_connected()
+        self._remote = (ray.remote(num_returns="streaming", max_retries=0)(_ray_call) if self._streaming
+                        else ray.remote(max_retries=0)(_ray_call_once))
 
     def describe(self) -> str:
         where = self.address or "a private local instance"
@@ -339,13 +349,13 @@ class RayExecutor:
             while done < n:
                 while pending and len(inflight) < self.workers:
                     i = pending.popleft()
-                    inflight[self._remote.remote(fn_ref, items[i])] = [i, time.perf_counter(), False]
+                    inflight[self._remote.remote(fn_ref, items[i])] = [i, time.perf_counter(), not self._streaming]
                 ready, _ = ray.wait(list(inflight), num_returns=1, timeout=POLL_S)
                 now = time.perf_counter()
                 for task in ready:
                     i, t0, _running = inflight[task]
                     try:
-                        msg = ray.get(next(task))
+                        msg = ray.get(next(task) if self._streaming else task)
                     except StopIteration:  # ended without a result: its worker went away
                         inflight.pop(task)
                         died(i, t0, now)
