@@ -16,9 +16,11 @@ The contract:
 - A worker that dies (killed, out of memory, a crash in native code) has its input retried once on a
   fresh worker (`TaskResult.retried`); dying twice is recorded as an error.
 - An input that runs longer than `task_timeout_s` has its worker stopped and is recorded as timed out
-  (on Ray its time runs from submission, so it includes the scheduling and the start of a worker).
+  (on Ray from when the task reports that it started; through Ray Client, `ray://`, from its submission).
 - `on_result(result)` is called in the calling process as each input finishes (so a study can save it
   at once), then `progress(done, total)`; the engines never print.
+- Each worker runs its math libraries single-threaded (`WORKER_THREAD_CAPS`): the parallelism is the
+  workers.
 """
 
 from __future__ import annotations
@@ -27,6 +29,7 @@ import dataclasses
 import multiprocessing as mp
 import os
 import signal
+import threading
 import time
 import traceback
 from collections import deque
@@ -39,6 +42,13 @@ OnResult = Callable[["TaskResult"], None] | None
 EXECUTORS = ("local", "ray")
 POLL_S = 0.5
 """How often the local engine wakes to check timeouts when no worker reports (s)."""
+WORKER_THREAD_CAPS = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+"""Thread-pool sizes every worker starts with (a value the caller's environment sets wins). A worker
+runs one sequential solve at a time, and the batch already puts one worker on each core; a BLAS or
+OpenMP pool per worker would add up to cores × workers threads competing for the same cores (numpy's
+OpenBLAS starts one thread per core in every process that imports it; an MKL- or OpenMP-built MUMPS
+would do the same). The libraries read these variables once, when they load, so they are set in the
+worker's environment before it starts rather than from inside it."""
 
 
 class ExecutorError(RuntimeError):
@@ -79,6 +89,14 @@ def default_workers() -> int:
         return max(1, len(os.sched_getaffinity(0)))
     except AttributeError:  # not Linux
         return max(1, os.cpu_count() or 1)
+
+
+def worker_environment() -> dict[str, str]:
+    """The thread caps a worker gets: WORKER_THREAD_CAPS, except those this process's environment sets."""
+    return {k: os.environ.get(k, v) for k, v in WORKER_THREAD_CAPS.items()}
+
+
+_ENVIRON_LOCK = threading.Lock()
 
 
 # --- local processes -------------------------------------------------------------------------------
@@ -130,7 +148,20 @@ class LocalExecutor:
     def _start(self) -> _Worker:
         parent, child = self._ctx.Pipe()
         p = self._ctx.Process(target=_worker_main, args=(child,), daemon=True)
-        p.start()
+        # a spawned worker inherits the environment at start (multiprocessing takes no env argument):
+        # set the thread caps for the start only, so this process's own environment is left as it was
+        caps = worker_environment()
+        with _ENVIRON_LOCK:
+            saved = {k: os.environ.get(k) for k in caps}
+            os.environ.update(caps)
+            try:
+                p.start()
+            finally:
+                for k, v in saved.items():
+                    if v is None:
+                        os.environ.pop(k, None)
+                    else:
+                        os.environ[k] = v
         child.close()
         return _Worker(p, parent)
 
@@ -219,12 +250,21 @@ class LocalExecutor:
 
 
 # --- Ray -------------------------------------------------------------------------------------------
-def _ray_call(fn: Callable[[Any], Any], item: Any) -> tuple[bool, Any, float]:
+def _ray_call(fn: Callable[[Any], Any], item: Any):
+    """One input as a Ray task in two messages: None as soon as it runs (the caller's timeout clock
+    starts then, so waiting for a worker process to start is not counted as the input's time), then
+    (ok, value or error line, seconds)."""
+    yield None
     t0 = time.perf_counter()
     try:
-        return True, fn(item), time.perf_counter() - t0
+        yield True, fn(item), time.perf_counter() - t0
     except Exception as e:
-        return False, _error_line(e), time.perf_counter() - t0
+        yield False, _error_line(e), time.perf_counter() - t0
+
+
+def _ray_call_once(fn: Callable[[Any], Any], item: Any) -> tuple[bool, Any, float]:
+    """`_ray_call` as one message, for Ray Client (which has no streaming tasks)."""
+    return list(_ray_call(fn, item))[-1]
 
 
 class RayExecutor:
@@ -235,7 +275,10 @@ class RayExecutor:
             this node belongs to (`ray start`); "ray://HOST:PORT" connects through Ray Client.
         workers: CPUs of a private local instance (ignored when joining a cluster).
         runtime_env: Ray's runtime environment for the workers (e.g. {"env_vars": {"PYTHONPATH": ...}}
-            when the mapped function lives outside the installed packages).
+            when the mapped function lives outside the installed packages). Its env_vars start from the
+            thread caps (`worker_environment`); it applies when this executor starts or joins Ray, not
+            when Ray was already initialised in this process. The code itself is not shipped: every
+            node needs graspgait installed.
     """
 
     name = "ray"
@@ -248,8 +291,10 @@ class RayExecutor:
         self._ray = ray
         self.address = address
         if not ray.is_initialized():
+            env = dict(runtime_env or {})
+            env["env_vars"] = {**worker_environment(), **(env.get("env_vars") or {})}
             kwargs: dict[str, Any] = dict(include_dashboard=False, log_to_driver=False, ignore_reinit_error=True,
-                                          configure_logging=False, runtime_env=runtime_env)
+                                          configure_logging=False, runtime_env=env)
             if address is None:
                 kwargs["num_cpus"] = default_workers() if workers is None else int(workers)
             else:
@@ -260,7 +305,12 @@ class RayExecutor:
                 raise ExecutorError(f"cannot start or reach Ray at {address or 'a local instance'}: "
                                     f"{_error_line(e)}") from None
         self.workers = max(1, int(ray.cluster_resources().get("CPU", 1)))
-        self._remote = ray.remote(max_retries=0)(_ray_call)
+        from ray.util.client import ray as client
+
+        # through Ray Client (ray://) a task cannot report that it started: its timeout counts from submission
+        self._streaming = not client.is_connected()
+        self._remote = (ray.remote(num_returns="streaming", max_retries=0)(_ray_call) if self._streaming
+                        else ray.remote(max_retries=0)(_ray_call_once))
 
     def describe(self) -> str:
         where = self.address or "a private local instance"
@@ -276,7 +326,7 @@ class RayExecutor:
         results: list[TaskResult | None] = [None] * n
         retried = [False] * n
         pending = deque(range(n))
-        inflight: dict[Any, tuple[int, float]] = {}
+        inflight: dict[Any, list] = {}  # task -> [index, submitted or (once it runs) started, running]
         fn_ref = ray.put(fn)
         done = 0
 
@@ -289,35 +339,51 @@ class RayExecutor:
             if progress:
                 progress(done, n)
 
+        def died(i: int, t0: float, now: float) -> None:
+            if retried[i]:
+                finish(TaskResult(i, None, "worker died twice", True, now - t0))
+            else:
+                retried[i] = True
+                pending.appendleft(i)
+
         try:
             while done < n:
                 while pending and len(inflight) < self.workers:
                     i = pending.popleft()
-                    inflight[self._remote.remote(fn_ref, items[i])] = (i, time.perf_counter())
+                    inflight[self._remote.remote(fn_ref, items[i])] = [i, time.perf_counter(), not self._streaming]
                 ready, _ = ray.wait(list(inflight), num_returns=1, timeout=POLL_S)
                 now = time.perf_counter()
-                for ref in ready:
-                    i, t0 = inflight.pop(ref)
+                for task in ready:
+                    i, t0, _running = inflight[task]
                     try:
-                        ok, val, secs = ray.get(ref)
-                        finish(TaskResult(i, val if ok else None, None if ok else val, retried[i], secs))
+                        msg = ray.get(next(task) if self._streaming else task)
+                    except StopIteration:  # ended without a result: its worker went away
+                        inflight.pop(task)
+                        died(i, t0, now)
+                        continue
                     except WorkerCrashedError:
-                        if retried[i]:
-                            finish(TaskResult(i, None, "worker died twice", True, now - t0))
-                        else:
-                            retried[i] = True
-                            pending.appendleft(i)
+                        inflight.pop(task)
+                        died(i, t0, now)
+                        continue
                     except (RayTaskError, TaskCancelledError) as e:
+                        inflight.pop(task)
                         finish(TaskResult(i, None, _error_line(e), retried[i], now - t0))
+                        continue
+                    if msg is None:  # it runs now: its timeout counts from here
+                        inflight[task] = [i, now, True]
+                        continue
+                    inflight.pop(task)
+                    ok, val, secs = msg
+                    finish(TaskResult(i, val if ok else None, None if ok else val, retried[i], secs))
                 if task_timeout_s is not None:
-                    for ref, (i, t0) in list(inflight.items()):
-                        if now - t0 > task_timeout_s:
-                            ray.cancel(ref, force=True)
-                            inflight.pop(ref)
+                    for task, (i, t0, running) in list(inflight.items()):
+                        if running and now - t0 > task_timeout_s:
+                            ray.cancel(task, force=True)
+                            inflight.pop(task)
                             finish(TaskResult(i, None, f"timed out after {task_timeout_s:g} s", retried[i], now - t0))
         except BaseException:
-            for ref in inflight:
-                ray.cancel(ref, force=True)
+            for task in inflight:
+                ray.cancel(task, force=True)
             raise
         return results  # type: ignore[return-value]
 
