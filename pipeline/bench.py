@@ -277,9 +277,10 @@ def bench_replay(runs: int = 5) -> tuple[dict, dict]:
             {k: med(v) for k, v in stages.items()})
 
 
-SWEEP_BENCH_GRID = ("alpha=14:19:1", "rotation=45,50,55,60", "duration=9,11", "switches=2")
+SWEEP_BENCH_GRID = ("alpha=14:21:1", "rotation=40:65:5", "switches=2")
 """The plan-only sweep `graspgait bench` times: 48 tasks (the size of the sweep tests' grid) of one NLP
-structure (two switches reach every rotation here), so each worker builds its solver once and reuses it."""
+structure (two switches reach every rotation here, and one duration keeps the guarded landings' grid),
+so each worker builds its solver once and reuses it."""
 
 
 def _sweep_items() -> list:
