@@ -151,13 +151,14 @@ def bench_process(runs: int = 5, args: tuple[str, ...] = ()) -> dict:
 
 
 def random_tasks(n: int, seed: int = 0) -> list[Task]:
-    """Tasks of the default structure (two switches): α 14–20°, rotation 45–65°, duration 8–12 s,
-    inertia 0.7–1.5 kg·m², μ 0.8–1.2, f_min 0.3–0.7 N (each reachable with two switches)."""
+    """Tasks of the default structure (two switches, the default 10 s: the guarded landings' grid is
+    sized from the duration): α 14–20°, rotation 45–65°, inertia 0.7–1.5 kg·m², μ 0.8–1.2, f_min
+    0.3–0.7 N (each reachable with two switches)."""
     rng = np.random.default_rng(seed)
     out = []
     for _ in range(n):
         out.append(Task(workspace_half_angle_rad=np.radians(rng.uniform(14, 20)),
-                        rotation_rad=np.radians(rng.uniform(45, 65)), duration_s=rng.uniform(8, 12),
+                        rotation_rad=np.radians(rng.uniform(45, 65)),
                         disk_inertia_kgm2=rng.uniform(0.7, 1.5), friction_coefficient=rng.uniform(0.8, 1.2),
                         min_normal_force_N=rng.uniform(0.3, 0.7)))
     return out
