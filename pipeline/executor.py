@@ -99,6 +99,23 @@ def worker_environment() -> dict[str, str]:
 _ENVIRON_LOCK = threading.Lock()
 
 
+class _Collected:
+    """The results of one `map` as they arrive: kept by index, handed to `on_result`, then counted
+    for `progress` (both engines)."""
+
+    def __init__(self, n: int, on_result: OnResult, progress: Progress):
+        self.results: list[TaskResult | None] = [None] * n
+        self.done, self.n, self.on_result, self.progress = 0, n, on_result, progress
+
+    def finish(self, r: TaskResult) -> None:
+        self.results[r.index] = r
+        self.done += 1
+        if self.on_result:
+            self.on_result(r)
+        if self.progress:
+            self.progress(self.done, self.n)
+
+
 # --- local processes -------------------------------------------------------------------------------
 def _worker_main(conn) -> None:
     """A local worker: receive (index, fn, item), send back (index, ok, value-or-error, seconds)."""
@@ -184,23 +201,14 @@ class LocalExecutor:
             progress: Progress = None, task_timeout_s: float | None = None) -> list[TaskResult]:
         """Run fn(item) for every item; results in input order (see the module docstring)."""
         n = len(items)
-        results: list[TaskResult | None] = [None] * n
         retried = [False] * n
         pending = deque(range(n))
         workers = [self._start() for _ in range(min(self.workers, n))]
-        done = 0
-
-        def finish(r: TaskResult) -> None:
-            nonlocal done
-            results[r.index] = r
-            done += 1
-            if on_result:
-                on_result(r)
-            if progress:
-                progress(done, n)
+        collected = _Collected(n, on_result, progress)
+        finish = collected.finish
 
         try:
-            while done < n:
+            while collected.done < n:
                 for k, w in enumerate(workers):
                     if w.index is None and pending:
                         if not w.process.is_alive():  # died while idle: nothing of the batch was lost
@@ -243,7 +251,7 @@ class LocalExecutor:
         finally:
             for w in workers:
                 self._stop(w, kill=w.index is not None)
-        return results  # type: ignore[return-value]
+        return collected.results  # type: ignore[return-value]
 
     def close(self) -> None:
         """Nothing persists between `map` calls."""
@@ -323,21 +331,12 @@ class RayExecutor:
         from ray.exceptions import RayTaskError, TaskCancelledError, WorkerCrashedError
 
         n = len(items)
-        results: list[TaskResult | None] = [None] * n
         retried = [False] * n
         pending = deque(range(n))
         inflight: dict[Any, list] = {}  # task -> [index, submitted or (once it runs) started, running]
         fn_ref = ray.put(fn)
-        done = 0
-
-        def finish(r: TaskResult) -> None:
-            nonlocal done
-            results[r.index] = r
-            done += 1
-            if on_result:
-                on_result(r)
-            if progress:
-                progress(done, n)
+        collected = _Collected(n, on_result, progress)
+        finish = collected.finish
 
         def died(i: int, t0: float, now: float) -> None:
             if retried[i]:
@@ -347,7 +346,7 @@ class RayExecutor:
                 pending.appendleft(i)
 
         try:
-            while done < n:
+            while collected.done < n:
                 while pending and len(inflight) < self.workers:
                     i = pending.popleft()
                     inflight[self._remote.remote(fn_ref, items[i])] = [i, time.perf_counter(), not self._streaming]
@@ -385,7 +384,7 @@ class RayExecutor:
             for task in inflight:
                 ray.cancel(task, force=True)
             raise
-        return results  # type: ignore[return-value]
+        return collected.results  # type: ignore[return-value]
 
     def close(self) -> None:
         """Leave a cluster we joined running; shut down a private instance we started."""
