@@ -38,7 +38,7 @@ _EXPORTS = {
     "Report": "graspgait.validate.metrics",
     "ReplayInputError": "graspgait.validate.replay",
     "write_logs": "graspgait.validate.logs",
-    "SimSettings": "graspgait.models.mjcf",
+    "SimSettings": "graspgait.models.sim_settings",
     "Control": "graspgait.validate.control",
     "Perturbation": "graspgait.validate.perturb",
     "run_study": "graspgait.pipeline.robustness",
@@ -47,7 +47,7 @@ __all__ = ["__version__", *_EXPORTS]
 
 if TYPE_CHECKING:  # pragma: no cover - for type checkers and IDEs only
     from graspgait.models.limits import LimitError
-    from graspgait.models.mjcf import SimSettings
+    from graspgait.models.sim_settings import SimSettings
     from graspgait.models.task import Task, TaskError
     from graspgait.pipeline.robustness import run_study
     from graspgait.planner.grasp import InfeasibleTaskError, PlannerOptions, plan

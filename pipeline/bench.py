@@ -304,6 +304,23 @@ def _spin(n: int) -> float:
     return time.perf_counter() - t0
 
 
+def _steal_s() -> float | None:
+    """CPU seconds the hypervisor has taken from this virtual machine's cores since boot (the "steal"
+    column of Linux's /proc/stat, summed over cores), or None where it is not reported. Time stolen
+    while a batch runs slows it without showing in its own CPU time."""
+    try:
+        with open("/proc/stat") as f:
+            fields = f.readline().split()
+        return int(fields[8]) / os.sysconf("SC_CLK_TCK") if fields[0] == "cpu" and len(fields) > 8 else None
+    except (OSError, ValueError, IndexError):
+        return None
+
+
+def _stolen(s0: float | None) -> float | None:
+    s1 = _steal_s()
+    return None if s0 is None or s1 is None else s1 - s0
+
+
 def _children_cpu_s() -> float:
     t = os.times()
     return t.children_user + t.children_system
@@ -333,12 +350,13 @@ def bench_sweep(runs: int = 5, workers: tuple[int, ...] = (1, 2)) -> dict:
     rate: dict[int, list[float]] = {k: [] for k in workers}
     cpu: dict[int, list[float]] = {k: [] for k in workers}
     first: dict[int, list[float]] = {k: [] for k in workers}
+    stolen: dict[int, list[float]] = {k: [] for k in workers}
     ceiling: dict[int, list[float]] = {k: [] for k in workers if k != 1}
     load_before = os.getloadavg()[0] if hasattr(os, "getloadavg") else None
     for run in range(runs):
         for k in (workers if run % 2 == 0 else workers[::-1]):
             first_at: list[float] = []
-            c0 = _children_cpu_s()
+            c0, s0 = _children_cpu_s(), _steal_s()
             t0 = time.perf_counter()
             res = LocalExecutor(k).map(run_point, items,
                                        on_result=lambda _r: first_at or first_at.append(time.perf_counter()))
@@ -348,6 +366,9 @@ def bench_sweep(runs: int = 5, workers: tuple[int, ...] = (1, 2)) -> dict:
             rate[k].append(len(items) / wall)
             cpu[k].append((_children_cpu_s() - c0) / len(items))  # the workers are joined (reaped) by now
             first[k].append(first_at[0] - t0)
+            st = _stolen(s0)
+            if st is not None:
+                stolen[k].append(st / wall)
         alone = LocalExecutor(1).map(_spin, [CEILING_LOOP_ITERATIONS])[0].value
         for k in ceiling:
             together = statistics.mean(r.value for r in LocalExecutor(k).map(_spin, [CEILING_LOOP_ITERATIONS] * k))
@@ -358,6 +379,7 @@ def bench_sweep(runs: int = 5, workers: tuple[int, ...] = (1, 2)) -> dict:
            "worker_cpu_s_per_task_median": {str(k): med(v) for k, v in cpu.items()},
            "first_result_s_median": {str(k): med(v) for k, v in first.items()},
            "load_avg_1min": [load_before, os.getloadavg()[0] if hasattr(os, "getloadavg") else None],
+           "stolen_cores_median": {str(k): med(v) for k, v in stolen.items() if v} or None,
            "cpu_count": os.cpu_count()}
     if 1 in rate and len(rate) > 1:
         per_run = {str(k): [a / b for a, b in zip(rate[k], rate[1])] for k in rate if k != 1}
@@ -398,7 +420,7 @@ def bench_robustness(trials: int = 200, workers: int | None = None, serial_trial
     from graspgait.planner.grasp import plan_grasp_gait
     from graspgait.validate.control import resolve_control
     from graspgait.validate.perturb import DEFAULT_DISTRIBUTION
-    from graspgait.models.mjcf import SimSettings
+    from graspgait.models.sim_settings import SimSettings
 
     plan = plan_grasp_gait(Task())
     k = workers or default_workers()
@@ -412,11 +434,13 @@ def bench_robustness(trials: int = 200, workers: int | None = None, serial_trial
         run_trial(job)
         serial.append(time.perf_counter() - t0)
     one = statistics.median(serial)
+    s0 = _steal_s()
     study = run_study(plan, trials=trials, seed=0, control="tracking", workers=k)
+    st = _stolen(s0)
     ideal = trials * one / k
     return {"trials": trials, "workers": k, "control": "tracking", "study_s": study.wall_time_s,
             "trial_s_median": one, "ideal_s": ideal, "overhead_ratio": study.wall_time_s / ideal,
-            "success_rate": study.success_rate}
+            "stolen_cores": None if st is None else st / study.wall_time_s, "success_rate": study.success_rate}
 
 
 def run_bench(runs: int = 5, elements: tuple[int, ...] = (30, 60, 120),
@@ -521,6 +545,9 @@ def format_table(res: dict) -> str:
                 f"{k} worker{'s' if k != '1' else ''} {v:.3f}" for k, v in sw["worker_cpu_s_per_task_median"].items())
                 + "; first result after: " + ", ".join(f"{v:.2f} s" for v in sw["first_result_s_median"].values())
                 + (f"; load average {load[0]:.2f} -> {load[1]:.2f} on {sw['cpu_count']} cores" if None not in load else ""))
+        if sw.get("stolen_cores_median"):
+            lines.append("  cores taken by the hypervisor while the sweep ran (steal): " + ", ".join(
+                f"{k} worker{'s' if k != '1' else ''} {v:.3f}" for k, v in sw["stolen_cores_median"].items()))
     st = res["run_stages_s"]
     lines.append("run stages (median s): " + ", ".join(f"{k} {v:.3f}" for k, v in st.items()))
     tr = res.get("tracking")
@@ -531,6 +558,7 @@ def format_table(res: dict) -> str:
     if rb:
         lines.append(f"robustness: {rb['trials']} {rb['control']} trials on {rb['workers']} workers in "
                      f"{rb['study_s']:.1f} s; one trial {rb['trial_s_median']:.3f} s, ideal {rb['ideal_s']:.1f} s "
-                     f"(ratio {rb['overhead_ratio']:.2f}); success {100 * rb['success_rate']:.1f} %")
+                     f"(ratio {rb['overhead_ratio']:.2f}); success {100 * rb['success_rate']:.1f} %"
+                     + (f"; hypervisor steal {rb['stolen_cores']:.3f} cores" if rb.get("stolen_cores") is not None else ""))
     return "\n".join(lines)
 

@@ -127,7 +127,7 @@ def _add_plan_options(p) -> None:
 
 
 def _add_sim_options(p) -> None:
-    from graspgait.models.mjcf import SimSettings
+    from graspgait.models.sim_settings import SimSettings
     from graspgait.validate.control import CONTROL_MODES
 
     d = SimSettings()
@@ -145,7 +145,7 @@ def _add_sim_options(p) -> None:
 
 
 def _settings_from_args(a):
-    from graspgait.models.mjcf import SimSettings
+    from graspgait.models.sim_settings import SimSettings
 
     try:
         return SimSettings(timestep_s=a.timestep, contact_timeconst_s=a.contact_timeconst,

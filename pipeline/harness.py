@@ -166,7 +166,7 @@ def run_case(case: dict[str, Any]) -> dict[str, Any]:
     if case.get("control", "feedforward") != "feedforward":
         kw["control"] = case["control"]
     if case.get("settings"):
-        from graspgait.models.mjcf import SimSettings
+        from graspgait.models.sim_settings import SimSettings
 
         kw["settings"] = SimSettings(**case["settings"])
     t1 = time.perf_counter()

@@ -22,7 +22,7 @@ from typing import Any, Callable
 import numpy as np
 
 from graspgait.models.files import atomic_path, atomic_write_text
-from graspgait.models.mjcf import SimSettings
+from graspgait.models.sim_settings import SimSettings
 from graspgait.planner.planfile import Plan
 from graspgait.validate.control import resolve_control
 from graspgait.validate.metrics import THRESHOLDS

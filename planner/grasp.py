@@ -101,7 +101,7 @@ class PlannerOptions:
     # Actuator force noise the contact events must survive: white, σ = force_noise_fraction × the plan's
     # largest input magnitude, per simulator step (the robustness study's default). A contact whose
     # normal force stays above noise_sigmas·σ does not flicker; the same force floors a lift-off's
-    # unload, the outward pull that starts the departure, and the inward push of a landing finger.
+    # unload and the outward pull that starts the departure.
     force_noise_fraction: float = 0.01
     noise_sigmas: float = 4.0
     # None: the floor is noise_sigmas × σ as above; a number fixes it, N.
@@ -116,9 +116,9 @@ class PlannerOptions:
     # 0.7 μ, with a 15 % reserve for the tangential force the tracking servo and a ±10 % inertia error add.
     friction_margin: float = 0.6
     # Guarded landings (landing_speed_m_s > 0): over the last approach_window_s before a landing the free
-    # finger moves with the rim and pushes toward the axis, so a finger that touches early stays on and
-    # hits radially; over the first departure_window_s after a lift-off it moves with the rim and is pulled
-    # outward with at least the floor. Each window is resolved by window_elements short elements (a
+    # finger moves with the rim and pushes toward the axis with 0.8·m·v_n/(0.75·approach_window_s)
+    # (`approach_push_N`), so a finger that touches early is pressed on and hits radially; over the first
+    # departure_window_s after a lift-off it moves with the rim and is pulled outward with at least the floor. Each window is resolved by window_elements short elements (a
     # constraint on the inputs over a window one long element spans is met by a jump of u inside it).
     approach_window_s: float = 0.04
     departure_window_s: float = 0.02
@@ -156,6 +156,35 @@ def landing_push_N(push_s_inv, finger_mass_kg, landing_speed_m_s):
     """The least normal force of a finger just after a guarded landing, N: push_s_inv × m × v_n
     (`PlannerOptions.landing_push_s_inv`); numbers or CasADi expressions."""
     return push_s_inv * finger_mass_kg * landing_speed_m_s
+
+
+APPROACH_PUSH_FRACTION = 0.8
+"""The approach window's push as a fraction of the most a descending finger allows, m·v_n/(0.75·window)
+(`approach_push_N`). At that most the finger would have to be at rest at the window's start (the
+planner then brings it down onto the rim before the window and bounces it off: a planned touch); at
+0.8 it enters the window still descending at v_n/5. The push holds an early touch: drop tests of a
+1 kg finger at 3 mm/s over 40 step phases need 0.075 N (25 s⁻¹·m·v_n) at the default contact and
+0.1 N (33 s⁻¹) at the common 1 ms / 2 ms / ζ = 1 settings; 0.8 of the 40 ms window's most is
+26.7 s⁻¹·m·v_n = 0.08 N, and an early touch arrives slower than v_n (by the push's own acceleration)."""
+
+
+def approach_push_N(finger_mass_kg, landing_speed_m_s, approach_window_s):
+    """The push of a free finger toward the axis over its approach window, N:
+    APPROACH_PUSH_FRACTION × m·v_n/(0.75·window) (`_approach_window`); numbers or CasADi expressions."""
+    return APPROACH_PUSH_FRACTION * finger_mass_kg * landing_speed_m_s / (0.75 * approach_window_s)
+
+
+def peak_input_estimate_N(task: Task, options: PlannerOptions) -> float:
+    """A lower bound of a plan's peak input, N, known before solving: f_min (a contact finger presses
+    with at least it), and with guarded landings the landing push
+    of the fingers that land at a switch (one that has just landed presses with at least it). The
+    contact floor of the first solve is sized from it (`plan_grasp_gait`)."""
+    peak = task.min_normal_force_N
+    if guarded(task, options):
+        for j in range(1, task.n_switches + 1):
+            m = task.finger_mass_kg[task.contact_finger(j) - 1]
+            peak = max(peak, landing_push_N(options.landing_push_s_inv, m, task.landing_speed_m_s))
+    return float(peak)
 
 
 def peak_input_N(u: np.ndarray) -> float:
@@ -410,7 +439,7 @@ def build_problem(task: Task, options: PlannerOptions = PlannerOptions()) -> Pro
                 return ca.vertcat(lower - fn_, ft - mu * fn_, -ft - mu * fn_, hold(p, c) - fn_)
             ph.subject_to_path("contact_force_cone", cone, kind="<=")
             if guard:
-                _approach_window(ph, fr, app, options.approach_window_s, st, floor, hold)
+                _approach_window(ph, fr, app, options.approach_window_s, st)
                 if j > 0:
                     _departure_window(ph, fr, dep, st, floor)
             # clear of the disk between the windows; the bound and its slope vanish at their edges (at
@@ -441,28 +470,31 @@ def build_problem(task: Task, options: PlannerOptions = PlannerOptions()) -> Pro
     return ocp
 
 
-def _approach_window(phase, finger: int, width: float, window_s: float, st: "_SymbolicTask", floor,
-                     hold) -> None:
+def _approach_window(phase, finger: int, width: float, window_s: float, st: "_SymbolicTask") -> None:
     """The guarded approach of `finger`, which lands at the end of `phase`, over its last `width` (phase
     fraction), `window_s` seconds as the grid was sized.
 
     Over the window the finger moves with the rim, (R+ρ)·θ̇ = R·φ̇ (a state constraint, so the inputs stay
     continuous where it begins; at the landing itself the contact phase's start imposes it), and pushes
-    toward the axis with min(floor + hold, m·v_n/(0.75·window)) weighted by a smooth step from 0 at the
-    window's start to 1 over its first half (a push that began abruptly would need a jump of u). The cap
-    is the largest push that still lets the finger descend through the whole window: one that over 3/4
-    of the window changed ṙ by more than v_n would have it rise at the window's start; fast tasks (a
-    large hold) are capped there instead of infeasible.
+    toward the axis with `approach_push_N` weighted by a smooth step from 0 `window_s` before the landing
+    to 1 at half that (a push that began abruptly would need a jump of u). A push that over 3/4 of the
+    window changed ṙ by v_n or more would have the finger rise at the window's start; 0.8 of that most
+    (APPROACH_PUSH_FRACTION) is what holds an early touch: a finger that touches before its landing is
+    pressed on by what it pushes with (drop tests over every step phase, 1 kg at 3 mm/s: 0.075 N
+    always holds at the default contact, 0.1 N at the common 1 ms / 2 ms / ζ = 1 settings; 0.03 N, the
+    noise floor plus contact hold the window used before, holds 65 % and 35 %).
     """
     R, Rc = st.disk_radius_m, st.contact_radius_m
     m = st.finger_mass_kg[finger - 1]
-    cap = m * st.landing_speed_m_s / (0.75 * window_s)
+    push = approach_push_N(m, st.landing_speed_m_s, window_s)
 
     def guard(p):
-        w = _smoothstep(2 * (p.tau - (1 - width)) / width)
-        room = ca.fmax(cap - floor, 0.0)  # the hold, saturated smoothly at what the cap leaves
-        hp = hold(p, finger)
-        return m * p.dot(f"r{finger}_dot") + (ca.fmin(floor, cap) + hp * room / (hp + room + 1e-12)) * w
+        # the ramp counts seconds before the landing, not phase fraction: the window's fraction was sized
+        # from the guessed phase length, and in a phase that turns out longer a fraction-based ramp
+        # would change ṙ by more than v_n (the finger would have to rise where the window begins, and the
+        # planner brought it down onto the rim before it to do so)
+        w = _smoothstep(2 * (window_s - (1 - p.tau) * p.duration) / window_s)
+        return m * p.dot(f"r{finger}_dot") + push * w
     phase.subject_to_path("landing_guard", guard, kind="<=", when=_window_mask(1 - width, 1.0, False, True))
     phase.subject_to_path("landing_with_rim", lambda p: Rc * p[f"theta{finger}_dot"] - R * p["phi_dot"],
                           when=_window_mask(1 - width, 1.0, True, False))
@@ -580,7 +612,8 @@ def plan_grasp_gait(task: Task = Task(), options: PlannerOptions = PlannerOption
     first use (`progress` is told).
 
     The noise floor of the contact events (`contact_floor_N`, an NLP parameter) is sized from the plan's
-    peak input: the first solve assumes f_min; if the plan's peak input exceeds it by more than
+    peak input: the first solve assumes `peak_input_estimate_N` (a lower bound of it); if the plan's
+    peak input exceeds that by more than
     PEAK_FORCE_RESOLVE_RTOL the task is solved once more, on the same NLP, with the floor of that peak.
     `plan.solver` records the floor used (`contact_floor_N`) and the peak it was sized from
     (`floor_peak_input_N`).
@@ -606,7 +639,7 @@ def plan_grasp_gait(task: Task = Task(), options: PlannerOptions = PlannerOption
         w0 = nlp.initial_guess(guesses, switch_guess, p=pv)
         return nlp.solve(options.solver, _solver_options(options) or None, w0=w0, p=pv)
 
-    peak = task.min_normal_force_N
+    peak = peak_input_estimate_N(task, options)
     res = solve(peak)
     sized = options.constraints == "realistic" and options.liftoff_normal_force_N is None
     if sized and res.status is Status.SOLVED and peak_input_N(res.u) > peak * (1 + PEAK_FORCE_RESOLVE_RTOL):

@@ -75,9 +75,11 @@ IPOPT_DEFAULTS = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes"
 # solves in tens of milliseconds uncompiled, so it is compiled only when asked explicitly.
 COMPILE_MIN_VARIABLES = 1000
 
-# MUMPS fill-reducing ordering by problem size, chosen by measurement (README, Performance): IPOPT's
-# automatic choice up to this many decision variables, QAMD (ICNTL(7) = 6) from there on.
-QAMD_MIN_VARIABLES = 4500
+# MUMPS fill-reducing ordering, chosen by measurement (README, Performance): QAMD (ICNTL(7) = 6) on every
+# NLP. On 8 tasks of the default structure it solved in 0.83x the time of IPOPT's automatic choice (AMD:
+# 0.81x) with the same iterations; AMD fails the paper's constraint set (Error_In_Step_Computation),
+# which QAMD solves in the automatic choice's 391 iterations.
+MUMPS_PIVOT_ORDER = 6
 
 
 class Status(enum.Enum):
@@ -1109,8 +1111,7 @@ class NLP:
     # --- solvers ------------------------------------------------------------------------------------
     def ipopt_options(self, options: dict | None = None) -> dict:
         opts = dict(IPOPT_DEFAULTS)
-        if self.nw >= QAMD_MIN_VARIABLES:
-            opts["ipopt.mumps_pivot_order"] = 6
+        opts["ipopt.mumps_pivot_order"] = MUMPS_PIVOT_ORDER
         opts.update(options or {})
         return opts
 

@@ -29,8 +29,20 @@ GRASPGAIT = Path(sys.executable).with_name("graspgait")
 RERUN = Path(sys.executable).with_name("rerun")
 STARTUP_S = 0.05
 """The interpreter's own start-up (reading the console script, site) before graspgait's entry point installs
-its handlers: 10-30 ms measured on this 2-core machine under load; a signal there meets Python's default
-handling, so random moments start after it (README, "Interrupts")."""
+its handlers: 10-30 ms measured on this 2-core machine; a signal there meets Python's default handling, so
+random moments start after it (README, "Interrupts"). On a loaded machine it takes longer: `_startup_s`
+measures it where the test runs."""
+
+
+def _startup_s(runs: int = 3) -> float:
+    """The longest of `runs` starts of what precedes the entry point's handlers (the interpreter, site and
+    the graspgait package's face), twice over, and at least STARTUP_S, s."""
+    took = []
+    for _ in range(runs):
+        t0 = time.perf_counter()
+        subprocess.run([sys.executable, "-c", "import graspgait"], check=True)
+        took.append(time.perf_counter() - t0)
+    return max(STARTUP_S, 2 * max(took))
 
 
 def _check_outputs(out: Path) -> list[str]:
@@ -69,20 +81,21 @@ def _check_outputs(out: Path) -> list[str]:
 
 def _interrupt_runs(tmp_path: Path, n: int, seed: int, signals: list[int]) -> list[tuple[float, int, str, list]]:
     """Start `graspgait run` and send a signal at a random moment of it, until n signals have met a running
-    process: moments are uniform between the interpreter's start-up and 95 % of the shortest run seen
-    (a first uninterrupted run, then any run that finished before its moment came)."""
+    process: moments are uniform between the interpreter's start-up (`_startup_s`) and 95 % of the shortest
+    run seen (a first uninterrupted run, then any run that finished before its moment came)."""
     t0 = time.perf_counter()
     full = subprocess.run([str(GRASPGAIT), "run", "--out", str(tmp_path / "full")], capture_output=True, text=True,
                           timeout=600)
     length = time.perf_counter() - t0
     assert full.returncode == EXIT_OK, full.stderr
     rng = np.random.default_rng(seed)
+    startup = _startup_s()
     results, outran = [], 0
     while len(results) < n:
         k = len(results) + outran
         out = tmp_path / f"o{k}"
         sig = signals[len(results) % len(signals)]
-        moment = float(rng.uniform(STARTUP_S, 0.95 * length))
+        moment = float(rng.uniform(startup, 0.95 * length))
         start = time.perf_counter()
         p = subprocess.Popen([str(GRASPGAIT), "run", "--out", str(out)], stdout=subprocess.PIPE,
                              stderr=subprocess.PIPE, text=True)

@@ -14,7 +14,7 @@ from graspgait.models.task import Task
 from graspgait.planner.ocp import Status
 from graspgait.planner.planfile import Plan, PlanFileError, save_plan, to_json_dict
 from graspgait.validate import metrics
-from graspgait.validate.replay import ReplayInputError, control_averages, replay
+from graspgait.validate.replay import ReplayInputError, control_averages, liftoff_step_correction, replay
 from graspgait.validate.logs import write_logs
 from graspgait.validate.simulate import simulate
 
@@ -56,6 +56,51 @@ def test_control_averages_are_exact_cell_means():
                              x=plan.x[:4], contact_force=plan.contact_force[:4])
     assert control_averages(sw, np.array([0.75]), 0.5)[:, 0] == pytest.approx([2.0])
     assert control_averages(sw, np.array([2.0]), 0.5)[:, 0] == pytest.approx([3.0])  # held after the end
+
+
+def test_liftoff_step_gives_the_lifting_finger_its_planned_net_force():
+    """In the step that holds a lift-off, the lifting finger's mean input is its planned net force (input
+    plus the rim's reaction before the lift-off, input after); every other row and column is unchanged,
+    and a lift-off on a step boundary needs nothing."""
+    plan = _toy_plan()  # finger 2 lifts at T/3, finger 1 at 2T/3; both at rest, u = F while pressing
+    T, dt = plan.task.duration_s, 1e-3
+    t = np.arange(int(round(T / dt)) + 1) * dt
+    corr = liftoff_step_correction(plan, t, dt)
+    mean = control_averages(plan, t, dt) + corr
+    rows = set()
+    for ts, finger in zip(plan.switch_times, (2, 1)):
+        k = int(np.searchsorted(t, ts, side="right")) - 1
+        rows.add(k)
+        f = FINGER[finger]
+        before = (ts - t[k]) / dt
+        assert control_averages(plan, t, dt)[k, f.ux] == pytest.approx(plan.u[0 if finger == 2 else 3, f.ux] * before)
+        assert mean[k, [f.ux, f.uy]] == pytest.approx([0.0, 0.0], abs=1e-12)  # at rest: no net force
+    assert set(np.flatnonzero(np.any(corr != 0, axis=1))) == rows
+    on_boundary = dataclasses.replace(plan, switch_times=np.array([3.0, 6.0]),
+                                      t=np.where(plan.t == plan.switch_times[0], 3.0,
+                                                 np.where(plan.t == plan.switch_times[1], 6.0, plan.t)))
+    assert not np.any(liftoff_step_correction(on_boundary, np.arange(0, T + 0.25, 0.5), 0.5))
+
+
+LIFTOFF_VELOCITY_LOSS_PER_STEP_GAIN = 0.1
+"""A lift-off may change the lifting finger's radial-velocity error by at most this fraction of the
+outward speed the plan gives it in one step (a·dt): a tenth of a step's impulse. Without the lift-off
+step's correction the 1 ms step loses 25 % and 33 % of it on the default plan (the contact carries the
+finger through the step), which a 2.8 s flight turns into a landing 16 ms early."""
+
+
+def test_liftoff_keeps_the_lifting_finger_on_its_planned_velocity_at_a_1ms_step(default_plan):
+    from graspgait.models.sim_settings import SimSettings
+
+    s = SimSettings(timestep_s=0.001, contact_timeconst_s=0.002, contact_dampratio=1.0)
+    r = replay(default_plan, settings=s)
+    dt = r.timestep_s
+    for j, ts in enumerate(default_plan.switch_times, start=1):
+        f = FINGER[3 - default_plan.task.contact_finger(j)]
+        k = int(np.ceil(ts / dt))  # the first sample after the lift-off
+        err = r.x_sim[:, f.r_dot] - r.x_plan[:, f.r_dot]
+        gain = r.x_plan[k + 2, f.r_dot] - r.x_plan[k + 1, f.r_dot]
+        assert abs(err[k + 5] - err[k - 10]) <= LIFTOFF_VELOCITY_LOSS_PER_STEP_GAIN * gain
 
 
 def test_toy_replay_is_finite_and_holds_the_grasp():

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from graspgait.models import mjcf
-from graspgait.models.mjcf import SimSettings
+from graspgait.models.sim_settings import SimSettings
 from graspgait.models.state import FINGER, FINGERS, PHI, STATE_NAMES
 from graspgait.models.task import Task, TaskError
 from graspgait.planner.ocp import HS_EXPORT_REFINE, Problem, Status
@@ -145,15 +145,15 @@ def test_guarded_plan_windows_hold_at_their_points(default_plan):
         t, x, a = p.t[col], p.x[col], xd[col]
         tau = (t - bounds[j]) / (bounds[j + 1] - bounds[j])
         approach = (tau > 1 - opts.approach_window_s / scale) & (tau < 1)
-        full = tau >= 1 - opts.approach_window_s / scale / 2  # the guard at full strength
+        # the guard at full strength: its ramp counts seconds before the landing
+        full = approach & ((1 - tau) * (bounds[j + 1] - bounds[j]) <= opts.approach_window_s / 2)
         assert full.sum() >= 3
-        # pushed in with the floor plus the contact hold, saturating at the cap m·v_n/(0.75·window)
-        cap = mass * task.landing_speed_m_s / (0.75 * opts.approach_window_s)
-        hold = opts.contact_hold_factor * mass * x[full, free.r] * x[full, free.theta_dot] ** 2
-        room = max(cap - floor, 0.0)
-        push = min(floor, cap) + hold * room / (hold + room + 1e-12)
+        # pushed in with 0.8 of the most that lets it descend through the window (m·v_n/(0.75·window)),
+        # so it is still descending where the window begins, and never touches the rim before the end
+        push = 0.8 * mass * task.landing_speed_m_s / (0.75 * opts.approach_window_s)
         assert np.all(mass * a[full, free.r_dot] <= -push + KNOT_TOL)
-        assert np.all(push >= floor - KNOT_TOL)
+        assert np.all(x[approach, free.r_dot] < 0)
+        assert np.all(x[approach, free.r] > Rc)
         assert np.abs(Rc * x[approach, free.theta_dot] - R * x[approach, PHI + 1]).max() < KNOT_TOL
         if j > 0:
             depart = (tau > 0) & (tau < opts.departure_window_s / scale)
@@ -296,25 +296,19 @@ USER_SETTINGS = SimSettings(timestep_s=0.001, contact_timeconst_s=0.002, contact
 
 @pytest.mark.slow
 def test_default_plan_with_common_user_settings(default_plan):
-    """Under the user's settings the default plan still ends within 0.1° and misses no planned event."""
+    """Under the user's settings the default plan makes and breaks contact exactly as planned and ends
+    within 0.1°: the lift-off step gives the lifting finger its planned impulse (without it the 1 ms step
+    sends finger 1 off 17 µm/s short, 45 µm inside the plan after its 2.8 s flight, and it touches 16 ms
+    early), and the approach push holds a touch that comes early."""
     from graspgait.validate.simulate import simulate
 
     r = simulate(default_plan, settings=USER_SETTINGS)
-    assert r.metrics["n_missing_contact_events"] == 0
-    assert r.metrics["final_angle_error_deg"] <= 0.1
     assert r.to_dict()["simulator"]["timestep_s"] == 0.001
-
-
-@pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="open (issue 8): at the 1 ms step finger 1 ends its 2.8 s open-loop flight "
-                   "45 um inside the plan, touches the rim 16 ms before its final landing, and at damping ratio 1 "
-                   "the approach push (<= m*v_n/(0.75*window) = 0.1 N) cannot hold an early touch: it rebounds "
-                   "once (make, break, make). Strict: this test fails the suite once the rebound is gone.")
-def test_default_plan_with_common_user_settings_has_no_spurious_events(default_plan):
-    from graspgait.validate.simulate import simulate
-
-    r = simulate(default_plan, settings=USER_SETTINGS)
+    assert r.metrics["n_missing_contact_events"] == 0
     assert r.metrics["n_spurious_contact_events"] == 0
+    planned = [(e["finger"], e["kind"]) for e in sorted(r.switch_events, key=lambda e: e["planned_time_s"])]
+    assert [(e.finger, e.kind) for e in r.contact_events] == planned
+    assert r.metrics["final_angle_error_deg"] <= 0.1
 
 
 @pytest.mark.slow

@@ -31,7 +31,7 @@ from typing import Any
 
 import numpy as np
 
-from graspgait.models.mjcf import SimSettings
+from graspgait.models.sim_settings import SimSettings
 from graspgait.models.task import Task
 
 

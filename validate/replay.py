@@ -15,7 +15,8 @@ step k (so state, contact and contact force of one sample belong to the same ins
 step k is the exact average of the plan's u(t) over [t_k, t_k + dt] (per `u_interpolation`; at a switch
 the new phase's row applies from the switch on), which gives the step the plan's impulse, the right
 choice for MuJoCo's first-order-in-time integrators (for "linear" it is, within a phase, the value at
-the step midpoint).
+the step midpoint). The one exception is the step that holds a lift-off (`liftoff_step_correction`):
+there the lifting finger gets its planned net force, since a contact cannot release mid-step.
 
 Contact ("a MuJoCo contact between a finger tip and the disk with negative distance"): finger i is in
 contact at a sample when its contact sensor found a tip–disk contact with dist < 0. Before t = 0 the
@@ -51,7 +52,7 @@ from mujoco import rollout as mj_rollout
 
 from graspgait.models import mjcf
 from graspgait.models.limits import replay_steps
-from graspgait.models.mjcf import SimSettings
+from graspgait.models.sim_settings import SimSettings
 from graspgait.models.state import (FINGER, FINGERS, PHI, PHI_DOT, R_COLS, THETA_COLS, cartesian_to_polar,
                                     normal_tangential, polar_to_cartesian, polar_to_world)
 from graspgait.models.task import Task
@@ -109,30 +110,64 @@ def _check_plan(plan: Plan, model: mujoco.MjModel | None, sim_task: Task | None 
                                        f"build the model from the plan's task (models.mjcf.compile_model)")
 
 
+def _knot_integral(tk: np.ndarray, v: np.ndarray, zoh: bool) -> Callable[[np.ndarray], np.ndarray]:
+    """tau -> ∫ from tk[0] to tau of the knot series v (K, m), piecewise linear (or constant, `zoh`)
+    between knots; at a repeated (switch) knot the later row applies from then on; beyond the last knot
+    v holds its last value."""
+    h = np.diff(tk)
+    seg = h[:, None] * (v[:-1] if zoh else 0.5 * (v[:-1] + v[1:]))
+    C = np.vstack([np.zeros((1, v.shape[1])), np.cumsum(seg, axis=0)])  # the integral at each knot
+
+    def integral(tau: np.ndarray) -> np.ndarray:
+        tc = np.clip(tau, tk[0], tk[-1])
+        k = np.clip(np.searchsorted(tk, tc, side="right") - 1, 0, len(tk) - 2)
+        w = (tc - tk[k])[:, None]
+        val = C[k] + w * v[k]
+        if not zoh:
+            hk = np.where(h[k] > 0, h[k], 1.0)[:, None]
+            val = val + 0.5 * w**2 / hk * (v[k + 1] - v[k])
+        beyond = np.maximum(tau - tk[-1], 0.0)[:, None]
+        return val + beyond * v[-1]
+
+    return integral
+
+
 def control_averages(plan: Plan, t0: np.ndarray, dt: float) -> np.ndarray:
     """(n, 4) average of the plan's u(t) over each [t0_k, t0_k + dt], vectorised.
 
     u(t) is piecewise linear ("linear") or piecewise constant ("zoh") between knots; at a repeated
     (switch) knot the later row applies from then on; after the last knot u holds its last value.
     """
-    tk, u = np.asarray(plan.t, float), np.asarray(plan.u, float)
-    h = np.diff(tk)
-    zoh = plan.u_interpolation == "zoh"
-    seg = h[:, None] * (u[:-1] if zoh else 0.5 * (u[:-1] + u[1:]))
-    C = np.vstack([np.zeros((1, u.shape[1])), np.cumsum(seg, axis=0)])  # ∫u from t_0 to each knot
-
-    def integral(tau: np.ndarray) -> np.ndarray:
-        tc = np.clip(tau, tk[0], tk[-1])
-        k = np.clip(np.searchsorted(tk, tc, side="right") - 1, 0, len(tk) - 2)
-        w = (tc - tk[k])[:, None]
-        val = C[k] + w * u[k]
-        if not zoh:
-            hk = np.where(h[k] > 0, h[k], 1.0)[:, None]
-            val = val + 0.5 * w**2 / hk * (u[k + 1] - u[k])
-        beyond = np.maximum(tau - tk[-1], 0.0)[:, None]
-        return val + beyond * u[-1]
-
+    integral = _knot_integral(np.asarray(plan.t, float), np.asarray(plan.u, float), plan.u_interpolation == "zoh")
     return (integral(t0 + dt) - integral(t0)) / dt
+
+
+def liftoff_step_correction(plan: Plan, t0: np.ndarray, dt: float) -> np.ndarray:
+    """(n, 4) N to add to `control_averages` so the step holding a lift-off gives the lifting finger its
+    planned momentum change.
+
+    A MuJoCo contact cannot release part-way through a step: in the step [t_k, t_k + dt] that holds a
+    lift-off at t_s, the step's mean input still presses the finger in, so the contact carries it and
+    the finger leaves with none of the outward impulse the plan gives it after t_s (up to
+    a_out·dt, i.e. 17 µm/s at a 1 ms step on the default task: 45 µm after a 2.8 s flight). Over
+    [t_k, t_s] the finger in the plan feels its input plus the rim's reaction (−F, F the force it exerts
+    on the disk); that net force is what this step applies there, so the step's mean is the finger's
+    planned momentum change per dt and the contact force is zero from the step on. Zero where a lift-off
+    falls on a step boundary (t = 0, whole-step switch times).
+    """
+    task = plan.task
+    tk = np.asarray(plan.t, float)
+    F = _knot_integral(tk, np.asarray(plan.contact_force, float), False)
+    out = np.zeros((len(t0), len(plan.input_names)))
+    for j, ts in enumerate(np.asarray(plan.switch_times, float), start=1):
+        i = 3 - task.contact_finger(j)  # free after switch j: it held the disk until ts
+        k = int(np.searchsorted(t0, ts, side="right")) - 1
+        if k < 0 or not t0[k] < ts < t0[k] + dt:
+            continue
+        impulse = F(np.array([ts]))[0] - F(np.array([t0[k]]))[0]  # ∫ F from t_k to t_s (pre-switch rows)
+        f = FINGER[i]
+        out[k, [f.ux, f.uy]] -= impulse[[f.fx, f.fy]] / dt
+    return out
 
 
 def sample_plan_states(plan: Plan, t: np.ndarray) -> np.ndarray:
@@ -307,7 +342,7 @@ def replay(plan: Plan, *, model: mujoco.MjModel | None = None, control: Control 
     t_run = np.arange(n_run) * dt
     t = t_run[: n_steps + 1]  # samples t_0 .. t_N; N+1 steps give N+1 sensor rows
 
-    ctrl = control_averages(plan, t, dt)
+    ctrl = control_averages(plan, t, dt) + liftoff_step_correction(plan, t, dt)
     u_run = np.vstack([ctrl, np.repeat(hold_controls(plan)[None, :], n_settle, axis=0)])
     x_plan_run = sample_plan_states(plan, t_run)
     x_plan = x_plan_run[: n_steps + 1]

@@ -8,7 +8,7 @@ from typing import Callable
 
 import mujoco
 
-from graspgait.models.mjcf import SimSettings
+from graspgait.models.sim_settings import SimSettings
 from graspgait.planner.planfile import Plan, from_json_dict, load_plan, to_json_dict
 from graspgait.validate.control import Control, resolve_control
 from graspgait.validate.metrics import Report, compute_report
