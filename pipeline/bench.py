@@ -443,35 +443,48 @@ def bench_robustness(trials: int = 200, workers: int | None = None, serial_trial
             "stolen_cores": None if st is None else st / study.wall_time_s, "success_rate": study.success_rate}
 
 
+BENCH_SECTIONS = ("plan", "process", "reuse", "solvers", "replay", "sweep", "tracking", "robustness")
+"""The parts of `run_bench`, in the order they run (`graspgait bench --only`)."""
+
+
 def run_bench(runs: int = 5, elements: tuple[int, ...] = (30, 60, 120),
               progress: Callable[[str], None] | None = None, trials: int = 200,
-              workers: int | None = None) -> dict:
-    """The benchmark object `graspgait bench --json` prints (docs/formats.md)."""
+              workers: int | None = None, sections: tuple[str, ...] = BENCH_SECTIONS) -> dict:
+    """The benchmark object `graspgait bench --json` prints (docs/formats.md): the parts in `sections`
+    (default all; a part left out is absent from the object)."""
+    unknown = set(sections) - set(BENCH_SECTIONS)
+    if unknown:
+        raise ValueError(f"unknown bench sections {sorted(unknown)}; known: {', '.join(BENCH_SECTIONS)}")
     say = progress or (lambda _m: None)
-    machine = machine_info()
-    plan_rows = []
-    for tr in TRANSCRIPTIONS:
-        for n in elements:
-            say(f"bench: planning {tr} × {n} elements/phase, {runs} runs (kernels and old path) ...")
-            plan_rows.append(bench_plan(tr, n, runs))
-    say(f"bench: `graspgait plan` in fresh processes (old path, cold and warm cache), {runs} runs each ...")
-    process = bench_process(runs)
-    say(f"bench: {REUSE_TASKS} tasks of one structure in one process (cold and warm cache) ...")
-    reuse = bench_reuse()
-    say(f"bench: IPOPT and augmented Lagrangian on the default task, {runs} runs each ...")
-    solvers = bench_solvers(runs)
-    say(f"bench: replay and run stages, {runs} runs ...")
-    replay, stages = bench_replay(runs)
-    say(f"bench: a plan-only sweep of {len(_sweep_items())} tasks on 1 and 2 local workers, {runs} runs each ...")
-    sweep = bench_sweep(runs)
-    say(f"bench: tracking against feedforward replay, {runs} runs ...")
-    tracking = bench_tracking(runs)
-    out = {"plan": plan_rows, "solvers": solvers, "replay": replay, "run_stages_s": stages,
-           "plan_process": process, "reuse": reuse, "sweep": sweep, "tracking": tracking}
-    if trials > 0:
+    out: dict = {}
+    if "plan" in sections:
+        out["plan"] = []
+        for tr in TRANSCRIPTIONS:
+            for n in elements:
+                say(f"bench: planning {tr} × {n} elements/phase, {runs} runs (kernels and old path) ...")
+                out["plan"].append(bench_plan(tr, n, runs))
+    if "process" in sections:
+        say(f"bench: `graspgait plan` in fresh processes (old path, cold and warm cache), {runs} runs each ...")
+        out["plan_process"] = bench_process(runs)
+    if "reuse" in sections:
+        say(f"bench: {REUSE_TASKS} tasks of one structure in one process (cold and warm cache) ...")
+        out["reuse"] = bench_reuse()
+    if "solvers" in sections:
+        say(f"bench: IPOPT and augmented Lagrangian on the default task, {runs} runs each ...")
+        out["solvers"] = bench_solvers(runs)
+    if "replay" in sections:
+        say(f"bench: replay and run stages, {runs} runs ...")
+        out["replay"], out["run_stages_s"] = bench_replay(runs)
+    if "sweep" in sections:
+        say(f"bench: a plan-only sweep of {len(_sweep_items())} tasks on 1 and 2 local workers, {runs} runs each ...")
+        out["sweep"] = bench_sweep(runs)
+    if "tracking" in sections:
+        say(f"bench: tracking against feedforward replay, {runs} runs ...")
+        out["tracking"] = bench_tracking(runs)
+    if "robustness" in sections and trials > 0:
         say(f"bench: robustness study, {trials} tracking trials ...")
         out["robustness"] = bench_robustness(trials, workers)
-    out["machine"] = machine
+    out["machine"] = machine_info()
     return out
 
 
@@ -484,13 +497,14 @@ def format_table(res: dict) -> str:
         lines.append(f"machine: {m['cpu']}, {m['cpu_count']} cores, {m['platform']}; Python {m['python']}; "
                      + ", ".join(f"{k} {x}" for k, x in v.items()) + f"; compiler {m['compiler_version'] or 'none'}")
         lines.append("")
-    lines.append(f"{'transcription':<16} {'elements':>8} {'build s':>9} {'solve s':>9} {'iters':>6} {'runs':>5}"
-                 f" {'old build s':>12} {'old solve s':>12}")
-    for r in res["plan"]:
+    if res.get("plan"):
+        lines.append(f"{'transcription':<16} {'elements':>8} {'build s':>9} {'solve s':>9} {'iters':>6} {'runs':>5}"
+                     f" {'old build s':>12} {'old solve s':>12}")
+    for r in res.get("plan", []):
         lines.append(f"{r['transcription']:<16} {r['elements_per_phase']:>8} {r['build_s_median']:>9.3f} "
                      f"{r['solve_s_median']:>9.3f} {r['iterations']:>6} {r['runs']:>5} "
                      f"{r.get('flat_build_s_median', float('nan')):>12.3f} {r.get('flat_solve_s_median', float('nan')):>12.3f}")
-    orders = [r for r in res["plan"] if "mumps_order_solve_s_median" in r]
+    orders = [r for r in res.get("plan", []) if "mumps_order_solve_s_median" in r]
     if orders:
         lines.append("")
         lines.append("MUMPS ordering, solve s (Hermite–Simpson): " + "; ".join(
@@ -516,17 +530,18 @@ def format_table(res: dict) -> str:
                          f"later {v['later_s_median']:.3f} s median = {v['later_to_first_ratio']:.2f}× first{again}; "
                          f"{v['solved']}/{v['tasks']} solved")
     lines.append("")
-    for name, r in res["solvers"].items():
+    for name, r in res.get("solvers", {}).items():
         newton = f", {r['newton_iterations']} Newton steps" if r.get("newton_iterations") else ""
         lines.append(f"solver {name:<7} default task: solve {r['solve_s_median']:.3f} s, {r['iterations']} iterations"
                      f"{newton}; switch times {', '.join(f'{v:.4f}' for v in r['switch_times_s'])} s; "
                      f"cost {r['cost']:.8g}")
-    rp = res["replay"]
-    lines.append("")
-    lines.append(f"replay: {rp['replay_steps_per_s']:,.0f} steps/s with metrics vs bare mj_step "
-                 f"{rp['mj_step_steps_per_s']:,.0f} steps/s (ratio {rp['replay_steps_per_s'] / rp['mj_step_steps_per_s']:.2f}); "
-                 f"replay {rp['replay_s']:.3f} s, logging sim.mcap + session.rrd {rp['logging_s']:.3f} s "
-                 f"({rp['logging_s'] / rp['replay_s']:.2f}× replay), figure5.png {rp['figure_s']:.3f} s")
+    rp = res.get("replay")
+    if rp:
+        lines.append("")
+        lines.append(f"replay: {rp['replay_steps_per_s']:,.0f} steps/s with metrics vs bare mj_step "
+                     f"{rp['mj_step_steps_per_s']:,.0f} steps/s (ratio {rp['replay_steps_per_s'] / rp['mj_step_steps_per_s']:.2f}); "
+                     f"replay {rp['replay_s']:.3f} s, logging sim.mcap + session.rrd {rp['logging_s']:.3f} s "
+                     f"({rp['logging_s'] / rp['replay_s']:.2f}× replay), figure5.png {rp['figure_s']:.3f} s")
     sw = res.get("sweep")
     if sw:
         rates = ", ".join(f"{k} worker{'s' if k != '1' else ''} {v:.2f} tasks/s" for k, v in sw["tasks_per_s_median"].items())
@@ -548,8 +563,9 @@ def format_table(res: dict) -> str:
         if sw.get("stolen_cores_median"):
             lines.append("  cores taken by the hypervisor while the sweep ran (steal): " + ", ".join(
                 f"{k} worker{'s' if k != '1' else ''} {v:.3f}" for k, v in sw["stolen_cores_median"].items()))
-    st = res["run_stages_s"]
-    lines.append("run stages (median s): " + ", ".join(f"{k} {v:.3f}" for k, v in st.items()))
+    st = res.get("run_stages_s")
+    if st:
+        lines.append("run stages (median s): " + ", ".join(f"{k} {v:.3f}" for k, v in st.items()))
     tr = res.get("tracking")
     if tr:
         lines.append(f"tracking replay: {tr['tracking_steps_per_s']:,.0f} steps/s vs feedforward "

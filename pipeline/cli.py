@@ -230,6 +230,9 @@ def build_parser():
                    help="trials of the robustness-study row (default 200; 0 skips it)")
     b.add_argument("--workers", type=_count(), default=None, metavar="K",
                    help="workers of the robustness-study row (default: the core count)")
+    b.add_argument("--only", metavar="PART,...",
+                   help="run only these parts, comma-separated: plan, process, reuse, solvers, replay, sweep, "
+                        "tracking, robustness (default: all)")
     c = sub.add_parser("cache", help="the planner's compiled kernels on disk: info (default) or clear")
     c.add_argument("action", nargs="?", choices=("info", "clear"), default="info",
                    help="info: where the cache is and what it holds; clear: remove every compiled library")
@@ -638,8 +641,17 @@ def do_bench(a) -> int:
             check_planner_size(n, 3, "hermite-simpson")  # the bench plans the default two-switch task
         except LimitError as e:
             raise CliError(f"--elements {n} {e.reason}", EXIT_BAD_INPUT) from None
+    from graspgait.pipeline.bench import BENCH_SECTIONS
+
+    sections = BENCH_SECTIONS
+    if a.only is not None:
+        sections = tuple(x.strip() for x in a.only.split(",") if x.strip())
+        bad = [x for x in sections if x not in BENCH_SECTIONS]
+        if bad or not sections:
+            raise CliError(f"--only {a.only!r}: unknown part {', '.join(bad) or '(none given)'}; "
+                           f"allowed: {','.join(BENCH_SECTIONS)}", EXIT_BAD_INPUT)
     res = run_bench(runs=a.runs, elements=tuple(a.elements), progress=None if a.json else _say, trials=a.trials,
-                    workers=a.workers)
+                    workers=a.workers, sections=sections)
     if a.json:
         print(json.dumps(res, indent=1))
     else:

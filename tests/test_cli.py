@@ -64,6 +64,7 @@ def test_one_switch_at_25_deg_solves(tmp_path):
     (["robustness", "missing.json"], "does not exist"),
     (["robustness", "missing.json", "--trials", "0"], "--trials"),
     (["bench", "--trials", "-1"], "--trials"),
+    (["bench", "--only", "sweep,nope"], "unknown part nope"),
 ])
 def test_bad_options_exit_2_with_one_line(argv, fragment, capsys, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
