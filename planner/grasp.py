@@ -118,8 +118,9 @@ class PlannerOptions:
     # Guarded landings (landing_speed_m_s > 0): over the last approach_window_s before a landing the free
     # finger moves with the rim and pushes toward the axis with 0.8·m·v_n/(0.75·approach_window_s)
     # (`approach_push_N`), so a finger that touches early is pressed on and hits radially; over the first
-    # departure_window_s after a lift-off it moves with the rim and is pulled outward with at least the floor. Each window is resolved by window_elements short elements (a
-    # constraint on the inputs over a window one long element spans is met by a jump of u inside it).
+    # departure_window_s after a lift-off it moves with the rim and is pulled outward with at least the
+    # floor. Each window is resolved by window_elements short elements (a constraint on the inputs over a
+    # window one long element spans is met by a jump of u inside it).
     approach_window_s: float = 0.04
     departure_window_s: float = 0.02
     window_elements: int = 4
@@ -176,9 +177,9 @@ def approach_push_N(finger_mass_kg, landing_speed_m_s, approach_window_s):
 
 def peak_input_estimate_N(task: Task, options: PlannerOptions) -> float:
     """A lower bound of a plan's peak input, N, known before solving: f_min (a contact finger presses
-    with at least it), and with guarded landings the landing push
-    of the fingers that land at a switch (one that has just landed presses with at least it). The
-    contact floor of the first solve is sized from it (`plan_grasp_gait`)."""
+    with at least it) and, with guarded landings, the landing push of each finger that lands at a switch
+    (one that has just landed presses with at least it). The first solve sizes the contact floor from
+    it (`plan_grasp_gait`)."""
     peak = task.min_normal_force_N
     if guarded(task, options):
         for j in range(1, task.n_switches + 1):
@@ -613,8 +614,8 @@ def plan_grasp_gait(task: Task = Task(), options: PlannerOptions = PlannerOption
 
     The noise floor of the contact events (`contact_floor_N`, an NLP parameter) is sized from the plan's
     peak input: the first solve assumes `peak_input_estimate_N` (a lower bound of it); if the plan's
-    peak input exceeds that by more than
-    PEAK_FORCE_RESOLVE_RTOL the task is solved once more, on the same NLP, with the floor of that peak.
+    peak input exceeds that by more than PEAK_FORCE_RESOLVE_RTOL the task is solved once more, on the
+    same NLP, with the floor of that peak.
     `plan.solver` records the floor used (`contact_floor_N`) and the peak it was sized from
     (`floor_peak_input_N`).
 

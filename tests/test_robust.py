@@ -123,6 +123,22 @@ def test_switch_knot_rule_of_plan_files(default_plan, tmp_path):
     assert t[k] == t[k + 1]
 
 
+def test_peak_input_estimate_bounds_the_plan_and_spares_the_second_solve(default_plan):
+    """The first solve's floor is sized from a lower bound of the peak input (f_min, or the landing push
+    of a finger that lands at a switch); on the default plan it is within the re-solve tolerance, so the
+    plan keeps it."""
+    from graspgait.planner.grasp import (PEAK_FORCE_RESOLVE_RTOL, PlannerOptions, landing_push_N, peak_input_N,
+                                         peak_input_estimate_N)
+
+    task, opts = default_plan.task, PlannerOptions()
+    est = peak_input_estimate_N(task, opts)
+    assert est == pytest.approx(max(task.min_normal_force_N,
+                                    landing_push_N(opts.landing_push_s_inv, 1.0, task.landing_speed_m_s)))
+    assert est <= peak_input_N(default_plan.u) <= est * (1 + PEAK_FORCE_RESOLVE_RTOL)
+    assert default_plan.solver["floor_peak_input_N"] == est
+    assert peak_input_estimate_N(task.replace(landing_speed_m_s=0.0), opts) == task.min_normal_force_N
+
+
 def test_guarded_plan_windows_hold_at_their_points(default_plan):
     """In the approach window before each landing the free finger moves with the rim and pushes in; in
     the departure window after each lift-off it moves with the rim and is pulled out."""
