@@ -4,6 +4,7 @@ so a reader never sees a half-written file and an interrupted run leaves none be
 from __future__ import annotations
 
 import contextlib
+import json as _json
 import os
 import re
 import secrets
@@ -57,3 +58,89 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
 def atomic_write_text(path: str | os.PathLike, text: str) -> None:
     """Write `text` (UTF-8) to `path` atomically."""
     atomic_write_bytes(path, text.encode("utf-8"))
+
+
+def json_text(obj, *, sort_keys: bool = False) -> str:
+    """``json.dumps(obj, indent=1, allow_nan=False, sort_keys=sort_keys) + "\\n"``, the same text, faster.
+
+    Python's json module encodes in pure Python whenever it indents; a plan's tables are tens of
+    thousands of numbers, so lists of plain numbers are joined here in one step (float.__repr__, as json
+    does) and only the structure around them is walked.
+
+    Raises:
+        ValueError: a NaN or infinity anywhere (JSON has neither).
+        TypeError: a value json cannot encode.
+    """
+    parts: list[str] = []
+    _encode(obj, 0, sort_keys, parts)
+    parts.append("\n")
+    return "".join(parts)
+
+
+def _number(v) -> str:
+    if v is True:
+        return "true"
+    if v is False:
+        return "false"
+    if isinstance(v, int):
+        return int.__repr__(v)
+    if v != v or v in (_INF, -_INF):
+        raise ValueError(f"Out of range float values are not JSON compliant: {v!r}")
+    return float.__repr__(v)
+
+
+_INF = float("inf")
+
+
+def _encode(o, level: int, sort_keys: bool, parts: list[str]) -> None:
+    if isinstance(o, str):
+        parts.append(_json.encoder.encode_basestring_ascii(o))
+    elif o is None:
+        parts.append("null")
+    elif isinstance(o, (int, float)):  # bool included
+        parts.append(_number(o))
+    elif isinstance(o, (list, tuple)):
+        if not o:
+            parts.append("[]")
+            return
+        ind = "\n" + " " * (level + 1)
+        try:  # a row of floats: one join (float.__repr__ refuses ints, bools and everything else)
+            s = ("," + ind).join(map(float.__repr__, o))
+        except TypeError:
+            pass
+        else:
+            if "n" in s:  # "nan", "inf": no other float's repr has an n
+                raise ValueError("Out of range float values are not JSON compliant")
+            parts += ("[", ind, s, "\n", " " * level, "]")
+            return
+        parts.append("[")
+        for i, v in enumerate(o):
+            parts.append(ind if i == 0 else "," + ind)
+            _encode(v, level + 1, sort_keys, parts)
+        parts += ("\n", " " * level, "]")
+    elif isinstance(o, dict):
+        if not o:
+            parts.append("{}")
+            return
+        items = [(_json_key(k), v) for k, v in o.items()]
+        if sort_keys:
+            items.sort(key=lambda kv: kv[0])
+        ind = "\n" + " " * (level + 1)
+        parts.append("{")
+        for i, (k, v) in enumerate(items):
+            parts += (ind if i == 0 else "," + ind, _json.encoder.encode_basestring_ascii(k), ": ")
+            _encode(v, level + 1, sort_keys, parts)
+        parts += ("\n", " " * level, "}")
+    else:
+        raise TypeError(f"Object of type {type(o).__name__} is not JSON serializable")
+
+
+def _json_key(k) -> str:
+    """A dict key as json writes it (strings as they are; numbers, bools and None as their JSON text)."""
+    if isinstance(k, str):
+        return k
+    if k is None:
+        return "null"
+    if isinstance(k, (int, float)):
+        return _number(k)
+    raise TypeError(f"keys must be str, int, float, bool or None, not {type(k).__name__}")

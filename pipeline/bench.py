@@ -129,8 +129,9 @@ def _fresh_plan(args: list[str], env: dict) -> float:
 
 
 def bench_process(runs: int = 5, args: tuple[str, ...] = ()) -> dict:
-    """`graspgait plan` wall time in fresh processes: the old flat-graph path, a cold kernel cache (the
-    compile included), a warm one, and the kernels without a compiler; runs interleaved."""
+    """`graspgait plan` wall time in fresh processes: the old flat-graph path (no disk cache), a cold
+    cache (the transcription and the compile included), a warm one (transcription snapshot and kernels
+    on disk), and the kernels without a compiler (snapshot on disk); runs interleaved."""
     with tempfile.TemporaryDirectory() as cache_dir:
         base = {"GRASPGAIT_CACHE": cache_dir}
         old = {**base, "GRASPGAIT_ASSEMBLY": "flat", "GRASPGAIT_COMPILE": "0"}
@@ -178,7 +179,7 @@ def _reuse_child(n_tasks: int) -> None:
 
 
 REUSE_CASES = {"cold_cache": "a new node: no disk cache, the first task transcribes and compiles the kernels",
-               "warm_cache": "kernels on disk: the first task transcribes and loads them"}
+               "warm_cache": "snapshot and kernels on disk: the first task restores its transcription and loads them"}
 """The two first-task situations `bench_reuse` measures (labels of the table and JSON keys)."""
 
 
@@ -187,7 +188,8 @@ def bench_reuse(n_tasks: int = REUSE_TASKS) -> dict:
     transcribes, and compiles or loads the kernels) against the later ones (solver reused).
 
     Two fresh processes share one empty disk cache: the first meets the structure with no compiled
-    kernels (`cold_cache`, as a new cluster node does), the second with them on disk (`warm_cache`).
+    kernels or transcription snapshot (`cold_cache`, as a new cluster node does), the second with both on
+    disk (`warm_cache`).
     Each plans `n_tasks` different tasks, then the first task again (`same_task_again_s`: the same
     work as the first with the solver reused, so its ratio to the first is what reuse saves without
     the task-to-task spread of IPOPT's iteration counts). The first task's transcription and IPOPT

@@ -233,9 +233,10 @@ def build_parser():
     b.add_argument("--only", metavar="PART,...",
                    help="run only these parts, comma-separated: plan, process, reuse, solvers, replay, sweep, "
                         "tracking, robustness (default: all)")
-    c = sub.add_parser("cache", help="the planner's compiled kernels on disk: info (default) or clear")
+    c = sub.add_parser("cache", help="the planner's compiled kernels and transcriptions on disk: info (default) or clear")
     c.add_argument("action", nargs="?", choices=("info", "clear"), default="info",
-                   help="info: where the cache is and what it holds; clear: remove every compiled library")
+                   help="info: where the cache is and what it holds; clear: remove every compiled library and "
+                        "transcription snapshot")
     return top
 
 
@@ -660,18 +661,21 @@ def do_bench(a) -> int:
 
 
 def do_cache(a) -> int:
-    """`graspgait cache info|clear`: the planner's compiled kernels on disk."""
+    """`graspgait cache info|clear`: the planner's compiled kernels and transcription snapshots on disk."""
     from graspgait.planner import cache
 
     if a.action == "clear":
+        snaps = cache.info()["transcriptions"]
         n = cache.clear()
-        print(f"removed {n} compiled kernel librar{'y' if n == 1 else 'ies'} from {cache.cache_dir()}")
+        also = f" and {snaps} transcription snapshot{'' if snaps == 1 else 's'}" if snaps else ""
+        print(f"removed {n} compiled kernel librar{'y' if n == 1 else 'ies'}{also} from {cache.cache_dir()}")
         return EXIT_OK
     d = cache.info()
     print(f"folder: {d['folder']}  (set GRASPGAIT_CACHE to move it)")
     print(f"compiler: {d['compiler'] or 'none found (the planner uses its uncompiled kernels)'}; "
           f"compiling {'on' if d['compile_enabled'] else 'off (GRASPGAIT_COMPILE)'}")
-    print(f"{len(d['libraries'])} librar{'y' if len(d['libraries']) == 1 else 'ies'}, {d['bytes'] / 1e6:.1f} MB")
+    print(f"{len(d['libraries'])} librar{'y' if len(d['libraries']) == 1 else 'ies'}, {d['transcriptions']} "
+          f"transcription snapshot{'' if d['transcriptions'] == 1 else 's'}, {d['bytes'] / 1e6:.1f} MB")
     for e in d["libraries"]:
         st = e["structure"]
         what = (f"{'-'.join(st.get('phases', []))} {st.get('transcription', '?')} x "

@@ -13,7 +13,6 @@ goes on.
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 import os
 from pathlib import Path
@@ -21,7 +20,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from graspgait.models.files import atomic_path, atomic_write_text
+from graspgait.models.files import atomic_path, atomic_write_text, json_text
 from graspgait.models.sim_settings import SimSettings
 from graspgait.planner.planfile import Plan
 from graspgait.validate.control import resolve_control
@@ -156,7 +155,7 @@ def run_study(plan: Plan, *, trials: int, seed: int, control: str = "feedforward
 
 def study_text(study: Study) -> str:
     """The deterministic JSON text of robustness.json."""
-    return json.dumps(study.to_dict(), indent=1, sort_keys=True, allow_nan=False) + "\n"
+    return json_text(study.to_dict(), sort_keys=True)
 
 
 # --- the figure -----------------------------------------------------------------------------------------

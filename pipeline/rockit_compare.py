@@ -4,7 +4,8 @@
 
 needs the optional extra ``rockit`` (``pip install 'graspgait[rockit]'``, which installs rockit-meco).
 Both planners run in fresh processes, interleaved, in one run of this script: `graspgait plan
---elements N` with a warm kernel cache (the cache is filled once before timing), and the same task
+--elements N` with a warm cache (its bytecode, kernels and transcription are cached once before timing,
+as an installed graspgait has them after its first plan of that structure), and the same task
 posed in rockit as three free-time stages, each Radau collocation of degree 3 on N intervals, solved by
 IPOPT (MUMPS) with the same tolerances (and the monotone barrier rule, which suits rockit's NLP better).
 
@@ -142,6 +143,20 @@ def _wall(cmd: list[str], env: dict) -> tuple[float, str]:
     return wall, r.stdout
 
 
+def _compile_bytecode() -> None:
+    """Write graspgait's bytecode (__pycache__), as `pip install` does for rockit's and every installed
+    package: an editable install under PYTHONDONTWRITEBYTECODE would otherwise compile its modules in
+    every timed process."""
+    import compileall
+
+    import graspgait
+
+    root = Path(graspgait.__file__).resolve().parent
+    compileall.compile_dir(root, maxlevels=0, quiet=1)
+    for sub in ("models", "planner", "validate", "pipeline"):
+        compileall.compile_dir(root / sub, maxlevels=0, quiet=1)
+
+
 def compare(runs: int = 3, elements: int = 60, progress=None) -> dict:
     """Median fresh-process time to plan the default task: graspgait (warm cache) and rockit."""
     say = progress or (lambda _m: None)
@@ -151,7 +166,8 @@ def compare(runs: int = 3, elements: int = 60, progress=None) -> dict:
         plan_path = Path(d) / "plan.json"
         gg = [sys.executable, "-m", "graspgait.pipeline.cli", "plan", "--elements", str(elements), "--landing-speed", "0",
               "--out", str(plan_path)]
-        say(f"graspgait: filling the kernel cache for {elements} elements/phase ...")
+        say(f"graspgait: compiling its bytecode and filling the kernel cache for {elements} elements/phase ...")
+        _compile_bytecode()
         _wall(gg, env)
         rk = [sys.executable, "-m", "graspgait.pipeline.rockit_compare", "--child", "--elements", str(elements)]
         g_walls, r_walls, r_rows = [], [], []

@@ -6,6 +6,11 @@ compiler and kept under a key of everything that defines them: the NLP's content
 rows; see `NLP.key`), the planner's code, CasADi's version and the compiler flags. A later process with
 the same structure loads the library in milliseconds.
 
+Beside the libraries, the cache keeps transcription snapshots (`NLP.snapshot`, files ``*.nlp``): the
+NLP's layout, kernels and index tables, keyed by the caller's structure key, the code that builds
+problems and the Python, CasADi and numpy versions. A fresh process restores its NLP from one instead of
+transcribing the problem again (`graspgait.planner.grasp.transcribed`).
+
 Where: ``$GRASPGAIT_CACHE`` if set, else the platform's cache folder (``$XDG_CACHE_HOME/graspgait`` or
 ``~/.cache/graspgait`` on Linux, ``~/Library/Caches/graspgait`` on macOS, ``%LOCALAPPDATA%\\graspgait\\Cache``
 on Windows). Writes are atomic (a temporary file, then a rename), so two processes that fill the cache
@@ -16,6 +21,7 @@ C compiler (``$CC``, else gcc, cc or clang on PATH) the planner silently uses it
 from __future__ import annotations
 
 import contextlib
+import functools
 import hashlib
 import json
 import logging
@@ -31,7 +37,7 @@ from typing import Callable
 
 import casadi as ca
 
-from graspgait.models.files import atomic_write_text
+from graspgait.models.files import atomic_write_bytes, atomic_write_text
 
 log = logging.getLogger(__name__)
 
@@ -41,20 +47,56 @@ FUNCTIONS = ("gg_nlp", "gg_grad_f", "gg_jac_g", "gg_hess_l", "adj1_gg_nlp")
 """The functions a library holds (`NLP._assemble`)."""
 COMPILE_TIMEOUT_S = 600
 _SUFFIX = ".dll" if sys.platform == "win32" else ".so"
+SNAPSHOT_SUFFIX = ".nlp"
+"""Transcription snapshots (`NLP.snapshot`): a fresh process loads one instead of building the NLP."""
 _OFF = ("0", "no", "false", "off")
 
 
-def _code_version() -> str:
-    """Hash of the code that writes the libraries (the planner core and this module)."""
+def _source_hash(files) -> str:
     h = hashlib.sha256()
-    here = Path(__file__).resolve().parent
-    for name in ("ocp.py", "cache.py"):
+    for f in files:
+        h.update(f.name.encode())
         with contextlib.suppress(OSError):
-            h.update((here / name).read_bytes())
+            h.update(f.read_bytes())
     return h.hexdigest()[:16]
 
 
-CODE_VERSION = _code_version()
+_HERE = Path(__file__).resolve().parent
+CODE_VERSION = _source_hash([_HERE / "ocp.py", _HERE / "cache.py"])
+"""Hash of the code that writes the libraries (the planner core and this module)."""
+
+
+@functools.cache
+def problem_code_version() -> str:
+    """Hash of every module that can shape a problem's transcription (the planner and the models)."""
+    return _source_hash(sorted(_HERE.glob("*.py")) + sorted((_HERE.parent / "models").glob("*.py")))
+
+
+def snapshot_key(structure: str) -> str:
+    """The cache key of a transcription snapshot: the caller's structure key (its repr), the code that
+    builds problems, and the versions of Python, CasADi and numpy (the snapshot is a pickle)."""
+    import numpy as np
+
+    parts = (structure, problem_code_version(), "%d.%d" % sys.version_info[:2], ca.__version__, np.__version__)
+    return "t" + hashlib.sha256("|".join(parts).encode()).hexdigest()[:31]
+
+
+def load_snapshot(key: str) -> bytes | None:
+    """The snapshot bytes stored under `key`, or None (also when the file cannot be read)."""
+    try:
+        return (cache_dir() / f"{key}{SNAPSHOT_SUFFIX}").read_bytes()
+    except OSError:
+        return None
+
+
+def store_snapshot(key: str, data: bytes) -> None:
+    """Store snapshot bytes under `key` atomically; a cache that cannot be written is skipped (logged)."""
+    try:
+        folder = cache_dir()
+        folder.mkdir(parents=True, exist_ok=True)
+        atomic_write_bytes(folder / f"{key}{SNAPSHOT_SUFFIX}", data)
+    except OSError as e:
+        log.info("the transcription cache in %s cannot be written (%s)", cache_dir(), e)
 
 
 def cache_dir() -> Path:
@@ -171,18 +213,22 @@ def info() -> dict:
             entries.append({"key": lib.stem, "bytes": lib.stat().st_size, "structure": meta.get("structure", {}),
                             "compile_s": meta.get("compile_s"), "created_unix_s": meta.get("created_unix_s"),
                             "casadi": meta.get("casadi"), "current": meta.get("code_version") == CODE_VERSION})
+    snaps = [f.stat().st_size for f in folder.glob(f"*{SNAPSHOT_SUFFIX}") if not f.name.startswith(".")] \
+        if folder.is_dir() else []
     return {"folder": str(folder), "compiler": compiler(), "compile_enabled": compile_enabled(),
-            "libraries": entries, "bytes": sum(e["bytes"] for e in entries)}
+            "libraries": entries, "transcriptions": len(snaps),
+            "bytes": sum(e["bytes"] for e in entries) + sum(snaps)}
 
 
 def clear() -> int:
-    """Remove every cached library (and its description); returns how many libraries were removed."""
+    """Remove every cached library (and its description) and transcription snapshot; returns how many
+    libraries were removed."""
     folder = cache_dir()
     n = 0
     if not folder.is_dir():
         return 0
     for f in folder.iterdir():
-        if f.suffix in (_SUFFIX, ".json") or f.name.startswith(".build-") or f.name.startswith("."):
+        if f.suffix in (_SUFFIX, ".json", SNAPSHOT_SUFFIX) or f.name.startswith("."):
             if f.is_dir():
                 shutil.rmtree(f, ignore_errors=True)
                 continue

@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import collections
 import dataclasses
+import logging
 import math
 import os
 import threading
@@ -39,8 +40,11 @@ from graspgait.models.state import (CONE_AXIS_RAD, CONTACT_FORCE_NAMES, FINGER, 
                                     PHI_DOT, STATE_NAMES, normal_tangential, other, polar_to_world)
 from graspgait.models.task import MAX_SWITCHES, Task
 from graspgait.planner.dynamics import finger_disk_rhs, sticking_contact_force
-from graspgait.planner.ocp import HS_EXPORT_REFINE, OCPResult, Problem, Status, Transcription
+from graspgait.planner import cache
+from graspgait.planner.ocp import HS_EXPORT_REFINE, NLP, OCPResult, Problem, Status, Transcription
 from graspgait.planner.planfile import Plan
+
+log = logging.getLogger(__name__)
 
 CONSTRAINT_SETS = ("realistic", "paper")
 DEFAULT_ELEMENTS = 30  # per phase
@@ -50,6 +54,14 @@ AUGLAG_OPTIONS = {"rho0": 1e3, "max_newton": 200, "max_newton_total": 3000}
 keeps the first sub-problems from trading feasibility for cost (measured on the default task: rho0 = 1e3
 converges in 10 outer / 475 Newton steps, ~10 s; ALGENCAN's default rule, 50, reaches the same plan in
 1 700 Newton steps, ~36 s; without slack variables, 830)."""
+IPOPT_OPTIONS = {"ipopt.corrector_type": "affine"}
+"""The grasp gait's IPOPT settings beyond the general planner's (`ocp.IPOPT_DEFAULTS`), chosen by
+measurement (README, Performance): the affine (Mehrotra) corrector, one more back-solve per iteration
+for fewer iterations. On the 20 grid and 50 random-family tasks it planned the same 70 plans (switch
+counts; costs within 1e-6) in 16 % fewer iterations, and the default task in 24 % fewer instructions
+(valgrind). It is not the general planner's default: on the analytic two-phase problem of the tests,
+whose phases may shrink to nothing, it converges to the worse optimum with an empty second phase; the
+grasp gait's phases last at least MIN_PHASE_FRACTION of the duration."""
 MIN_PHASE_FRACTION = 0.02  # each phase lasts at least this fraction of the duration
 
 TASK_PARAMETERS = ("disk_radius_m", "disk_inertia_kgm2", "finger1_mass_kg", "finger2_mass_kg", "tip_radius_m",
@@ -543,19 +555,42 @@ def _assembly() -> str:
 
 
 def transcribed(task: Task, options: PlannerOptions, progress: Callable[[str], None] | None = None):
-    """(NLP for task's structure, whether it was reused): built once per structure and process."""
+    """(NLP for task's structure, whether it was reused in this process): built once per structure and
+    process, and restored from the disk cache's snapshot of the structure where one is stored
+    (`graspgait.planner.cache`; written after the first build)."""
     key = structure_key(task, options) + (_assembly(),)
     with _NLPS_LOCK:
         nlp = _NLPS.get(key)
         if nlp is not None:
             _NLPS.move_to_end(key)
             return nlp, True
-    nlp = build_problem(task, options).transcribe(options.transcription, assembly=_assembly(), progress=progress)
+    problem = build_problem(task, options)
+    # the flat assembly is the reference path as it was (no disk cache of any kind)
+    snapshots = _assembly() == "kernels"
+    nlp = _restored(problem, key, progress) if snapshots else None
+    if nlp is None:
+        nlp = problem.transcribe(options.transcription, assembly=_assembly(), progress=progress)
+        if snapshots:
+            cache.store_snapshot(cache.snapshot_key(repr(key)), nlp.snapshot())
     with _NLPS_LOCK:
         _NLPS[key] = nlp
         while len(_NLPS) > SOLVER_CACHE_SIZE:
             _NLPS.popitem(last=False)
     return nlp, False
+
+
+def _restored(problem: Problem, key: tuple, progress):
+    """The NLP of `problem` from the disk cache's snapshot of its structure, or None (none stored, or one
+    that cannot be used: it is then built again and the snapshot replaced)."""
+    blob = cache.load_snapshot(cache.snapshot_key(repr(key)))
+    if blob is None:
+        return None
+    try:
+        nlp = NLP.restore(problem, blob, progress=progress)
+    except ValueError as e:
+        log.warning("transcription snapshot unusable (%s); transcribing again", e)
+        return None
+    return nlp
 
 
 def clear_solver_cache() -> None:
@@ -566,13 +601,14 @@ def clear_solver_cache() -> None:
 
 # solver statistics that say how this process got its solver, not how the plan was made: left out of
 # plan.json so the same task gives the same file whether the kernels were compiled, loaded or neither
-_PROCESS_STATS = ("assembly", "compiled", "kernel_cache", "nlp_reused")
+_PROCESS_STATS = ("assembly", "compiled", "kernel_cache", "nlp_reused", "nlp_restored")
 
 
 def planner_record(options: PlannerOptions) -> dict:
     """Every planner option that shaped a plan, for plan.json's "planner" block."""
     d = dataclasses.asdict(options)
     d["solver_options"] = {str(k): v for k, v in options.solver_options}
+    d["solver_settings"] = {str(k): v for k, v in _solver_options(options).items()}
     d["transcription"] = Transcription(options.transcription).value
     d["min_phase_fraction"] = MIN_PHASE_FRACTION
     d["export_points_per_element"] = HS_EXPORT_REFINE if d["transcription"] == "hermite-simpson" else 1
@@ -599,7 +635,8 @@ def planning_task(task: Task, options: PlannerOptions) -> Task:
 
 
 def _solver_options(options: PlannerOptions) -> dict:
-    base = dict(AUGLAG_OPTIONS) if options.solver == "auglag" else {}
+    """The settings the grasp gait gives its solver: its defaults, then the user's `solver_options`."""
+    base = dict(AUGLAG_OPTIONS) if options.solver == "auglag" else dict(IPOPT_OPTIONS)
     base.update(dict(options.solver_options))
     return base
 

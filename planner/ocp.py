@@ -47,6 +47,7 @@ import dataclasses
 import enum
 import hashlib
 import logging
+import pickle
 import time
 from typing import Callable, Sequence
 
@@ -80,6 +81,9 @@ COMPILE_MIN_VARIABLES = 1000
 # 0.81x) with the same iterations; AMD fails the paper's constraint set (Error_In_Step_Computation),
 # which QAMD solves in the automatic choice's 391 iterations.
 MUMPS_PIVOT_ORDER = 6
+
+SNAPSHOT_FORMAT = "graspgait.nlp-snapshot/1"
+"""Version of `NLP.snapshot`'s contents (a changed NLP layout bumps it)."""
 
 
 class Status(enum.Enum):
@@ -493,8 +497,51 @@ class NLP:
         self._solvers: dict = {}
         self.compiled = False
         self.cache_event = "none"
+        self.restored = False  # True: from a snapshot (`restore`), not built here
         self.build_time_s = time.perf_counter() - t0
         self.setup_time_s = 0.0
+
+    # --- persistence --------------------------------------------------------------------------------
+    # what a snapshot leaves out: the problem's closures and symbols (rebuilt by the caller), this
+    # process's solvers and functions, and how this process got them
+    _TRANSIENT = ("problem", "p_sym", "_progress", "_compile", "_functions", "_solvers", "compiled", "cache_event",
+                  "_bounds_ser", "build_time_s", "setup_time_s", "restored")
+
+    def snapshot(self) -> bytes:
+        """The transcription as bytes (layout, kernels, index tables, rows kept, bounds) for `restore`:
+        everything the constructor derives from the problem, so a later process skips building it."""
+        state = {k: v for k, v in self.__dict__.items() if k not in self._TRANSIENT}
+        return pickle.dumps((SNAPSHOT_FORMAT, state), protocol=pickle.HIGHEST_PROTOCOL)
+
+    @classmethod
+    def restore(cls, problem: Problem, blob: bytes, compile: bool | None = None,
+                progress: Callable[[str], None] | None = None) -> "NLP":
+        """The NLP of `problem` from `snapshot()` bytes of an NLP built from a problem of the same
+        structure (the caller keys the snapshots by it).
+
+        Raises:
+            ValueError: the bytes are not a snapshot of this format, or do not fit `problem`.
+        """
+        t0 = time.perf_counter()
+        try:
+            fmt, state = pickle.loads(blob)
+        except Exception as e:
+            raise ValueError(f"not an NLP snapshot ({type(e).__name__}: {e})") from None
+        if fmt != SNAPSHOT_FORMAT:
+            raise ValueError(f"NLP snapshot format {fmt!r}, expected {SNAPSHOT_FORMAT!r}")
+        self = cls.__new__(cls)
+        self.__dict__.update(state)
+        per_element = 2 if self.transcription is Transcription.HERMITE_SIMPSON else 1
+        fits = (problem.p.numel() == self.np and problem.nx == self.xi[0].shape[0]
+                and [ph.elements for ph in problem.phases] == [(n - 1) // per_element for n in self.npts])
+        if not fits:
+            raise ValueError("the NLP snapshot does not fit the problem (parameters, phases or elements differ)")
+        self.problem, self.p_sym = problem, problem.p
+        self._progress, self._compile = progress, compile
+        self._functions, self._solvers = None, {}
+        self.compiled, self.cache_event, self.restored = False, "none", True
+        self.build_time_s, self.setup_time_s = time.perf_counter() - t0, 0.0
+        return self
 
     # --- layout -------------------------------------------------------------------------------------
     def _layout(self):
@@ -1215,7 +1262,8 @@ class NLP:
                  "elements_per_phase": [ph.elements for ph in self.problem.phases],
                  "n_variables": int(self.nw), "n_constraints": int(self.ng),
                  "max_constraint_violation": viol, "assembly": self.assembly,
-                 "compiled": bool(self.compiled), "kernel_cache": self.cache_event, **extra}
+                 "compiled": bool(self.compiled), "kernel_cache": self.cache_event, "nlp_restored": self.restored,
+                 **extra}
         return self.result(w, f, viol, status, message, stats, pv=pv, sensitivity=sens, worst=worst)
 
     # --- sensitivities and diagnostics --------------------------------------------------------------

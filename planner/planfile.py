@@ -12,12 +12,11 @@ import json
 import math
 import os
 import stat
-from typing import Annotated, Any, Literal
+from typing import Any
 
 import numpy as np
-from pydantic import AllowInfNan, BaseModel, BeforeValidator, ConfigDict, Field, Strict, ValidationError
 
-from graspgait.models.files import atomic_write_text
+from graspgait.models.files import atomic_write_text, json_text
 from graspgait.models.limits import BUDGET_ENV, MAX_JSON_DEPTH, PLAN_FILE_BYTES_PER_BYTE, max_plan_file_bytes
 from graspgait.models.state import CONE_AXIS_RAD, CONTACT_FORCE_NAMES, FINGER, FINGERS, INPUT_NAMES, STATE_NAMES
 from graspgait.models.task import SIM_MAX_VALUE, Task, TaskError
@@ -104,7 +103,7 @@ class Plan:
 def to_json_dict(plan: Plan) -> dict[str, Any]:
     """The plan as the plain-JSON object of plan.json (docs/formats.md)."""
     def rows(a: np.ndarray) -> list:
-        return [[float(v) for v in row] for row in a]
+        return np.asarray(a, float).tolist()
 
     return {
         "format": PLAN_FORMAT,
@@ -112,9 +111,9 @@ def to_json_dict(plan: Plan) -> dict[str, Any]:
         "message": plan.message,
         "task": plan.task.to_dict(),
         "modes": list(plan.modes),
-        "switch_times": [float(v) for v in plan.switch_times],
-        "t": [float(v) for v in plan.t],
-        "phase": [int(p) for p in plan.phase],
+        "switch_times": np.asarray(plan.switch_times, float).tolist(),
+        "t": np.asarray(plan.t, float).tolist(),
+        "phase": np.asarray(plan.phase).astype(int).tolist(),
         "state_names": list(STATE_NAMES),
         "x": rows(plan.x),
         "input_names": list(INPUT_NAMES),
@@ -133,7 +132,7 @@ def to_json_dict(plan: Plan) -> dict[str, Any]:
 
 def save_plan(plan: Plan, path: str | os.PathLike) -> None:
     """Write `plan` to `path` as plan.json, atomically."""
-    atomic_write_text(path, json.dumps(to_json_dict(plan), indent=1, allow_nan=False) + "\n")
+    atomic_write_text(path, json_text(to_json_dict(plan)))
 
 
 # --- reading plan.json: bytes -> text -> JSON -> schema -> consistency ---------------------------------------
@@ -148,46 +147,6 @@ STATE_TOL = 1e-6
 """Tolerance of the state conventions (SI units): the accuracy every constraint of a converged plan
 meets at every knot (docs/formats.md)."""
 STATUSES = tuple(s.value for s in Status)
-
-_Num = Annotated[float, Strict(), AllowInfNan(False)]
-
-
-def _integral(v: Any) -> Any:
-    # JSON has one number type: 2.0 is the integer 2 (a bool or a string stays what it is and is refused)
-    if isinstance(v, float) and v.is_integer():
-        return int(v)
-    return v
-
-
-_Int = Annotated[int, BeforeValidator(_integral), Strict()]
-
-
-class _PlanSchema(BaseModel):
-    """Types and shapes of plan.json's keys (pydantic, strict: no string or bool is taken for a number)."""
-
-    model_config = ConfigDict(extra="allow", strict=True)
-
-    format: str
-    status: Literal[STATUSES]  # type: ignore[valid-type]
-    message: str = ""
-    task: dict[str, Any]
-    modes: list[str]
-    switch_times: list[_Num]
-    t: Annotated[list[_Num], Field(min_length=2)]
-    phase: list[_Int]
-    state_names: list[str]
-    x: list[list[_Num]]
-    input_names: list[str]
-    u: list[list[_Num]]
-    u_interpolation: Literal["linear", "zoh"]
-    contact_force_names: list[str]
-    contact_force: list[list[_Num]]
-    cost: _Num
-    max_constraint_violation: Annotated[_Num, Field(ge=0)] | None = None
-    solver: dict[str, Any]
-    sensitivity: dict[str, _Num] = {}
-    planner: dict[str, Any] = {}
-
 
 _EXPECT = {
     "format": f"{PLAN_FORMAT!r}",
@@ -243,7 +202,23 @@ def _path(loc: tuple) -> str:
     return out
 
 
-def _schema_error(e: ValidationError) -> PlanFileError:
+def validate_schema(d: dict) -> Any:
+    """plan.json's types and shapes (pydantic, imported here: writing a plan does not need it).
+
+    Raises:
+        PlanFileError: the first key whose type or shape is wrong, and what it must be.
+    """
+    from pydantic import ValidationError
+
+    from graspgait.planner.planschema import PlanSchema
+
+    try:
+        return PlanSchema.model_validate(d)
+    except ValidationError as e:
+        raise _schema_error(e) from None
+
+
+def _schema_error(e: Any) -> PlanFileError:
     errors = e.errors(include_url=False)
     missing = [str(err["loc"][0]) for err in errors if err["type"] == "missing" and len(err["loc"]) == 1]
     if missing:
@@ -285,7 +260,7 @@ def _check_tree(d: Any) -> None:
                 stack.append((x, loc + (k,), depth + 1))
 
 
-def _column_table(m: _PlanSchema, names_key: str, data_key: str, required: tuple[str, ...], n: int) -> np.ndarray:
+def _column_table(m: Any, names_key: str, data_key: str, required: tuple[str, ...], n: int) -> np.ndarray:
     """(n, len(required)) float table of the required columns, read by name."""
     names = getattr(m, names_key)
     dup = next((c for i, c in enumerate(names) if c in names[:i]), None)
@@ -325,10 +300,7 @@ def from_json_dict(d: Any) -> Plan:
     fmt = d["format"]
     if fmt != PLAN_FORMAT:
         raise PlanFileError(f"unknown plan format {fmt!r}; this graspgait reads {PLAN_FORMAT!r}")
-    try:
-        m = _PlanSchema.model_validate(d)
-    except ValidationError as e:
-        raise _schema_error(e) from None
+    m = validate_schema(d)
     try:
         task = Task.from_dict(m.task)
     except TaskError as e:

@@ -105,6 +105,55 @@ def test_compiled_uncompiled_and_cache_loaded_plans_are_identical(tmp_path, monk
         assert json.dumps(_timeless(compiled)) == json.dumps(_timeless(other))
 
 
+def test_a_transcription_snapshot_plans_the_same_and_a_damaged_one_is_rebuilt(tmp_path, monkeypatch):
+    """A fresh process restores its NLP from the cache's snapshot instead of transcribing: the restored
+    NLP gives the same plan.json (timings aside) as the built one; a damaged snapshot is built again and
+    replaced. (Uncompiled kernels: the compiled path has its own test above.)"""
+    monkeypatch.setenv("GRASPGAIT_CACHE", str(tmp_path))
+    monkeypatch.setenv("GRASPGAIT_COMPILE", "0")
+    try:
+        clear_solver_cache()
+        built = plan_grasp_gait(Task())
+        assert not transcribed(Task(), PlannerOptions())[0].restored
+        snaps = list(tmp_path.glob(f"*{cache.SNAPSHOT_SUFFIX}"))
+        assert len(snaps) == 1
+        clear_solver_cache()
+        restored = plan_grasp_gait(Task())
+        assert transcribed(Task(), PlannerOptions())[0].restored
+        snaps[0].write_bytes(b"not a snapshot")
+        clear_solver_cache()
+        rebuilt = plan_grasp_gait(Task())
+        assert not transcribed(Task(), PlannerOptions())[0].restored
+    finally:
+        clear_solver_cache()
+    assert snaps[0].read_bytes() != b"not a snapshot", "the damaged snapshot is replaced"
+    for other in (restored, rebuilt):
+        assert json.dumps(_timeless(built)) == json.dumps(_timeless(other))
+
+
+def test_a_snapshot_is_refused_by_a_problem_of_another_structure():
+    """NLP.restore checks that the snapshot fits the problem (parameters, state size, elements)."""
+    import casadi as ca
+
+    from graspgait.planner.ocp import NLP, Problem
+
+    def problem(elements):
+        ocp = Problem(["p", "v"], ["u"], [], 0.0, 1.0)
+        ocp.add_phase("A", lambda x, u, z: ca.vertcat(x[1], u[0]), lambda x, u, z: 0.5 * u[0] ** 2,
+                      elements=elements)
+        ocp.subject_to_initial(lambda x: x)
+        ocp.subject_to_final(lambda x: x - ca.DM([1.0, 0.0]))
+        return ocp
+
+    blob = problem(8).transcribe(compile=False).snapshot()
+    again = NLP.restore(problem(8), blob, compile=False)
+    assert again.restored and again.solve().status is Status.SOLVED
+    with pytest.raises(ValueError, match="does not fit"):
+        NLP.restore(problem(9), blob)
+    with pytest.raises(ValueError, match="not an NLP snapshot"):
+        NLP.restore(problem(8), b"\x80junk")
+
+
 @pytest.mark.parametrize("compiler", ["missing", "broken"])
 def test_without_a_working_compiler_the_uncompiled_kernels_plan(tmp_path, monkeypatch, default_plan, compiler):
     """No compiler (or one that fails): the planner silently uses its uncompiled kernels."""

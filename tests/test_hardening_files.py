@@ -199,3 +199,36 @@ def test_console_script_refuses_the_whole_corpus(corpus, good_dict, tmp_path):
         lines = r.stderr.splitlines()
         assert lines[-1].startswith("error: ") and all(ln.startswith(PROGRESS) for ln in lines[:-1]), (name, r.stderr)
         assert sorted(p.name for p in tmp_path.iterdir()) == ["plan.json"], name
+
+
+def test_json_text_is_the_text_json_dumps_writes(good_dict):
+    """The files' JSON writer gives json.dumps(indent=1)'s text to the byte (it is only faster), and
+    refuses what json refuses: NaN and infinities anywhere, values json cannot encode."""
+    from graspgait.models.files import json_text
+
+    nested = {"z": [1, 2.5, True, None, "x\u00e9\n"], "a": {"c": [], "b": [[0.1, -0.0], [1e-05, 5e-324]],
+              "d": {}}, 3: (1.0, 2.0), 2.5: [1.0, 2], None: [True, 1.0], "e": [[]]}
+    for doc in (good_dict, nested, [], {}, 1e300, "s", None):
+        for sort_keys in (False, True):
+            if sort_keys and doc is nested:  # json cannot sort mixed key types either
+                doc = {str(k): v for k, v in nested.items()}
+            assert json_text(doc, sort_keys=sort_keys) == json.dumps(doc, indent=1, allow_nan=False,
+                                                                      sort_keys=sort_keys) + "\n"
+    for bad in (float("nan"), [1.0, float("inf")], {"a": [[float("-inf")]]}, [float("nan"), 1]):
+        with pytest.raises(ValueError):
+            json_text(bad)
+    with pytest.raises(TypeError):
+        json_text({"a": object()})
+
+
+def test_writing_a_plan_does_not_import_pydantic(tmp_path):
+    """Only reading a plan validates its schema (pydantic): planning and saving one leave it unimported,
+    which keeps a fresh `graspgait plan` process short."""
+    path = tmp_path / "plan.json"
+    code = ("import sys; from graspgait.planner.grasp import plan; from graspgait.planner.planfile import save_plan, "
+            "load_plan; from graspgait.models.task import Task; "
+            f"save_plan(plan(Task()), {str(path)!r}); "
+            "print('pydantic' in sys.modules); load_plan(sys.argv[1]); print('pydantic' in sys.modules)")
+    r = subprocess.run([sys.executable, "-c", code, str(path)], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.split() == ["False", "True"]

@@ -24,14 +24,13 @@ where it landed, max_t |∫ v_s dt| over the interval (oscillation cannot hide i
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 import os
 from typing import Any
 
 import numpy as np
 
-from graspgait.models.files import atomic_write_text
+from graspgait.models.files import atomic_write_text, json_text
 from graspgait.models.state import (FINGER, FINGERS, PHI, PHI_DOT, contact_components, other, polar_to_cartesian,
                                     slip_velocity)
 from graspgait.planner.planfile import Plan
@@ -268,7 +267,7 @@ def compute_report(plan: Plan, replay: Replay, plan_name: str = "plan.json",
 
 def report_text(report: Report) -> str:
     """The deterministic JSON text of report.json (sorted keys, no wall-clock values)."""
-    return json.dumps(report.to_dict(), indent=1, sort_keys=True, allow_nan=False) + "\n"
+    return json_text(report.to_dict(), sort_keys=True)
 
 
 def summary_table(report: Report) -> str:
