@@ -26,11 +26,8 @@ import hashlib
 import json
 import logging
 import os
-import secrets
 import shutil
-import subprocess
 import sys
-import tempfile
 import time
 from pathlib import Path
 from typing import Callable
@@ -166,6 +163,10 @@ def load_or_compile(nlp_key: str, assemble: Callable[[], dict], progress: Callab
     if cc is None:
         log.info("no C compiler found: using the uncompiled planner kernels")
         return None, "no-compiler"
+    import secrets  # only a compile needs these (a cache hit stays light)
+    import subprocess
+    import tempfile
+
     say = progress or (lambda _m: None)
     say(f"compiling the planner's kernels for this problem structure with {Path(cc).name} "
         f"(once, a few seconds; cached in {folder})")

@@ -1271,10 +1271,14 @@ class NLP:
         """d(cost)/d(parameter) at a solution: −lam_p (CasADi's multiplier of the parameters: the
         parameters' share through the objective and constraint rows) plus their share through the
         active variable bounds (d cost/d bound = −lam_x on the active side)."""
-        dlb, dub = (np.asarray(ca.DM(m).full()) for m in self._bounds_jac_fn(p))
-        active = np.where(lam_x > 0, 0, 1)  # lam_x > 0: upper bound active; < 0: lower
-        dbound = np.where(active[:, None] == 0, dub, dlb)
-        d = -lam_p - dbound.T @ lam_x
+        d = -np.asarray(lam_p, float).copy()
+        # lam_x > 0: the upper bound is active, < 0: the lower; d bound/d p is sparse (few bounds read p)
+        for m, side in zip(self._bounds_jac_fn(p), (lam_x < 0, lam_x > 0)):
+            m = ca.DM(m)
+            rows, cols = (np.asarray(v, int) for v in m.sparsity().get_triplet())
+            vals = np.asarray(m.nonzeros(), float)
+            on = side[rows]
+            np.add.at(d, cols[on], -vals[on] * lam_x[rows[on]])
         return {name: float(v) for name, v in zip(self.problem.parameter_names, d)}
 
     def violations(self, w: np.ndarray, g: np.ndarray, p: np.ndarray | None = None) -> tuple[float, dict]:
