@@ -567,11 +567,12 @@ def transcribed(task: Task, options: PlannerOptions, progress: Callable[[str], N
     problem = build_problem(task, options)
     # the flat assembly is the reference path as it was (no disk cache of any kind)
     snapshots = _assembly() == "kernels"
-    nlp = _restored(problem, key, progress) if snapshots else None
+    snap_key = cache.snapshot_key(repr(key))
+    nlp = _restored(problem, snap_key, progress) if snapshots else None
     if nlp is None:
         nlp = problem.transcribe(options.transcription, assembly=_assembly(), progress=progress)
         if snapshots:
-            cache.store_snapshot(cache.snapshot_key(repr(key)), nlp.snapshot())
+            cache.store_snapshot(snap_key, nlp.snapshot())
     with _NLPS_LOCK:
         _NLPS[key] = nlp
         while len(_NLPS) > SOLVER_CACHE_SIZE:
@@ -579,10 +580,10 @@ def transcribed(task: Task, options: PlannerOptions, progress: Callable[[str], N
     return nlp, False
 
 
-def _restored(problem: Problem, key: tuple, progress):
+def _restored(problem: Problem, snap_key: str, progress):
     """The NLP of `problem` from the disk cache's snapshot of its structure, or None (none stored, or one
     that cannot be used: it is then built again and the snapshot replaced)."""
-    blob = cache.load_snapshot(cache.snapshot_key(repr(key)))
+    blob = cache.load_snapshot(snap_key)
     if blob is None:
         return None
     try:
