@@ -24,6 +24,7 @@ from typing import Callable
 import numpy as np
 
 from graspgait.models.task import Task
+from graspgait.pipeline.console import command
 from graspgait.planner.grasp import PlannerOptions, clear_solver_cache, plan_grasp_gait
 
 TRANSCRIPTIONS = ("hermite-simpson", "trapezoid")
@@ -119,7 +120,7 @@ def bench_plan(transcription: str, elements: int, runs: int = 5, task: Task = Ta
 def _fresh_plan(args: list[str], env: dict) -> float:
     """Wall seconds of one `graspgait plan` in a fresh process."""
     with tempfile.TemporaryDirectory() as d:
-        cmd = [sys.executable, "-m", "graspgait.pipeline.cli", "plan", "--out", str(Path(d) / "plan.json"), *args]
+        cmd = [*command(), "plan", "--out", str(Path(d) / "plan.json"), *args]
         t0 = time.perf_counter()
         r = subprocess.run(cmd, env={**os.environ, **env}, capture_output=True, text=True)
         wall = time.perf_counter() - t0

@@ -4,10 +4,12 @@
 
 needs the optional extra ``rockit`` (``pip install 'graspgait[rockit]'``, which installs rockit-meco).
 Both planners run in fresh processes, interleaved, in one run of this script: `graspgait plan
---elements N` with a warm cache (its bytecode, kernels and transcription are cached once before timing,
-as an installed graspgait has them after its first plan of that structure), and the same task
-posed in rockit as three free-time stages, each Radau collocation of degree 3 on N intervals, solved by
-IPOPT (MUMPS) with the same tolerances (and the monotone barrier rule, which suits rockit's NLP better).
+--elements N` as the installed console script runs it (`console.command`), with a warm cache (its
+bytecode, kernels and transcription are cached once before timing, as an installed graspgait has them
+after its first plan of that structure), and the same task posed in rockit as three free-time stages,
+each Radau collocation of degree 3 on N intervals, solved by IPOPT (MUMPS) with the same tolerances
+and MUMPS settings (`planner.ocp`: QAMD ordering, workspace), and the monotone barrier rule, which
+suits rockit's NLP better: rockit gets the better of each choice measured on its NLP.
 
 What differs between the two NLPs (rockit cannot pose the grasp gait identically):
 - controls: rockit's are piecewise constant per interval, graspgait's Hermite–Simpson inputs are
@@ -38,6 +40,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from graspgait.pipeline.console import command
+
 
 def rockit_child(elements: int) -> dict:
     """Build and solve the default task in rockit in this process; return timings and the optimum."""
@@ -50,7 +54,7 @@ def rockit_child(elements: int) -> dict:
     from graspgait.models.task import Task
     from graspgait.planner.dynamics import finger_disk_rhs, sticking_contact_force
     from graspgait.planner.grasp import MIN_PHASE_FRACTION, PlannerOptions, _guess, contact_floor_N, initial_state
-    from graspgait.planner.ocp import IPOPT_DEFAULTS
+    from graspgait.planner.ocp import IPOPT_DEFAULTS, MUMPS_MEM_PERCENT, MUMPS_PIVOT_ORDER
 
     import rockit.direct_collocation as rdc
 
@@ -117,6 +121,9 @@ def rockit_child(elements: int) -> dict:
     ocp.subject_to(last[0].at_tf(ca.vertcat(xl[PHI], xl[PHI_DOT], xl[f_last.r], xl[f_last.r_dot],
                                            xl[f_last.theta_dot])) == ca.vertcat(task.rotation_rad, 0, Rc, 0, 0))
     ipopt = {k.split(".", 1)[1]: v for k, v in IPOPT_DEFAULTS.items() if k.startswith("ipopt.")}
+    # graspgait's MUMPS settings too: QAMD halves rockit's iterations here (34 against 63 with IPOPT's
+    # automatic ordering, measured), the workspace changes no arithmetic
+    ipopt["mumps_pivot_order"], ipopt["mumps_mem_percent"] = MUMPS_PIVOT_ORDER, MUMPS_MEM_PERCENT
     # IPOPT's own barrier rule: on rockit's NLP the adaptive rule graspgait uses took 307 iterations at
     # 60 intervals, the monotone one 89 (measured once each); rockit gets the better of the two
     ipopt["mu_strategy"] = "monotone"
@@ -164,7 +171,7 @@ def compare(runs: int = 3, elements: int = 60, progress=None) -> dict:
     with tempfile.TemporaryDirectory() as d:
         env = {"GRASPGAIT_CACHE": str(Path(d) / "cache")}
         plan_path = Path(d) / "plan.json"
-        gg = [sys.executable, "-m", "graspgait.pipeline.cli", "plan", "--elements", str(elements), "--landing-speed", "0",
+        gg = [*command(), "plan", "--elements", str(elements), "--landing-speed", "0",
               "--out", str(plan_path)]
         say(f"graspgait: compiling its bytecode and filling the kernel cache for {elements} elements/phase ...")
         _compile_bytecode()

@@ -9,7 +9,7 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from graspgait.planner.ocp import Problem, Status
+from graspgait.planner.ocp import MUMPS_MEM_PERCENT, Problem, Status
 
 TRANSCRIPTIONS = ("hermite-simpson", "trapezoid")
 # Both transcriptions integrate ẋ = u exactly when u is constant over each phase (the optima below), so
@@ -179,6 +179,20 @@ def test_parametric_nlp_serves_every_parameter_value():
         r = nlp.solve(p=[c_a, T_S])
         assert r.status is Status.SOLVED and abs(r.switch_times[0] - d) < SOLVE_TOL
     assert len(nlp._solvers) == 1
+
+
+def test_mumps_workspace_changes_no_arithmetic():
+    """The planner's MUMPS workspace is a memory setting, chosen for speed (fewer fresh pages per
+    factorisation): every solve is the same to the last bit with IPOPT's own, ten times larger."""
+    ocp, _, _, _ = two_phase(elements=30)
+    nlp = ocp.transcribe("hermite-simpson")
+    assert nlp.ipopt_options()["ipopt.mumps_mem_percent"] == MUMPS_MEM_PERCENT < 1000
+    ours, stock = nlp.solve(), nlp.solve(options={"ipopt.mumps_mem_percent": 1000})
+    assert ours.status is stock.status is Status.SOLVED
+    assert ours.stats["iterations"] == stock.stats["iterations"]
+    np.testing.assert_array_equal(ours.x, stock.x)
+    np.testing.assert_array_equal(ours.u, stock.u)
+    np.testing.assert_array_equal(ours.switch_times, stock.switch_times)
 
 
 def test_switch_knots_are_exact_and_times_never_decrease():
