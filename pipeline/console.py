@@ -46,29 +46,60 @@ class Signals:
     def __init__(self):
         self.signum: int | None = None
         self.done = False
+        self.redeliver = False
         self.previous: dict[int, object] = {}
+        self.previous_unraisable = None
 
     def reset(self) -> None:
-        self.signum, self.done = None, False
+        self.signum, self.done, self.redeliver = None, False, False
 
     def install(self) -> "Signals":
         for sig in EXIT_INTERRUPTED:
             self.previous[sig] = signal.getsignal(sig)
             signal.signal(sig, self._handle)
+        if sys.unraisablehook != self._unraisable:
+            self.previous_unraisable = sys.unraisablehook
+            sys.unraisablehook = self._unraisable
         return self
 
     def restore(self) -> None:
         for sig, handler in self.previous.items():
             signal.signal(sig, handler)
+        if sys.unraisablehook == self._unraisable:
+            sys.unraisablehook = self.previous_unraisable or sys.__unraisablehook__
 
     def _handle(self, signum, frame):
         if self.done:
             write_line(INTERRUPTED_LINE, raw=True)
             os._exit(EXIT_INTERRUPTED[signum])
-        if self.signum is None:
-            self.signum = signum
+        if self.signum is None or self.redeliver:
+            if _within(frame, Signals._unraisable.__code__):
+                return  # inside the hook below, where a raise is lost too: the next resend raises
+            self.signum, self.redeliver = signum, False
             raise KeyboardInterrupt
         # a second signal while the first unwinds: already on its way out
+
+    def _unraisable(self, unraisable) -> None:
+        """Python could not raise our KeyboardInterrupt where the signal landed (a weakref callback such
+        as the import system's module-lock clean-up, a __del__): instead of a traceback on stderr, the
+        signal is sent again, from a thread, until it raises in the code that runs next. Anything else
+        goes to the previous hook."""
+        if isinstance(unraisable.exc_value, KeyboardInterrupt) and self.signum is not None and not self.done:
+            if not self.redeliver:
+                self.redeliver = True
+                import threading
+
+                threading.Thread(target=self._resend, name="graspgait-resend-signal", daemon=True).start()
+            return
+        (self.previous_unraisable or sys.__unraisablehook__)(unraisable)
+
+    def _resend(self) -> None:
+        import time
+
+        while self.redeliver and not self.done:
+            time.sleep(0.005)  # first, so that the hook has returned
+            if self.redeliver and not self.done:
+                os.kill(os.getpid(), self.signum)
 
     def check(self) -> None:
         """Raise again an interrupt that some library swallowed (called between stages)."""
@@ -77,6 +108,15 @@ class Signals:
 
     def exit_status(self) -> int:
         return EXIT_INTERRUPTED[self.signum or signal.SIGINT]
+
+
+def _within(frame, code) -> bool:
+    """Whether `frame` or one of its callers runs `code`."""
+    while frame is not None:
+        if frame.f_code is code:
+            return True
+        frame = frame.f_back
+    return False
 
 
 SIGNALS = Signals()

@@ -20,7 +20,7 @@ import pytest
 from corpus import random_valid_tasks
 from graspgait.models.task import Task
 from graspgait.pipeline.cli import EXIT_NO_PLAN, EXIT_OK, EXIT_VALIDATION_FAILED, OUTPUT_NAMES, main
-from graspgait.pipeline.console import EXIT_INTERRUPTED
+from graspgait.pipeline.console import EXIT_INTERRUPTED, SIGNALS
 from graspgait.planner import grasp, ocp
 from graspgait.planner.grasp import PlannerOptions
 from graspgait.planner.planfile import load_plan
@@ -82,12 +82,14 @@ def _check_outputs(out: Path) -> list[str]:
 def _interrupt_runs(tmp_path: Path, n: int, seed: int, signals: list[int]) -> list[tuple[float, int, str, list]]:
     """Start `graspgait run` and send a signal at a random moment of it, until n signals have met a running
     process: moments are uniform between the interpreter's start-up (`_startup_s`) and 95 % of the shortest
-    run seen (a first uninterrupted run, then any run that finished before its moment came)."""
-    t0 = time.perf_counter()
-    full = subprocess.run([str(GRASPGAIT), "run", "--out", str(tmp_path / "full")], capture_output=True, text=True,
-                          timeout=600)
-    length = time.perf_counter() - t0
-    assert full.returncode == EXIT_OK, full.stderr
+    run seen (two uninterrupted runs first, then any run that finished before its moment came)."""
+    length = math.inf
+    for k in range(2):  # the first may compile the kernels (a session's first plan): the second is a run's length
+        t0 = time.perf_counter()
+        full = subprocess.run([str(GRASPGAIT), "run", "--out", str(tmp_path / f"full{k}")], capture_output=True,
+                              text=True, timeout=600)
+        length = min(length, time.perf_counter() - t0)
+        assert full.returncode == EXIT_OK, full.stderr
     rng = np.random.default_rng(seed)
     startup = _startup_s()
     results, outran = [], 0
@@ -130,6 +132,43 @@ def test_twenty_interrupts_at_random_moments_of_run(tmp_path):
     """The issue's acceptance: 20 interrupts of `graspgait run` exit 130 with one line, files valid."""
     results = _interrupt_runs(tmp_path, 20, seed=2024, signals=[signal.SIGINT])
     assert len(results) == 20
+
+
+def test_an_interrupt_landing_in_a_weakref_callback_still_stops_the_command_without_a_traceback(capfd):
+    """A signal can land while Python runs a weakref callback (the import system's module-lock clean-up
+    is one: a CI run met it), where a raised KeyboardInterrupt cannot propagate and Python prints it as
+    "Exception ignored ... Traceback". The handler sends the signal again instead, and it stops the code
+    that runs next."""
+    import weakref
+
+    class Owner:
+        pass
+
+    reached_end = []
+
+    def callback(_ref):
+        os.kill(os.getpid(), signal.SIGINT)
+        for _ in range(10_000):  # the handler runs here, inside the callback
+            pass
+
+    hook_before = sys.unraisablehook
+    SIGNALS.reset()
+    SIGNALS.install()
+    try:
+        owner = Owner()
+        ref = weakref.ref(owner, callback)
+        with pytest.raises(KeyboardInterrupt):
+            del owner  # the callback runs now; its KeyboardInterrupt is unraisable
+            for _ in range(10_000_000):  # the signal sent again raises here, long before the loop ends
+                pass
+            reached_end.append(True)
+    finally:
+        SIGNALS.restore()
+        SIGNALS.reset()
+    assert ref() is None and not reached_end
+    err = capfd.readouterr().err
+    assert "Traceback" not in err and "Exception ignored" not in err, err
+    assert sys.unraisablehook is hook_before  # the previous hook is back
 
 
 def _kick_ipopt(monkeypatch, delay_s: float) -> list[threading.Timer]:
