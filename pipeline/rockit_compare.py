@@ -54,7 +54,7 @@ def rockit_child(elements: int) -> dict:
     from graspgait.models.task import Task
     from graspgait.planner.dynamics import finger_disk_rhs, sticking_contact_force
     from graspgait.planner.grasp import MIN_PHASE_FRACTION, PlannerOptions, _guess, contact_floor_N, initial_state
-    from graspgait.planner.ocp import IPOPT_DEFAULTS, MUMPS_MEM_PERCENT, MUMPS_PIVOT_ORDER
+    from graspgait.planner.ocp import ipopt_settings
 
     import rockit.direct_collocation as rdc
 
@@ -120,10 +120,9 @@ def rockit_child(elements: int) -> dict:
     xl = last[1]
     ocp.subject_to(last[0].at_tf(ca.vertcat(xl[PHI], xl[PHI_DOT], xl[f_last.r], xl[f_last.r_dot],
                                            xl[f_last.theta_dot])) == ca.vertcat(task.rotation_rad, 0, Rc, 0, 0))
-    ipopt = {k.split(".", 1)[1]: v for k, v in IPOPT_DEFAULTS.items() if k.startswith("ipopt.")}
-    # graspgait's MUMPS settings too: QAMD halves rockit's iterations here (34 against 63 with IPOPT's
-    # automatic ordering, measured), the workspace changes no arithmetic
-    ipopt["mumps_pivot_order"], ipopt["mumps_mem_percent"] = MUMPS_PIVOT_ORDER, MUMPS_MEM_PERCENT
+    # graspgait's tolerances and MUMPS settings: QAMD halves rockit's iterations here (34 against 63 with
+    # IPOPT's automatic ordering, measured), the workspace changes no arithmetic
+    ipopt = {k.split(".", 1)[1]: v for k, v in ipopt_settings().items() if k.startswith("ipopt.")}
     # IPOPT's own barrier rule: on rockit's NLP the adaptive rule graspgait uses took 307 iterations at
     # 60 intervals, the monotone one 89 (measured once each); rockit gets the better of the two
     ipopt["mu_strategy"] = "monotone"

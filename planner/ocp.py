@@ -82,12 +82,19 @@ COMPILE_MIN_VARIABLES = 1000
 # which QAMD solves in the automatic choice's 391 iterations.
 MUMPS_PIVOT_ORDER = 6
 
-# MUMPS's working space, in percent above its own estimate (IPOPT's default is 1000). It changes no
-# arithmetic (the 70 grid and family plans are bitwise the same) but how much fresh memory each
-# factorisation touches: a 60-element plan takes 13 400 page faults instead of 30 200 and the family's
-# plans 0.87x the time (README, Performance). Should a factorisation need more, IPOPT doubles it and
-# factorises again.
+# MUMPS's working space, in percent above its own estimate (IPOPT's default is 1000): it changes no
+# arithmetic, only how much fresh memory each factorisation touches (measured: README, Performance).
+# Should a factorisation need more, IPOPT doubles it and factorises again.
 MUMPS_MEM_PERCENT = 100
+
+
+def ipopt_settings(options: dict | None = None) -> dict:
+    """IPOPT's settings for a solve: `IPOPT_DEFAULTS`, the MUMPS ordering and workspace, then `options`."""
+    opts = dict(IPOPT_DEFAULTS)
+    opts["ipopt.mumps_pivot_order"] = MUMPS_PIVOT_ORDER
+    opts["ipopt.mumps_mem_percent"] = MUMPS_MEM_PERCENT
+    opts.update(options or {})
+    return opts
 
 SNAPSHOT_FORMAT = "graspgait.nlp-snapshot/1"
 """Version of `NLP.snapshot`'s contents (a changed NLP layout bumps it)."""
@@ -1164,11 +1171,7 @@ class NLP:
 
     # --- solvers ------------------------------------------------------------------------------------
     def ipopt_options(self, options: dict | None = None) -> dict:
-        opts = dict(IPOPT_DEFAULTS)
-        opts["ipopt.mumps_pivot_order"] = MUMPS_PIVOT_ORDER
-        opts["ipopt.mumps_mem_percent"] = MUMPS_MEM_PERCENT
-        opts.update(options or {})
-        return opts
+        return ipopt_settings(options)
 
     def ipopt_solver(self, options: dict | None = None) -> ca.Function:
         """IPOPT on this NLP, built once per option set and reused for every parameter value."""
