@@ -35,7 +35,7 @@ from typing import Callable
 import casadi as ca
 import numpy as np
 
-from graspgait.models.limits import check_planner_size
+from graspgait.models.limits import check_planner_size, max_elements_per_phase
 from graspgait.models.state import (CONE_AXIS_RAD, CONTACT_FORCE_NAMES, FINGER, FINGERS, INPUT_NAMES, NX, PHI,
                                     PHI_DOT, STATE_NAMES, normal_tangential, other, polar_to_world)
 from graspgait.models.task import MAX_SWITCHES, Task
@@ -97,6 +97,16 @@ def check_reachable(task: Task) -> None:
         f"with alpha = {a:g}° and {n} switch{'es' if n != 1 else ''} the disk can turn at most "
         f"{math.degrees(reach):.1f}° (finger 2 turns it at most alpha, each later phase at most 2·alpha), "
         f"not {math.degrees(task.rotation_rad):g}°: {what}")
+
+
+def check_friction(task: Task, constraints: str) -> None:
+    """Raise InfeasibleTaskError if the contact cannot turn the disk: the normal force acts through the
+    disk's centre, so its torque is the tangential force's alone, which the realistic set bounds by
+    μ·F_n (any μ > 0 suffices, with a large enough F_n)."""
+    if constraints == "realistic" and task.friction_coefficient == 0.0 and task.rotation_rad != 0.0:
+        raise InfeasibleTaskError("with friction coefficient 0 the fingers cannot turn the disk (their normal force "
+                                  "acts through its centre, and the friction cone allows no tangential force): "
+                                  "use --friction > 0, or --constraints paper (no friction limit)")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -229,6 +239,21 @@ def window_widths(task: Task, options: PlannerOptions, j: int) -> tuple[float, f
     return (options.departure_window_s / dur if j > 0 else 0.0), options.approach_window_s / dur
 
 
+def _window_elements(task: Task, options: PlannerOptions, j: int, n: int) -> tuple[list[float], list[float], float]:
+    """Phase j's element lengths, s, over its departure window and the grading after it (head), over its
+    approach window and the grading before it (tail, from the landing backwards), and the time left
+    for its n main elements, s."""
+    dur, m = _guess_duration(task), options.window_elements
+    h_main = dur / n
+    tail = [options.approach_window_s / m] * m
+    tail = tail + _graded(tail[-1], h_main, GRID_GROWTH)
+    head: list[float] = []
+    if j > 0:
+        head = [options.departure_window_s / m] * m
+        head = head + _graded(head[-1], h_main, GRID_GROWTH)
+    return head, tail, dur - sum(head) - sum(tail)
+
+
 def phase_grid(task: Task, options: PlannerOptions, j: int) -> np.ndarray | None:
     """Element boundaries (in the phase fraction) of phase j: with guarded landings, window_elements
     short elements over the departure window at its start (after a lift-off, j > 0) and over the
@@ -241,16 +266,18 @@ def phase_grid(task: Task, options: PlannerOptions, j: int) -> np.ndarray | None
     if not guarded(task, options):
         return None
     dur = _guess_duration(task)
-    m, n = options.window_elements, options.elements
-    h_main = dur / n
-    tail = [options.approach_window_s / m] * m
-    tail = tail + _graded(tail[-1], h_main, GRID_GROWTH)
-    head: list[float] = []
-    if j > 0:
-        head = [options.departure_window_s / m] * m
-        head = head + _graded(head[-1], h_main, GRID_GROWTH)
-    rest = dur - sum(head) - sum(tail)
+    n = options.elements
+    head, tail, rest = _window_elements(task, options, j, n)
     if rest < 0.5 * dur:
+        windows = options.approach_window_s + (options.departure_window_s if j > 0 else 0.0)
+        most = max_elements_per_phase(task.n_switches + 1, options.transcription, options.solver)
+        fits = lambda k: all(_window_elements(task, options, i, k)[2] >= 0.5 * dur for i in range(task.n_switches + 1))
+        enough = next((k for k in range(n + 1, most + 1) if fits(k)), None) if windows < 0.5 * dur else None
+        if enough is not None:  # long enough phases, too few elements: the grading between them fills them
+            raise InfeasibleTaskError(
+                f"with {n} elements per phase the elements that grade from the guarded landings' windows to the "
+                f"{dur / n:g} s main elements fill more than half of each {dur:g} s phase: use --elements {enough} "
+                f"(or more), or plan no-impact landings (--landing-speed 0)")
         raise InfeasibleTaskError(f"phases of about {dur:g} s are too short for the {options.approach_window_s:g} s "
                                   f"approach and {options.departure_window_s:g} s departure windows of guarded "
                                   f"landings; lengthen the duration, use fewer switches, or plan no-impact landings "
@@ -658,8 +685,8 @@ def plan_grasp_gait(task: Task = Task(), options: PlannerOptions = PlannerOption
     (`floor_peak_input_N`).
 
     Raises:
-        InfeasibleTaskError: the rotation is out of reach with task.n_switches switches, or the phases
-            are too short for the guarded landings' windows.
+        InfeasibleTaskError: the rotation is out of reach with task.n_switches switches, the friction
+            coefficient is 0 (realistic set), or the phases are too short for the guarded landings' windows.
         LimitError: the grid would need more memory than the budget (models/limits.py).
 
     Returns:
@@ -667,6 +694,7 @@ def plan_grasp_gait(task: Task = Task(), options: PlannerOptions = PlannerOption
     """
     task = planning_task(task, options)
     check_reachable(task)
+    check_friction(task, options.constraints)
     grids = [phase_grid(task, options, j) for j in range(task.n_switches + 1)]  # InfeasibleTaskError first
     most = max(options.elements if g is None else g.size - 1 for g in grids)
     check_planner_size(most, task.n_switches + 1, options.transcription, options.solver)  # before building
@@ -723,6 +751,7 @@ def plan(task: Task = Task(), options: PlannerOptions | None = None, *, switches
     say = progress or (lambda _m: None)
     tried: list[str] = []
     planned = planning_task(task, options)
+    check_friction(planned, options.constraints)  # no switch count helps
     first = planned.min_switches()
     if first is None:
         raise InfeasibleTaskError(

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 
 import casadi as ca
 import numpy as np
@@ -12,7 +13,8 @@ import pytest
 from graspgait.models.task import Task, TaskError
 from oracles import reintegrate
 from graspgait.planner.dynamics import finger_disk_rhs
-from graspgait.planner.grasp import InfeasibleTaskError, PlannerOptions, build_problem, plan_grasp_gait
+from graspgait.planner.grasp import (InfeasibleTaskError, PlannerOptions, build_problem, phase_grid, plan,
+                                     plan_grasp_gait)
 from graspgait.planner.ocp import HS_EXPORT_REFINE, Problem
 from graspgait.models.state import (CONE_AXIS_RAD, CONTACT_FORCE_NAMES, FINGER, FINGERS, INPUT_NAMES, PHI, PHI_DOT,
                                     STATE_NAMES)
@@ -258,6 +260,32 @@ def test_one_switch_infeasible_at_15_deg_feasible_at_25():
         plan_grasp_gait(Task(n_switches=1))
     p = plan_grasp_gait(Task(n_switches=1, workspace_half_angle_rad=math.radians(25)))
     assert p.ok and p.modes == ("D1", "D2") and abs(p.x[-1, PHI] - math.radians(60)) < KNOT_CONSTRAINT_TOL
+
+
+def test_frictionless_fingers_are_refused_before_solving_unless_the_paper_set_drops_the_cone():
+    """With μ = 0 the realistic set allows no tangential force, and the normal force has no torque about
+    the disk's centre: no switch count turns it, so neither a count nor 'auto' reaches the solver."""
+    task = Task(friction_coefficient=0.0)
+    for switches in (None, "auto"):
+        with pytest.raises(InfeasibleTaskError, match=r"friction coefficient 0.*--friction > 0"):
+            plan(task, switches=switches)
+    assert plan_grasp_gait(task, PlannerOptions(constraints="paper", elements=6)).ok
+
+
+def test_too_few_elements_for_the_landing_windows_names_a_count_that_fits():
+    """Long phases with too few elements: the grading from the guarded landings' windows fills the
+    phase. The message names the fewest elements whose grid fits every phase, and that count plans."""
+    task = Task()
+    with pytest.raises(InfeasibleTaskError, match=r"with 3 elements per phase.*use --elements (\d+)") as e:
+        [phase_grid(task, PlannerOptions(elements=3), j) for j in range(task.n_switches + 1)]
+    enough = int(re.search(r"--elements (\d+)", str(e.value)).group(1))
+    grids = [phase_grid(task, PlannerOptions(elements=enough), j) for j in range(task.n_switches + 1)]
+    assert all(np.all(np.diff(g) > 0) and g[0] == 0.0 and g[-1] == 1.0 for g in grids)
+    with pytest.raises(InfeasibleTaskError, match=r"use --elements"):
+        [phase_grid(task, PlannerOptions(elements=enough - 1), j) for j in range(task.n_switches + 1)]
+    # a phase shorter than twice its windows cannot be graded at any count: the message says so instead
+    with pytest.raises(InfeasibleTaskError, match=r"too short for the .* windows"):
+        phase_grid(task.replace(duration_s=0.3), PlannerOptions(), 1)
 
 
 @pytest.mark.parametrize("field, value", [
