@@ -22,6 +22,15 @@ import _signal as signal
 EXIT_INTERRUPTED = {signal.SIGINT: 130, signal.SIGTERM: 143}
 INTERRUPTED_LINE = "interrupted"
 
+THREAD_CAPS = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+"""Thread-pool sizes of every graspgait process, the command's own and each worker's (a value the
+caller's environment sets wins). A graspgait process runs one sequential solve or rollout at a time, and
+the batches put one worker on each core: a BLAS or OpenMP pool would only compete for the cores (numpy's
+OpenBLAS starts one thread per core in every process that imports it, CasADi's MUMPS calls its own
+OpenBLAS on fronts too small to split; an MKL- or OpenMP-built MUMPS would do the same). The libraries
+read these variables once, when they load: the console sets them before importing anything, the
+executors in a worker's environment before it starts."""
+
 
 def write_line(text: str, *, raw: bool = False) -> None:
     """One line on stderr: through sys.stderr, or with a single system call (`raw`, for a signal handler
@@ -132,11 +141,14 @@ def command() -> list[str]:
 def console() -> int:
     """The `graspgait` console script: one command, then the process ends here.
 
-    Once the command is done, stdout and stderr are flushed and the process exits at once: every file
+    The math libraries' thread pools are capped first (`THREAD_CAPS`). Once the command is done,
+    stdout and stderr are flushed and the process exits at once: every file
     is closed and renamed by then, and interpreter teardown (module finalisation of CasADi, MuJoCo,
     Rerun) is skipped, and with it the moment when a signal would meet Python's default handlers.
     """
     SIGNALS.install()
+    for name, value in THREAD_CAPS.items():
+        os.environ.setdefault(name, value)
     try:
         from graspgait.pipeline.cli import run
 

@@ -36,19 +36,17 @@ from collections import deque
 from multiprocessing.connection import wait
 from typing import Any, Callable, Sequence
 
+from graspgait.pipeline.console import THREAD_CAPS
+
 Progress = Callable[[int, int], None] | None
 OnResult = Callable[["TaskResult"], None] | None
 
 EXECUTORS = ("local", "ray")
 POLL_S = 0.5
 """How often the local engine wakes to check timeouts when no worker reports (s)."""
-WORKER_THREAD_CAPS = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
-"""Thread-pool sizes every worker starts with (a value the caller's environment sets wins). A worker
-runs one sequential solve at a time, and the batch already puts one worker on each core; a BLAS or
-OpenMP pool per worker would add up to cores × workers threads competing for the same cores (numpy's
-OpenBLAS starts one thread per core in every process that imports it; an MKL- or OpenMP-built MUMPS
-would do the same). The libraries read these variables once, when they load, so they are set in the
-worker's environment before it starts rather than from inside it."""
+WORKER_THREAD_CAPS = THREAD_CAPS
+"""Thread-pool sizes every worker starts with (`console.THREAD_CAPS`; a value the caller's environment
+sets wins), set in the worker's environment before it starts: the libraries read them when they load."""
 
 
 class ExecutorError(RuntimeError):

@@ -82,3 +82,35 @@ def test_ray_contract(tmp_path, monkeypatch):
         ex.close()
     _check_contract(results, 10)
     assert caps == list(WORKER_THREAD_CAPS.values())  # the caps reach Ray's workers beside the caller's env_vars
+
+
+_THREADS_AFTER_NUMPY = """
+import os, sys
+import graspgait.pipeline.cli as cli
+from graspgait.pipeline import console
+def run(argv):
+    import numpy
+    numpy.ones((64, 64)) @ numpy.ones((64, 64))  # OpenBLAS has started its pool by now
+    status = open("/proc/self/status").read()
+    print(os.environ.get("OPENBLAS_NUM_THREADS"), [l.split()[1] for l in status.splitlines() if l.startswith("Threads:")][0])
+    return 0
+cli.run = run
+sys.exit(console.console())
+"""
+
+
+def test_the_console_process_runs_its_math_single_threaded_unless_told_otherwise():
+    """The command's own process caps numpy's OpenBLAS pool as the workers do (console.THREAD_CAPS): one
+    thread in all, where an uncapped OpenBLAS starts one per core (a cap the caller sets is kept). Linux:
+    the process's threads are counted in /proc."""
+    import subprocess
+    import sys
+
+    env = {k: v for k, v in os.environ.items() if k not in WORKER_THREAD_CAPS}
+    out = subprocess.run([sys.executable, "-c", _THREADS_AFTER_NUMPY], env=env, capture_output=True, text=True,
+                         check=True).stdout.split()
+    assert out == ["1", "1"], out
+    cores = os.cpu_count() or 1
+    out = subprocess.run([sys.executable, "-c", _THREADS_AFTER_NUMPY], env={**env, "OPENBLAS_NUM_THREADS": "2"},
+                         capture_output=True, text=True, check=True).stdout.split()
+    assert out[0] == "2" and int(out[1]) == (2 if cores >= 2 else 1), out
