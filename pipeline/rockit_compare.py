@@ -164,7 +164,8 @@ def _compile_bytecode() -> None:
 
 
 def compare(runs: int = 3, elements: int = 60, progress=None) -> dict:
-    """Median fresh-process time to plan the default task: graspgait (warm cache) and rockit."""
+    """Median fresh-process time to plan the default task: graspgait (warm cache) and rockit, their
+    ratio, and each run's own ratio (`paired_ratios`: a graspgait plan and the rockit run just after it)."""
     say = progress or (lambda _m: None)
     out = {"elements_per_phase": elements, "runs": runs, "graspgait": {}, "rockit": {}}
     with tempfile.TemporaryDirectory() as d:
@@ -193,6 +194,10 @@ def compare(runs: int = 3, elements: int = 60, progress=None) -> dict:
                      "switch_times_s": r_rows[-1]["switch_times_s"], "iterations": r_rows[-1]["iterations"],
                      "status": r_rows[-1]["status"]}
     out["graspgait_to_rockit_ratio"] = out["graspgait"]["wall_s_median"] / out["rockit"]["wall_s_median"]
+    # each round's two timings are seconds apart: their ratio shows how much of the spread is the host's drift
+    paired = [g / r for g, r in zip(g_walls, r_walls)]
+    out["paired_ratios"] = {"median": med(paired), "min": min(paired), "max": max(paired), "runs": paired}
+    out["graspgait"]["wall_s_runs"], out["rockit"]["wall_s_runs"] = g_walls, r_walls
     import casadi
     import rockit
 
@@ -227,7 +232,9 @@ def main(argv: list[str] | None = None) -> int:
     print(f"  rockit (Radau-3):            {r['wall_s_median']:.3f} s (build {r['build_s_median']:.2f} s, solve "
           f"{r['solve_s_median']:.2f} s); cost {r['cost']:.6f}, switch times "
           f"{', '.join(f'{v:.4f}' for v in r['switch_times_s'])} s, {r['iterations']} iterations, {r['status']}")
-    print(f"  ratio graspgait / rockit: {res['graspgait_to_rockit_ratio']:.3f}")
+    pr = res["paired_ratios"]
+    print(f"  ratio graspgait / rockit: {res['graspgait_to_rockit_ratio']:.4f} (of the medians; each run's own "
+          f"ratio: median {pr['median']:.4f}, {pr['min']:.4f}-{pr['max']:.4f})")
     return 0
 
 
