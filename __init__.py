@@ -73,4 +73,9 @@ def __getattr__(name: str):
 
 
 def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(__all__))
+    # what completion offers: the face, the subpackages and the module's dunders, not this file's helpers
+    own = {n for n in globals() if n.startswith("__") or n in _SUBPACKAGES}
+    return sorted(own | set(__all__))
+
+
+_SUBPACKAGES = ("models", "planner", "validate", "pipeline")

@@ -91,6 +91,10 @@ def test_face_exports_resolve():
         assert getattr(graspgait, name) is not None, name
     with pytest.raises(AttributeError):
         graspgait.no_such_name  # noqa: B018
+    # completion offers the face and not the module's own helpers (its lazy loader, typing switches)
+    shown = set(dir(graspgait))
+    assert set(graspgait.__all__) <= shown
+    assert not {"annotations", "TYPE_CHECKING", "_EXPORTS"} & shown
 
 
 @pytest.mark.slow
