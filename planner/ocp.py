@@ -96,7 +96,7 @@ def ipopt_settings(options: dict | None = None) -> dict:
     opts.update(options or {})
     return opts
 
-SNAPSHOT_FORMAT = "graspgait.nlp-snapshot/1"
+SNAPSHOT_FORMAT = "graspgait.nlp-snapshot/2"
 """Version of `NLP.snapshot`'s contents (a changed NLP layout bumps it)."""
 
 
@@ -464,6 +464,24 @@ class _Group:
     @property
     def n(self) -> int:
         return self.widx.shape[0]
+
+    # A snapshot keeps the kernel serialized, deserialized on first use: with compiled functions a
+    # restored NLP never calls it (it would cost ~6 ms per restore on the default structure).
+    def __getstate__(self) -> dict:
+        state = dict(self.__dict__)
+        state["fn"] = state["fn"].serialize() if "fn" in state else state.pop("_fn_serialized")
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        state = dict(state)
+        state["_fn_serialized"] = state.pop("fn")
+        self.__dict__.update(state)
+
+    def __getattr__(self, name: str):
+        if name == "fn" and "_fn_serialized" in self.__dict__:
+            self.fn = ca.Function.deserialize(self.__dict__.pop("_fn_serialized"))
+            return self.fn
+        raise AttributeError(name)
 
     @property
     def nr(self) -> int:
@@ -919,16 +937,16 @@ class NLP:
                             ub[wi] = meet(ub[wi], val, True)
                         else:
                             lb[wi] = meet(lb[wi], val, False)
-        def column(vals, missing):
-            """An SX column: numbers in one constant, parameter expressions put in place."""
+        def split(vals, missing):
+            """(the numbers, missing as ±inf and 0 where an expression goes; the expressions' indices; the
+            expressions as one SX column)."""
             num = np.array([missing if v is None else (float(v) if isinstance(v, (int, float)) else 0.0) for v in vals])
-            col = ca.SX(ca.DM(num))
-            for i, v in enumerate(vals):
-                if v is not None and not isinstance(v, (int, float)):
-                    col[i] = _sx(v)
-            return col
+            idx = np.array([i for i, v in enumerate(vals) if v is not None and not isinstance(v, (int, float))], int)
+            return num, idx, (ca.vertcat(*[_sx(vals[i]) for i in idx]) if idx.size else ca.SX(0, 1))
 
-        lbe, ube = column(lb, -inf), column(ub, inf)
+        # Most bounds are numbers: only the few that read the parameters are a function of them, so a
+        # snapshot restores in a millisecond (a function of every bound took ~13 ms to deserialize)
+        (self._lb_num, self._lb_idx, lbe), (self._ub_num, self._ub_idx, ube) = split(lb, -inf), split(ub, inf)
         p = self.p_sym
         self._bounds_fn = ca.Function("bounds", [p], [lbe, ube])
         self._bounds_jac_fn = ca.Function("bounds_jac", [p], [ca.jacobian(lbe, p), ca.jacobian(ube, p)])
@@ -944,6 +962,8 @@ class NLP:
             for a in (g.widx, g.c, g.keep, g.eq):
                 h.update(np.ascontiguousarray(a).tobytes())
         h.update(self._bounds_ser.encode())
+        for a in (self._lb_num, self._lb_idx, self._ub_num, self._ub_idx):
+            h.update(np.ascontiguousarray(a).tobytes())
         return h.hexdigest()[:32]
 
     # --- numeric problem data -----------------------------------------------------------------------
@@ -952,8 +972,10 @@ class NLP:
 
     def bounds(self, p: Sequence[float] | None = None) -> tuple[np.ndarray, np.ndarray]:
         """(lbw, ubw) at parameter values p (default: the problem's)."""
-        lb, ub = self._bounds_fn(self.parameter_vector(p))
-        return np.asarray(lb).ravel(), np.asarray(ub).ravel()
+        lp, up = self._bounds_fn(self.parameter_vector(p))
+        lb, ub = self._lb_num.copy(), self._ub_num.copy()
+        lb[self._lb_idx], ub[self._ub_idx] = np.asarray(lp).ravel(), np.asarray(up).ravel()
+        return lb, ub
 
     @property
     def lbw(self) -> np.ndarray:
@@ -1284,9 +1306,10 @@ class NLP:
         active variable bounds (d cost/d bound = −lam_x on the active side)."""
         d = -np.asarray(lam_p, float).copy()
         # lam_x > 0: the upper bound is active, < 0: the lower; d bound/d p is sparse (few bounds read p)
-        for m, side in zip(self._bounds_jac_fn(p), (lam_x < 0, lam_x > 0)):
+        for m, side, idx in zip(self._bounds_jac_fn(p), (lam_x < 0, lam_x > 0), (self._lb_idx, self._ub_idx)):
             m = ca.DM(m)
             rows, cols = (np.asarray(v, int) for v in m.sparsity().get_triplet())
+            rows = idx[rows]  # the parameter-dependent bounds' variables
             vals = np.asarray(m.nonzeros(), float)
             on = side[rows]
             np.add.at(d, cols[on], -vals[on] * lam_x[rows[on]])

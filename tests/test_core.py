@@ -94,7 +94,10 @@ def test_compiled_uncompiled_and_cache_loaded_plans_are_identical(tmp_path, monk
     assert any("compiling" in m for m in said), "the first compile says what it does"
     clear_solver_cache()
     loaded = plan_grasp_gait(Task(), progress=said.append)
-    assert transcribed(Task(), PlannerOptions())[0].cache_event == "hit"
+    nlp = transcribed(Task(), PlannerOptions())[0]
+    assert nlp.cache_event == "hit" and nlp.restored
+    # restored from the snapshot with compiled functions: planning never needed a per-point kernel
+    assert not any("fn" in g.__dict__ for g in nlp._groups), "kernels deserialized though never used"
     clear_solver_cache()
     monkeypatch.setenv("GRASPGAIT_COMPILE", "0")
     plain = plan_grasp_gait(Task())
