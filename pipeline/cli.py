@@ -77,14 +77,18 @@ def _number(unit: str):
     return parse
 
 
-def _count():
-    """argparse type: an integer count (no float, no string)."""
+def _count(least: int | None = None):
+    """argparse type: an integer count (no float, no string), at least `least` if given (checked as the
+    command line is read, so a bad count is the first thing said, before any file is looked at)."""
 
     def parse(v: str) -> int:
         try:
-            return int(v)
+            n = int(v)
         except ValueError:
             raise argparse.ArgumentTypeError(f"must be an integer, got {v!r}")
+        if least is not None and n < least:
+            raise argparse.ArgumentTypeError(f"must be an integer >= {least}, got {v!r}")
+        return n
     return parse
 
 
@@ -196,7 +200,7 @@ def build_parser():
                    help="local processes (default) or a Ray cluster (pip install 'graspgait[ray]')")
     m.add_argument("--address", metavar="auto|ray://HOST:PORT",
                    help="with --executor ray: join a running cluster (default: start a private local one)")
-    m.add_argument("--workers", type=_count(), default=None, metavar="K",
+    m.add_argument("--workers", type=_count(1), default=None, metavar="K",
                    help="worker processes (default: the core count); the results do not depend on it")
     m.add_argument("--task-timeout", type=_number(" of seconds"), metavar="S",
                    help="record a trial that runs longer as failed (timed out)")
@@ -217,7 +221,7 @@ def build_parser():
                    help="local processes (default) or a Ray cluster (pip install 'graspgait[ray]')")
     w.add_argument("--address", metavar="auto|ray://HOST:PORT",
                    help="with --executor ray: join a running cluster (default: start a private local one)")
-    w.add_argument("--workers", type=_count(), metavar="K", help="worker processes (default: the core count)")
+    w.add_argument("--workers", type=_count(1), metavar="K", help="worker processes (default: the core count)")
     w.add_argument("--task-timeout", type=_number(" of seconds"), metavar="S", help="record a task that runs longer as timed out")
     w.add_argument("--resume", action="store_true", help="keep the finished rows in --out and run only the rest")
     b = sub.add_parser("bench", help="benchmark planning and replay; --json for machine-readable output")
@@ -228,7 +232,7 @@ def build_parser():
                    help="elements per phase to benchmark (default 30 60 120)")
     b.add_argument("--trials", type=_count(), default=200, metavar="N",
                    help="trials of the robustness-study row (default 200; 0 skips it)")
-    b.add_argument("--workers", type=_count(), default=None, metavar="K",
+    b.add_argument("--workers", type=_count(1), default=None, metavar="K",
                    help="workers of the robustness-study row (default: the core count)")
     b.add_argument("--only", metavar="PART,...",
                    help="run only these parts, comma-separated: plan, process, reuse, solvers, replay, sweep, "

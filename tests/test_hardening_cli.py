@@ -92,6 +92,20 @@ def test_messages_use_the_options_units(argv, fragment, tmp_path, capsys, monkey
     assert "_rad" not in line  # never the internal radian fields
 
 
+def test_a_bad_worker_count_is_named_before_any_file_is_looked_at(tmp_path, capsys, monkeypatch):
+    """`--workers 0` with an --out that already exists: the count is what is wrong, and it is said first
+    (as the command line is read), whatever the command."""
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "taken").mkdir()
+    (tmp_path / "taken" / "keep.txt").write_text("not a sweep")
+    for argv in (["sweep", "--grid", "rotation=30,60", "--workers", "0", "--out", "taken"],
+                 ["robustness", "--workers", "-1"], ["bench", "--workers", "0"]):
+        assert main(argv) == EXIT_BAD_INPUT, argv
+        (line,) = _err_lines(capsys.readouterr().err)
+        assert "--workers: must be an integer >= 1" in line, (argv, line)
+    assert [p.name for p in (tmp_path / "taken").iterdir()] == ["keep.txt"]
+
+
 def test_limits_come_from_the_budget(tmp_path, capsys, monkeypatch):
     """The element and duration limits scale with the budget (and a bad budget is one line too)."""
     monkeypatch.chdir(tmp_path)
