@@ -113,6 +113,18 @@ def _encode(o, level: int, sort_keys: bool, parts: list[str]) -> None:
                 raise ValueError("Out of range float values are not JSON compliant")
             parts += ("[", ind, s, "\n", " " * level, "]")
             return
+        if isinstance(o[0], (list, tuple)):  # a table (rows of floats): each row joined in one step
+            ind2 = "\n" + " " * (level + 2)
+            try:
+                rows = [("," + ind2).join(map(float.__repr__, r)) if r else None for r in o]
+            except TypeError:
+                pass
+            else:
+                if None not in rows and not any("n" in r for r in rows):
+                    close = "\n" + " " * (level + 1) + "]"
+                    parts += ("[", ind, "[", ind2, (close + "," + ind + "[" + ind2).join(rows), close,
+                              "\n", " " * level, "]")
+                    return
         parts.append("[")
         for i, v in enumerate(o):
             parts.append(ind if i == 0 else "," + ind)

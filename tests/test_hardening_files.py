@@ -208,13 +208,17 @@ def test_json_text_is_the_text_json_dumps_writes(good_dict):
 
     nested = {"z": [1, 2.5, True, None, "x\u00e9\n"], "a": {"c": [], "b": [[0.1, -0.0], [1e-05, 5e-324]],
               "d": {}}, 3: (1.0, 2.0), 2.5: [1.0, 2], None: [True, 1.0], "e": [[]]}
-    for doc in (good_dict, nested, [], {}, 1e300, "s", None):
+    # tables, and lists that start like one but are not (each must fall back to the general walk)
+    tables = [[[1.0, 2.0], [3.5]], [(1.0, 2.0), [0.5]], [[1.0], []], [[1.0], "ab"], [[1.0], [None]],
+              [[1, 2.0]], [[True]], [[[1.0]]], [[1.0], {"k": 1.0}], [["a"]], {"t": [[1e300, 2.0], [0.1]]}]
+    for doc in (good_dict, nested, [], {}, 1e300, "s", None, *tables):
         for sort_keys in (False, True):
             if sort_keys and doc is nested:  # json cannot sort mixed key types either
                 doc = {str(k): v for k, v in nested.items()}
             assert json_text(doc, sort_keys=sort_keys) == json.dumps(doc, indent=1, allow_nan=False,
                                                                       sort_keys=sort_keys) + "\n"
-    for bad in (float("nan"), [1.0, float("inf")], {"a": [[float("-inf")]]}, [float("nan"), 1]):
+    for bad in (float("nan"), [1.0, float("inf")], {"a": [[float("-inf")]]}, [float("nan"), 1],
+                [[1.0], [2.0, float("nan")]], [[1.0, 2.0], [float("inf")]]):
         with pytest.raises(ValueError):
             json_text(bad)
     with pytest.raises(TypeError):
