@@ -126,6 +126,8 @@ def rockit_child(elements: int) -> dict:
     # IPOPT's own barrier rule: on rockit's NLP the adaptive rule graspgait uses took 307 iterations at
     # 60 intervals, the monotone one 89 (measured once each); rockit gets the better of the two
     ipopt["mu_strategy"] = "monotone"
+    # expanded to SX, as graspgait's kernels are: without it rockit built in 11.8 s but solved in 47 s
+    # (113 iterations; measured once beside a 16.6 s build + 2.7 s solve expanded)
     ocp.solver("ipopt", {"expand": True, "print_time": False, "ipopt": ipopt})
     t1 = time.perf_counter()
     sol = ocp.solve_limited()  # rockit builds its NLP and IPOPT's derivative functions here, then solves
