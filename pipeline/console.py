@@ -32,6 +32,11 @@ read these variables once, when they load: the console sets them before importin
 executors in a worker's environment before it starts."""
 
 
+def thread_caps() -> dict[str, str]:
+    """`THREAD_CAPS`, except those this process's environment sets (the caller's values win)."""
+    return {k: os.environ.get(k, v) for k, v in THREAD_CAPS.items()}
+
+
 def write_line(text: str, *, raw: bool = False) -> None:
     """One line on stderr: through sys.stderr, or with a single system call (`raw`, for a signal handler
     that ends the process)."""
@@ -147,8 +152,7 @@ def console() -> int:
     Rerun) is skipped, and with it the moment when a signal would meet Python's default handlers.
     """
     SIGNALS.install()
-    for name, value in THREAD_CAPS.items():
-        os.environ.setdefault(name, value)
+    os.environ.update(thread_caps())
     try:
         from graspgait.pipeline.cli import run
 

@@ -36,7 +36,7 @@ from collections import deque
 from multiprocessing.connection import wait
 from typing import Any, Callable, Sequence
 
-from graspgait.pipeline.console import THREAD_CAPS
+from graspgait.pipeline.console import THREAD_CAPS, thread_caps
 
 Progress = Callable[[int, int], None] | None
 OnResult = Callable[["TaskResult"], None] | None
@@ -91,7 +91,7 @@ def default_workers() -> int:
 
 def worker_environment() -> dict[str, str]:
     """The thread caps a worker gets: WORKER_THREAD_CAPS, except those this process's environment sets."""
-    return {k: os.environ.get(k, v) for k, v in WORKER_THREAD_CAPS.items()}
+    return thread_caps()
 
 
 _ENVIRON_LOCK = threading.Lock()
