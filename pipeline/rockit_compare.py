@@ -200,11 +200,18 @@ def compare(runs: int = 3, elements: int = 60, progress=None) -> dict:
     paired = [g / r for g, r in zip(g_walls, r_walls)]
     out["paired_ratios"] = {"median": med(paired), "min": min(paired), "max": max(paired), "runs": paired}
     out["graspgait"]["wall_s_runs"], out["rockit"]["wall_s_runs"] = g_walls, r_walls
-    import casadi
-    import rockit
+    from importlib import metadata
 
-    out["versions"] = {"casadi": casadi.__version__, "rockit": getattr(rockit, "__version__", "?"),
-                       "python": sys.version.split()[0]}
+    from graspgait.pipeline.bench import machine_info
+
+    # the ratio depends on the host (rockit's build is CasADi's symbolic work, graspgait's plan mostly
+    # MUMPS's factorisations), so the machine is part of the result
+    out["machine"] = machine_info()
+    try:
+        rockit_version = metadata.version("rockit-meco")  # the module itself carries no __version__
+    except metadata.PackageNotFoundError:
+        rockit_version = None
+    out["versions"] = {**out["machine"]["versions"], "rockit": rockit_version}
     return out
 
 
@@ -234,6 +241,9 @@ def main(argv: list[str] | None = None) -> int:
     print(f"  rockit (Radau-3):            {r['wall_s_median']:.3f} s (build {r['build_s_median']:.2f} s, solve "
           f"{r['solve_s_median']:.2f} s); cost {r['cost']:.6f}, switch times "
           f"{', '.join(f'{v:.4f}' for v in r['switch_times_s'])} s, {r['iterations']} iterations, {r['status']}")
+    m = res["machine"]
+    print(f"  machine: {m['cpu']}, {m['cpu_count']} cores; Python {m['python']}, casadi {res['versions']['casadi']}, "
+          f"rockit-meco {res['versions']['rockit']}")
     pr = res["paired_ratios"]
     print(f"  ratio graspgait / rockit: {res['graspgait_to_rockit_ratio']:.4f} (of the medians; each run's own "
           f"ratio: median {pr['median']:.4f}, {pr['min']:.4f}-{pr['max']:.4f})")

@@ -3,7 +3,7 @@
 Encoding: Protobuf throughout. The scene uses Foxglove's well-known schemas (foxglove.SceneUpdate,
 foxglove.FrameTransforms, foxglove.PointCloud, foxglove.Log from foxglove_schemas_protobuf); the
 numeric series use small graspgait.* Protobuf messages of named double fields, which Foxglove's Plot
-panel plots by field path (e.g. `/sim/state.phi_deg`). Rerun 0.41's MCAP importer decodes
+panel plots by field path (e.g. `/sim/state.phi_deg`). Rerun's MCAP importer (0.41 and 0.46) decodes
 FrameTransforms (→ Transform3D with named frames), PointCloud (→ Points3D) and Log (→ TextLog) from the
 Protobuf encoding but not SceneUpdate, so the scene is written twice: as SceneUpdate primitives for
 Foxglove and as coloured point clouds (fingers, disk rim and rotation mark, workspace edges) that both

@@ -1,6 +1,6 @@
 """Deterministic ids for a Rerun recording: the same logged content gives the same .rrd bytes.
 
-rerun-sdk 0.41 fixes the recording id (RecordingStream(recording_id=...)), the view and container ids
+rerun-sdk (0.41 to 0.46) fixes the recording id (RecordingStream(recording_id=...)), the view and container ids
 (their `.id`) and, with send_properties=False, leaves out the wall-clock start time. It draws the rest
 from the clock and a random source, with no way to set them: the blueprint store's id, every row id
 and chunk id (TUIDs: time + counter), the row ids of the SetStoreInfo messages, the blueprint's
@@ -17,7 +17,7 @@ those in the encoded file:
   ranges; the manifests are put in store order (recordings first), each schema's fields in name order
   (Rerun writes both in hash-map order), and the checksum is recomputed.
 
-The file layout read here (RRD 0.41): the 12-byte stream header "RRF2" + version + options, then
+The file layout read here (RRD as rerun-sdk 0.41 and 0.46 write it): the 12-byte stream header "RRF2" + version + options, then
 messages of a little-endian u64 kind (1 SetStoreInfo, 2 ArrowMsg, 3 BlueprintActivationCommand,
 0 End) and u64 length, each a Protobuf message; an ArrowMsg carries an LZ4-block-compressed Arrow IPC
 stream; the footer's manifests too. Values are patched inside the IPC bytes (fixed-size buffers,
@@ -305,7 +305,7 @@ def _sorted_schema(schema_msg: bytes) -> bytes:
 
 
 def canonical_rrd(data: bytes, seed: str) -> bytes:
-    """A byte-deterministic version of a Rerun 0.41 .rrd (see the module doc).
+    """A byte-deterministic version of a Rerun .rrd (see the module doc).
 
     Args:
         data: the .rrd as the SDK wrote it (with its footer).
