@@ -120,8 +120,8 @@ def rockit_child(elements: int) -> dict:
     xl = last[1]
     ocp.subject_to(last[0].at_tf(ca.vertcat(xl[PHI], xl[PHI_DOT], xl[f_last.r], xl[f_last.r_dot],
                                            xl[f_last.theta_dot])) == ca.vertcat(task.rotation_rad, 0, Rc, 0, 0))
-    # graspgait's tolerances and MUMPS settings: QAMD halves rockit's iterations here (34 against 63 with
-    # IPOPT's automatic ordering, measured), the workspace changes no arithmetic
+    # graspgait's tolerances and MUMPS settings: QAMD takes rockit far fewer iterations than IPOPT's
+    # automatic ordering on both hosts measured (README, Performance); the workspace changes no arithmetic
     ipopt = {k.split(".", 1)[1]: v for k, v in ipopt_settings().items() if k.startswith("ipopt.")}
     # IPOPT's own barrier rule: on rockit's NLP the adaptive rule graspgait uses took 307 iterations at
     # 60 intervals, the monotone one 89 (measured once each); rockit gets the better of the two
