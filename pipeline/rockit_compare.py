@@ -211,7 +211,7 @@ def compare(runs: int = 3, elements: int = 60, progress=None) -> dict:
         rockit_version = metadata.version("rockit-meco")  # the module itself carries no __version__
     except metadata.PackageNotFoundError:
         rockit_version = None
-    out["versions"] = {**out["machine"]["versions"], "rockit": rockit_version}
+    out["machine"]["versions"]["rockit"] = rockit_version
     return out
 
 
@@ -242,8 +242,8 @@ def main(argv: list[str] | None = None) -> int:
           f"{r['solve_s_median']:.2f} s); cost {r['cost']:.6f}, switch times "
           f"{', '.join(f'{v:.4f}' for v in r['switch_times_s'])} s, {r['iterations']} iterations, {r['status']}")
     m = res["machine"]
-    print(f"  machine: {m['cpu']}, {m['cpu_count']} cores; Python {m['python']}, casadi {res['versions']['casadi']}, "
-          f"rockit-meco {res['versions']['rockit']}")
+    print(f"  machine: {m['cpu']}, {m['cpu_count']} cores; Python {m['python']}, casadi {m['versions']['casadi']}, "
+          f"rockit-meco {m['versions']['rockit']}")
     pr = res["paired_ratios"]
     print(f"  ratio graspgait / rockit: {res['graspgait_to_rockit_ratio']:.4f} (of the medians; each run's own "
           f"ratio: median {pr['median']:.4f}, {pr['min']:.4f}-{pr['max']:.4f})")
