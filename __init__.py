@@ -26,14 +26,14 @@ _EXPORTS = {
     "Task": "graspgait.models.task",
     "TaskError": "graspgait.models.task",
     "LimitError": "graspgait.models.limits",
-    "PlannerOptions": "graspgait.planner.grasp",
+    "PlannerOptions": "graspgait.planner.options",
     "InfeasibleTaskError": "graspgait.planner.grasp",
     "plan": "graspgait.planner.grasp",
     "Plan": "graspgait.planner.planfile",
     "PlanFileError": "graspgait.planner.planfile",
     "load_plan": "graspgait.planner.planfile",
     "save_plan": "graspgait.planner.planfile",
-    "Status": "graspgait.planner.ocp",
+    "Status": "graspgait.planner.status",
     "simulate": "graspgait.validate.simulate",
     "Report": "graspgait.validate.metrics",
     "ReplayInputError": "graspgait.validate.replay",
@@ -41,7 +41,8 @@ _EXPORTS = {
     "SimSettings": "graspgait.models.sim_settings",
     "Control": "graspgait.validate.control",
     "Perturbation": "graspgait.validate.perturb",
-    "run_study": "graspgait.pipeline.robustness",
+    "run_study": "graspgait.validate.study",
+    "Study": "graspgait.validate.study",
 }
 __all__ = ["__version__", *_EXPORTS]
 
@@ -49,9 +50,10 @@ if TYPE_CHECKING:  # pragma: no cover - for type checkers and IDEs only
     from graspgait.models.limits import LimitError
     from graspgait.models.sim_settings import SimSettings
     from graspgait.models.task import Task, TaskError
-    from graspgait.pipeline.robustness import run_study
-    from graspgait.planner.grasp import InfeasibleTaskError, PlannerOptions, plan
-    from graspgait.planner.ocp import Status
+    from graspgait.planner.grasp import InfeasibleTaskError, plan
+    from graspgait.planner.options import PlannerOptions
+    from graspgait.planner.status import Status
+    from graspgait.validate.study import Study, run_study
     from graspgait.planner.planfile import Plan, PlanFileError, load_plan, save_plan
     from graspgait.validate.logs import write_logs
     from graspgait.validate.metrics import Report

@@ -5,11 +5,13 @@ from __future__ import annotations
 
 import contextlib
 import json as _json
+import math
+import numbers
 import os
 import re
 import secrets
 from pathlib import Path
-from typing import Iterator
+from typing import Any, Iterator, Mapping
 
 
 _TEMP_NAME = re.compile(r"^\.(?P<name>.+)\.[0-9a-f]{12}\.tmp$")
@@ -156,3 +158,23 @@ def _json_key(k) -> str:
     if isinstance(k, (int, float)):
         return _number(k)
     raise TypeError(f"keys must be str, int, float, bool or None, not {type(k).__name__}")
+
+
+def json_kind(v: Any) -> str:
+    """What a JSON value is, briefly, for messages: "a bool (true)", "null", "a string '12'", "an object",
+    "a list of 3", "Infinity", "0.5", ..."""
+    if isinstance(v, bool):
+        return f"a bool ({str(v).lower()})"
+    if v is None:
+        return "null"
+    if isinstance(v, str):
+        return f"a string {v[:40]!r}" + ("..." if len(v) > 40 else "")
+    if isinstance(v, Mapping):
+        return "an object"
+    if isinstance(v, (list, tuple)):
+        return f"a list of {len(v)}"
+    if isinstance(v, float) and not math.isfinite(v):
+        return {math.inf: "Infinity", -math.inf: "-Infinity"}.get(v, "NaN")
+    if isinstance(v, numbers.Real):
+        return f"{v!r}"
+    return type(v).__name__

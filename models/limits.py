@@ -150,3 +150,18 @@ def replay_steps(duration_s: float, timestep_s: float) -> int:
 def max_plan_file_bytes() -> int:
     """The largest plan.json the memory budget lets a command read, bytes."""
     return max(0, int((memory_budget_bytes() - BASE_BYTES) / PLAN_FILE_BYTES_PER_BYTE))
+
+
+THREAD_CAPS = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+"""Thread-pool sizes of every graspgait process, the command's own and each worker's (a value the
+caller's environment sets wins). A graspgait process runs one sequential solve or rollout at a time, and
+the batch executors put one worker on each core: a BLAS or OpenMP pool would only compete for the cores (numpy's
+OpenBLAS starts one thread per core in every process that imports it, CasADi's MUMPS calls its own
+OpenBLAS on fronts too small to split; an MKL- or OpenMP-built MUMPS would do the same). The libraries
+read these variables once, when they load: the console sets them before importing anything, the
+executors in a worker's environment before it starts."""
+
+
+def thread_caps() -> dict[str, str]:
+    """`THREAD_CAPS`, except those this process's environment sets (the caller's values win)."""
+    return {k: os.environ.get(k, v) for k, v in THREAD_CAPS.items()}

@@ -15,6 +15,8 @@ import numbers
 import typing
 from typing import Any, Mapping
 
+from graspgait.models.files import json_kind
+
 MAX_SWITCHES = 12  # the most switches `--switches auto` and the validator consider
 REACH_RTOL = 1e-9
 """Relative round-off allowance of the reach test `Task.reaches` (the one place it is decided): a
@@ -242,7 +244,7 @@ class Task:
         """
         if not isinstance(d, Mapping):
             raise TaskError(f"task must be a JSON object with the fields {field_names()}, got "
-                            f"{_kind(d)}")
+                            f"{json_kind(d)}")
         d = {**{k: v for k, v in LEGACY_DEFAULTS.items() if k not in d}, **d}
         missing = [n for n in field_names() if n not in d]
         if missing:
@@ -279,46 +281,29 @@ def field_kinds() -> dict[str, Any]:
     return {name: hints[name] for name in field_names()}
 
 
-def _kind(v: Any) -> str:
-    """The JSON kind of a value, for messages ("a string '12'", "a bool", "an object", ...)."""
-    if isinstance(v, bool):
-        return f"a bool ({str(v).lower()})"
-    if v is None:
-        return "null"
-    if isinstance(v, str):
-        return f"a string {v[:40]!r}"
-    if isinstance(v, Mapping):
-        return "an object"
-    if isinstance(v, (list, tuple)):
-        return f"a list of {len(v)}"
-    if _is_real(v):
-        return f"{v!r}"
-    return type(v).__name__
-
-
 def _from_json(name: str, kind: Any, v: Any) -> Any:
     """A task field's JSON value as its Python type, or TaskError naming the field and the kind wanted."""
     if kind is float:
         if not _is_real(v):
             raise TaskError(f"task field {name} must be a number ({unit_of(name) or 'unitless'}), "
-                            f"got {_kind(v)}", name, v)
+                            f"got {json_kind(v)}", name, v)
         return v
     if kind is int:
         if not (_is_real(v) and math.isfinite(v) and float(v).is_integer()):
-            raise TaskError(f"task field {name} must be an integer, got {_kind(v)}", name, v)
+            raise TaskError(f"task field {name} must be an integer, got {json_kind(v)}", name, v)
         return int(v)
     origin, args = typing.get_origin(kind), typing.get_args(kind)
     if origin is tuple and args and all(a is float for a in args):
         if not (isinstance(v, list) and len(v) == len(args) and all(_is_real(m) for m in v)):
             raise TaskError(f"task field {name} must be a list of {len(args)} numbers ({unit_of(name)}), "
-                            f"got {_kind(v)}", name, v)
+                            f"got {json_kind(v)}", name, v)
         return tuple(v)
     if kind is bool:
         if not isinstance(v, bool):
-            raise TaskError(f"task field {name} must be true or false, got {_kind(v)}", name, v)
+            raise TaskError(f"task field {name} must be true or false, got {json_kind(v)}", name, v)
         return v
     if kind is str:
         if not isinstance(v, str):
-            raise TaskError(f"task field {name} must be a string, got {_kind(v)}", name, v)
+            raise TaskError(f"task field {name} must be a string, got {json_kind(v)}", name, v)
         return v
     return v  # any other kind: the dataclass validates it

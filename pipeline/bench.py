@@ -289,7 +289,7 @@ so each worker builds its solver once and reuses it."""
 
 def _sweep_items() -> list:
     """The run_point inputs of SWEEP_BENCH_GRID (plan only)."""
-    from graspgait.pipeline.grid import Grid, parse_axis
+    from graspgait.validate.grid import Grid, parse_axis
 
     return [(p, ()) for p in Grid(tuple(parse_axis(a) for a in SWEEP_BENCH_GRID)).points()]
 
@@ -344,8 +344,8 @@ def bench_sweep(runs: int = 5, workers: tuple[int, ...] = (1, 2)) -> dict:
     on a virtual machine whose cores are shared with other guests it is below k, and a CPU-bound
     sweep cannot expect more.
     """
-    from graspgait.pipeline.executor import LocalExecutor
-    from graspgait.pipeline.sweep import run_point
+    from graspgait.validate.executor import LocalExecutor
+    from graspgait.validate.sweep import run_point
     from graspgait.planner.grasp import plan
 
     items = _sweep_items()
@@ -418,8 +418,8 @@ def bench_robustness(trials: int = 200, workers: int | None = None, serial_trial
     serially in this process, the first `serial_trials` trials of the same study; the study's ideal
     time is trials × trial_s_median / K and `overhead_ratio` is the study's time over it.
     """
-    from graspgait.pipeline.executor import default_workers
-    from graspgait.pipeline.robustness import run_study, run_trial
+    from graspgait.validate.executor import default_workers
+    from graspgait.validate.study import run_study, run_trial
     from graspgait.planner.grasp import plan_grasp_gait
     from graspgait.validate.control import resolve_control
     from graspgait.validate.perturb import DEFAULT_DISTRIBUTION

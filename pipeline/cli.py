@@ -7,7 +7,7 @@ resource limit, a plan the simulator cannot run); 3 no plan exists (infeasible t
 that exits 2, 3, 130 or 143 leaves no file behind (a run writes its files only once everything worked).
 
 The console script enters through `graspgait.pipeline.console`, which installs the signal handlers
-before this module (and the heavy libraries it imports on use) is imported.
+(`graspgait.pipeline.signals`) before this module (and the heavy libraries it imports on use) is imported.
 """
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ import argparse
 import os
 import sys
 
-from graspgait.pipeline.console import INTERRUPTED_LINE, SIGNALS, write_line
+from graspgait.pipeline.signals import INTERRUPTED_LINE, SIGNALS, write_line
 
 EXIT_OK, EXIT_VALIDATION_FAILED, EXIT_BAD_INPUT, EXIT_NO_PLAN = 0, 1, 2, 3
 EXIT_INTERNAL = 70  # a bug in graspgait (sysexits' EX_SOFTWARE); never the answer to bad input
@@ -92,42 +92,37 @@ def _count(least: int | None = None):
     return parse
 
 
+def _option_type(o):
+    """argparse type of a table option (`planner.options.OPTIONS`)."""
+    if o.kind == "switches":
+        return _switches
+    if o.kind == "int":
+        return _count()
+    if o.kind == "choice":
+        return str
+    return _number(o.unit_text if o.unit != "deg" else " of degrees")
+
+
 def _add_plan_options(p) -> None:
-    from graspgait.planner.grasp import CONSTRAINT_SETS, DEFAULT_ELEMENTS
+    """The task and planner options, from the one table of options (`graspgait.planner.options`)."""
+    from graspgait.planner.options import OPTIONS
 
-    g = p.add_argument_group("task (defaults: the paper's example, §4)")
-    g.add_argument("--alpha", type=_number(" of degrees"), default=15.0, metavar="DEG",
-                   help="workspace half-angle α of each finger's cone, degrees, 0 < α < 90 (default 15)")
-    g.add_argument("--switches", type=_switches, default=2, metavar="N|auto",
-                   help="number of contact switches (modes D1, D2, D1, ...), or 'auto' for the fewest that "
-                        "make the task feasible (default 2)")
-    g.add_argument("--rotation", type=_number(" of degrees"), default=60.0, metavar="DEG",
-                   help="counter-clockwise rotation of the disk, degrees (default 60)")
-    g.add_argument("--duration", type=_number(" of seconds"), default=10.0, metavar="S",
-                   help="duration, seconds (default 10); `run` and `simulate` need a whole number of 0.1 ms "
-                        "simulator steps")
-    g.add_argument("--inertia", type=_number(" (kg·m²)"), default=1.0, metavar="KGM2",
-                   help="disk moment of inertia, kg·m² (default 1)")
-    g.add_argument("--friction", type=_number(""), default=1.0, metavar="MU",
-                   help="friction coefficient (default 1)")
-    g.add_argument("--min-normal-force", type=_number(" of newtons"), default=0.5,
-                   metavar="N", help="least normal force of the finger on the disk, N (default 0.5)")
-    from graspgait.models.task import Task
+    groups = {"task": p.add_argument_group("task (defaults: the paper's example, §4)"),
+              "planner": p.add_argument_group("planner")}
+    for o in OPTIONS:
+        d = o.default()
+        shown = f"{d:g}" if isinstance(d, float) else str(d)
+        extra = {"choices": o.choices} if o.kind == "choice" else {"metavar": _metavar(o)}
+        groups[o.target].add_argument(o.flag, type=_option_type(o), default=None, help=f"{o.help} (default {shown})",
+                                      **extra)
 
-    g.add_argument("--landing-speed", type=_number(" of m/s"), default=Task.landing_speed_m_s, metavar="M_S",
-                   help=f"radial speed of a guarded landing, m/s (default {Task.landing_speed_m_s:g}; 0 plans the "
-                        f"paper's no-impact landings)")
-    s = p.add_argument_group("planner")
-    s.add_argument("--solver", choices=("ipopt", "auglag"), default="ipopt",
-                   help="NLP solver: IPOPT (default) or the paper's augmented Lagrangian with Newton steps")
-    s.add_argument("--transcription", choices=("hermite-simpson", "trapezoid"), default="hermite-simpson",
-                   help="hermite-simpson (default) or trapezoid (the paper's piecewise-linear finite elements)")
-    s.add_argument("--elements", type=_count(), default=DEFAULT_ELEMENTS, metavar="N",
-                   help=f"finite elements per phase, >= 2 (default {DEFAULT_ELEMENTS}; the memory budget "
-                        f"sets the most)")
-    s.add_argument("--constraints", choices=CONSTRAINT_SETS, default="realistic",
-                   help="realistic (default: unilateral contact, friction cone, clearance) or paper "
-                        "(the paper's bilateral contact without friction limit, point fingers r = R)")
+
+def _metavar(o) -> str:
+    if o.kind == "switches":
+        return "N|auto"
+    if o.kind == "int":
+        return "N"
+    return {"deg": "DEG", "s": "S", "kg·m²": "KGM2", "N": "N", "m/s": "M_S", "": "X"}.get(o.unit, "X")
 
 
 def _add_sim_options(p) -> None:
@@ -245,76 +240,49 @@ def build_parser():
 
 
 # --- checking what was asked, before any work ---------------------------------------------------------------
-_OPTION_OF = {  # Task field -> (option, attribute of the parsed args, SI -> option unit, unit text)
-    "workspace_half_angle_rad": ("--alpha", "alpha", "deg", " degrees"),
-    "rotation_rad": ("--rotation", "rotation", "deg", " degrees"),
-    "duration_s": ("--duration", "duration", 1.0, " s"),
-    "disk_inertia_kgm2": ("--inertia", "inertia", 1.0, " kg·m²"),
-    "friction_coefficient": ("--friction", "friction", 1.0, ""),
-    "min_normal_force_N": ("--min-normal-force", "min_normal_force", 1.0, " N"),
-    "n_switches": ("--switches", "switches", 1.0, ""),
-    "landing_speed_m_s": ("--landing-speed", "landing_speed", 1.0, " m/s"),
-}
-
-
 def _option_error(field: str | None, a, low=None, high=None, low_open=False, high_open=False, why="",
                   fallback: str = "") -> CliError:
     """The one-line error for an option out of range, in the option's own units (degrees for angles)."""
-    import math
+    from graspgait.planner.options import OPTION_OF_FIELD
 
-    spec = _OPTION_OF.get(field or "")
-    if spec is None or getattr(a, spec[1], None) is None:
+    o = OPTION_OF_FIELD.get(field or "")
+    if o is None or getattr(a, o.dest, None) is None:
         return CliError(fallback, EXIT_BAD_INPUT)
-    option, attr, scale, unit = spec
-
-    def conv(v):
-        return math.degrees(v) if scale == "deg" else v * scale
-
     parts = []
     if low is not None:
-        parts.append(f"{'>' if low_open else '>='} {conv(low):.6g}")
+        parts.append(f"{'>' if low_open else '>='} {o.from_field(low):.6g}")
     if high is not None:
-        parts.append(f"{'<' if high_open else '<='} {conv(high):.6g}")
-    value = getattr(a, attr)
+        parts.append(f"{'<' if high_open else '<='} {o.from_field(high):.6g}")
+    value = getattr(a, o.dest)
     shown = repr(value) if isinstance(value, float) else str(value)  # the value as given (10.00005, not 10)
-    return CliError(f"{option} must be {' and '.join(parts)}{unit}{f' ({why})' if why else ''}, got {shown}",
+    return CliError(f"{o.flag} must be {' and '.join(parts)}{o.unit_text}{f' ({why})' if why else ''}, got {shown}",
                     EXIT_BAD_INPUT)
 
 
-def _task_from_args(a):
-    import math
-
-    from graspgait.models.task import Task, TaskError
+def _task_and_options(a):
+    """(Task, PlannerOptions) from the command line's plan options (the option table's converters), with
+    the grid checked against the memory budget for every switch count tried."""
+    from graspgait.models.limits import LimitError, check_planner_size
+    from graspgait.models.task import MAX_SWITCHES, TaskError
+    from graspgait.planner.grasp import AUTO_EXTRA_COUNTS, planning_task
+    from graspgait.planner.options import OPTIONS, task_and_options
 
     try:
-        return Task(workspace_half_angle_rad=math.radians(a.alpha), rotation_rad=math.radians(a.rotation),
-                    duration_s=a.duration, disk_inertia_kgm2=a.inertia, friction_coefficient=a.friction,
-                    min_normal_force_N=a.min_normal_force, landing_speed_m_s=a.landing_speed,
-                    n_switches=a.switches if isinstance(a.switches, int) else 2)
+        task, options, _ = task_and_options({o.name: getattr(a, o.dest) for o in OPTIONS})
     except TaskError as e:
         raise _option_error(e.field, a, e.low, e.high, e.low_open, e.high_open, e.why, fallback=str(e)) from None
-
-
-def _options_from_args(a, task):
-    """Planner options, with the grid checked against the memory budget for every switch count tried."""
-    from graspgait.models.limits import LimitError, check_planner_size
-    from graspgait.models.task import MAX_SWITCHES
-    from graspgait.planner.grasp import AUTO_EXTRA_COUNTS, PlannerOptions, planning_task
-
-    if a.elements < 2:
-        raise CliError(f"--elements must be >= 2, got {a.elements}", EXIT_BAD_INPUT)
-    options = PlannerOptions(transcription=a.transcription, elements=a.elements, solver=a.solver,
-                             constraints=a.constraints)
+    if options.elements < 2:
+        raise CliError(f"--elements must be >= 2, got {options.elements}", EXIT_BAD_INPUT)
     if a.switches == "auto":
         first = planning_task(task, options).min_switches()
         most = MAX_SWITCHES if first is None else min(first + AUTO_EXTRA_COUNTS, MAX_SWITCHES)
     else:
         most = task.n_switches
     try:
-        check_planner_size(a.elements, most + 1, a.transcription, a.solver)
+        check_planner_size(options.elements, most + 1, options.transcription, options.solver)
     except LimitError as e:
-        raise CliError(f"--elements {a.elements} {e.reason}", EXIT_BAD_INPUT) from None
-    return options
+        raise CliError(f"--elements {options.elements} {e.reason}", EXIT_BAD_INPUT) from None
+    return task, options
 
 
 def _replay_steps(duration_s: float, subject: str, timestep_s: float) -> None:
@@ -456,13 +424,17 @@ def _plan(a, task, options):
 
     if options.constraints == "paper":
         _say("paper constraint set: bilateral contact, no friction limit, point fingers (r = R)")
-    _say(f"planning: alpha = {a.alpha:g}°, rotation {a.rotation:g}°, {a.switches} switches, "
+    import math
+
+    switches = task.n_switches if a.switches is None else a.switches
+    _say(f"planning: alpha = {math.degrees(task.workspace_half_angle_rad):g}°, rotation "
+         f"{math.degrees(task.rotation_rad):g}°, {switches} switches, "
          f"{options.transcription} × {options.elements} elements/phase, {options.solver} ...")
     if options.solver == "auglag":
         _say("augmented Lagrangian with Newton steps: about 10 s on the default task ...")
     try:
         # "auto" reports each switch count it tried; a first compile says what it does
-        p = plan(task, options, switches=a.switches,
+        p = plan(task, options, switches=a.switches if a.switches == "auto" else None,
                  progress=lambda m: _say(f"  tried {m}" if m[:1].isdigit() else m))
     except InfeasibleTaskError as e:
         raise CliError(f"infeasible: {e}", EXIT_NO_PLAN) from None
@@ -494,8 +466,7 @@ def do_plan(a, out_path):
 
     if out_path is not None:
         _check_out_file(out_path)
-    task = _task_from_args(a)
-    options = _options_from_args(a, task)
+    task, options = _task_and_options(a)
     p = _plan(a, task, options)
     if out_path is not None:
         save_plan(p, out_path)
@@ -624,9 +595,9 @@ def do_run(a) -> int:
     settings = _settings_from_args(a)
     if a.video:
         _check_video()
-    task = _task_from_args(a)
-    options = _options_from_args(a, task)
-    _replay_steps(task.duration_s, f"--duration {a.duration!r}", settings.timestep_s)
+    task, options = _task_and_options(a)
+    _replay_steps(task.duration_s, f"--duration {task.duration_s!r}" if a.duration is None else
+                  f"--duration {a.duration!r}", settings.timestep_s)
     p = _plan(a, task, options)
     _replayable(p, settings)
     report = _simulate(p, a.control, settings)
@@ -720,9 +691,9 @@ def progress_bar(label: str, stream=None):
 
 def do_sweep(a) -> int:
     """`graspgait sweep`: parse the grid, run it on the chosen executor, print where the files are."""
-    from graspgait.pipeline.executor import ExecutorError, make_executor
-    from graspgait.pipeline.grid import Grid, GridError, SweepSpec, load_toml, parse_axis
-    from graspgait.pipeline.sweep import CONTROLS, SWEEP_NAMES, SweepError, check_out_dir, run_sweep
+    from graspgait.validate.executor import ExecutorError, make_executor
+    from graspgait.validate.grid import Grid, GridError, SweepSpec, load_toml, parse_axis
+    from graspgait.validate.sweep import CONTROLS, SWEEP_NAMES, SweepError, check_out_dir, run_sweep
 
     try:
         axes, extra = (load_toml(a.config) if a.config else ([], {}))
@@ -763,8 +734,8 @@ def do_sweep(a) -> int:
 
 def do_robustness(a) -> int:
     """`graspgait robustness`: the Monte Carlo study of one plan on the chosen executor."""
-    from graspgait.pipeline.executor import ExecutorError, make_executor
-    from graspgait.pipeline.robustness import FIGURE_NAME, JSON_NAME, run_study, summary_text, write_study
+    from graspgait.validate.executor import ExecutorError, make_executor
+    from graspgait.validate.study import FIGURE_NAME, JSON_NAME, run_study, summary_text, write_study
     from graspgait.planner.planfile import PlanFileError, load_plan
 
     if a.trials < 1:
@@ -800,11 +771,16 @@ def do_robustness(a) -> int:
     return EXIT_OK
 
 
-_NUMERIC_OPTIONS = {"alpha": "--alpha", "rotation": "--rotation", "duration": "--duration", "inertia": "--inertia",
-                    "friction": "--friction", "min_normal_force": "--min-normal-force", "elements": "--elements",
-                    "runs": "--runs", "landing_speed": "--landing-speed", "timestep": "--timestep",
-                    "contact_timeconst": "--contact-timeconst", "contact_dampratio": "--contact-dampratio",
-                    "trials": "--trials", "seed": "--seed"}
+_OTHER_NUMERIC_OPTIONS = ("runs", "timestep", "contact-timeconst", "contact-dampratio", "trials", "seed")
+"""Numeric options beyond the plan options of the table (`graspgait.planner.options.OPTIONS`)."""
+
+
+def _numeric_options() -> dict[str, str]:
+    """{argparse dest: option} of every numeric option."""
+    from graspgait.planner.options import OPTIONS
+
+    names = [o.name for o in OPTIONS if o.kind in ("float", "int")] + list(_OTHER_NUMERIC_OPTIONS)
+    return {n.replace("-", "_"): f"--{n}" for n in names}
 
 
 def _dispatch(argv: list[str] | None) -> int:
@@ -812,8 +788,10 @@ def _dispatch(argv: list[str] | None) -> int:
 
     parser = build_parser()
     a = parser.parse_args(argv)
-    for dest, option in _NUMERIC_OPTIONS.items():  # argparse hands `--alpha=--` over as [] without its type
+    for dest, option in _numeric_options().items():  # argparse hands `--alpha=--` over as [] without its type
         v = getattr(a, dest, 0.0)
+        if v is None:  # not given: the field's default
+            continue
         if isinstance(v, list) and dest == "elements" and a.command == "bench":
             continue
         if isinstance(v, bool) or not isinstance(v, (int, float)):

@@ -9,7 +9,7 @@ the same structure loads the library in milliseconds.
 Beside the libraries, the cache keeps transcription snapshots (`NLP.snapshot`, files ``*.nlp``): the
 NLP's layout, kernels and index tables, keyed by the caller's structure key, the code that builds
 problems and the Python, CasADi and numpy versions. A fresh process restores its NLP from one instead of
-transcribing the problem again (`graspgait.planner.grasp.transcribed`).
+transcribing the problem again (`graspgait.planner.reuse`).
 
 Where: ``$GRASPGAIT_CACHE`` if set, else the platform's cache folder (``$XDG_CACHE_HOME/graspgait`` or
 ``~/.cache/graspgait`` on Linux, ``~/Library/Caches/graspgait`` on macOS, ``%LOCALAPPDATA%\\graspgait\\Cache``
@@ -59,8 +59,8 @@ def _source_hash(files) -> str:
 
 
 _HERE = Path(__file__).resolve().parent
-CODE_VERSION = _source_hash([_HERE / "ocp.py", _HERE / "cache.py"])
-"""Hash of the code that writes the libraries (the planner core and this module)."""
+CODE_VERSION = _source_hash([_HERE / "transcription.py", _HERE / "cache.py"])
+"""Hash of the code that writes the libraries (the transcription's assembly and this module)."""
 
 
 @functools.cache

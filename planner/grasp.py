@@ -24,30 +24,28 @@ Constraint sets:
 
 from __future__ import annotations
 
-import collections
 import dataclasses
 import logging
 import math
-import os
-import threading
 from typing import Callable
 
 import casadi as ca
 import numpy as np
 
+from graspgait.models.dynamics import finger_disk_rhs, landing_push_N, sticking_contact_force
 from graspgait.models.limits import check_planner_size, max_elements_per_phase
 from graspgait.models.state import (CONE_AXIS_RAD, CONTACT_FORCE_NAMES, FINGER, FINGERS, INPUT_NAMES, NX, PHI,
                                     PHI_DOT, STATE_NAMES, normal_tangential, other, polar_to_world)
 from graspgait.models.task import MAX_SWITCHES, Task
-from graspgait.planner.dynamics import finger_disk_rhs, sticking_contact_force
-from graspgait.planner import cache
-from graspgait.planner.ocp import HS_EXPORT_REFINE, NLP, OCPResult, Problem, Status, Transcription
+from graspgait.planner import reuse
+from graspgait.planner.options import CONSTRAINT_SETS, PlannerOptions, PlannerRecord
 from graspgait.planner.planfile import Plan
+from graspgait.planner.problem import OCPResult, Problem
+from graspgait.planner.status import Status, Transcription
+from graspgait.planner.transcription import HS_EXPORT_REFINE
 
 log = logging.getLogger(__name__)
 
-CONSTRAINT_SETS = ("realistic", "paper")
-DEFAULT_ELEMENTS = 30  # per phase
 AUTO_EXTRA_COUNTS = 2  # switches="auto": after the first reachable count fails, try at most this many more
 AUGLAG_OPTIONS = {"rho0": 1e3, "max_newton": 200, "max_newton_total": 3000}
 """The grasp gait's first penalty and Newton budget for the augmented Lagrangian. A firm first penalty
@@ -62,6 +60,11 @@ counts; costs within 1e-6) in 16 % fewer iterations, and the default task in 24 
 (valgrind). It is not the general planner's default: on the analytic two-phase problem of the tests,
 whose phases may shrink to nothing, it converges to the worse optimum with an empty second phase; the
 grasp gait's phases last at least MIN_PHASE_FRACTION of the duration."""
+LINEAR_SOLVER_OPTIONS = {"ipopt.mumps_pivot_order": 6, "ipopt.mumps_mem_percent": 100}
+"""MUMPS inside IPOPT for the grasp gait, chosen by measurement (docs/performance.md): the QAMD ordering
+(ICNTL(7) = 6), faster than IPOPT's automatic choice on this NLP; a working space 100 % above MUMPS's own
+estimate (IPOPT's default is 1000 %), which changes no arithmetic, only the fresh memory each
+factorisation touches (IPOPT doubles it and factorises again should it not suffice)."""
 MIN_PHASE_FRACTION = 0.02  # each phase lasts at least this fraction of the duration
 
 TASK_PARAMETERS = ("disk_radius_m", "disk_inertia_kgm2", "finger1_mass_kg", "finger2_mass_kg", "tip_radius_m",
@@ -76,8 +79,6 @@ DERIVED_PARAMETERS = ("contact_floor_N",)
 SENSITIVITY_FIELDS = ("duration_s", "rotation_rad", "disk_inertia_kgm2", "friction_coefficient",
                       "min_normal_force_N", "workspace_half_angle_rad")
 """Task fields whose cost sensitivity dJ/d(field) a plan records."""
-SOLVER_CACHE_SIZE = 16
-"""Transcribed NLPs (with their built solvers) kept per process, most recently used first."""
 
 
 class InfeasibleTaskError(ValueError):
@@ -109,49 +110,6 @@ def check_friction(task: Task, constraints: str) -> None:
                                   "use --friction > 0, or --constraints paper (no friction limit)")
 
 
-@dataclasses.dataclass(frozen=True)
-class PlannerOptions:
-    """How to transcribe and solve. `elements` is per phase."""
-
-    transcription: str = Transcription.HERMITE_SIMPSON.value
-    elements: int = DEFAULT_ELEMENTS
-    solver: str = "ipopt"
-    constraints: str = "realistic"
-    solver_options: tuple = ()  # (key, value) pairs passed to the NLP solver
-    # Realistic set only: the margins a soft-contact simulator needs, each derived or measured (README,
-    # "Guarded landings").
-    # Actuator force noise the contact events must survive: white, σ = force_noise_fraction × the plan's
-    # largest input magnitude, per simulator step (the robustness study's default). A contact whose
-    # normal force stays above noise_sigmas·σ does not flicker; the same force floors a lift-off's
-    # unload and the outward pull that starts the departure.
-    force_noise_fraction: float = 0.01
-    noise_sigmas: float = 4.0
-    # None: the floor is noise_sigmas × σ as above; a number fixes it, N.
-    liftoff_normal_force_N: float | None = None
-    # The normal force is unloaded from f_min to the floor over the last unload_fraction of a contact phase
-    # (a loaded contact returns its stored force as an outward impulse ≈ F·timeconst at release).
-    unload_fraction: float = 0.1
-    # MuJoCo's contact keeps a tip that turns with the disk only while F_n exceeds about 5·m·r·θ̇² (its
-    # contact acceleration omits the curvature term): the plan keeps F_n ≥ this factor × m·r·θ̇².
-    contact_hold_factor: float = 8.0
-    # Fraction of μ the plan may use: the robustness study draws μ × U(0.7, 1.3), so a plan must hold at
-    # 0.7 μ, with a 15 % reserve for the tangential force the tracking servo and a ±10 % inertia error add.
-    friction_margin: float = 0.6
-    # Guarded landings (landing_speed_m_s > 0): over the last approach_window_s before a landing the free
-    # finger moves with the rim and pushes toward the axis with 0.8·m·v_n/(0.75·approach_window_s)
-    # (`approach_push_N`), so a finger that touches early is pressed on and hits radially; over the first
-    # departure_window_s after a lift-off it moves with the rim and is pulled outward with at least the
-    # floor. Each window is resolved by window_elements short elements (a constraint on the inputs over a
-    # window one long element spans is met by a jump of u inside it).
-    approach_window_s: float = 0.04
-    departure_window_s: float = 0.02
-    window_elements: int = 4
-    # A finger that has just landed pushes with at least landing_push_s_inv × m × v_n over the departure
-    # window, so the impact cannot rebound: at damping ratio 1 (the robustness study's lowest) drop tests
-    # need 0.5 N at 3 mm/s with a 1 kg finger (≈ 170 s⁻¹ × m·v_n); 250 s⁻¹ keeps a 1.5× margin. 0 disables it.
-    landing_push_s_inv: float = 250.0
-
-
 PEAK_FORCE_RESOLVE_RTOL = 0.1
 """The noise floor is sized from the plan's largest input, known only after solving: the planner solves
 with an estimate (f_min) and solves once more when the plan's peak input exceeds it by more than this
@@ -173,12 +131,6 @@ def contact_floor_N(task: Task, options: PlannerOptions, peak_input_N: float) ->
     if options.liftoff_normal_force_N is not None:
         return float(options.liftoff_normal_force_N)
     return float(options.noise_sigmas * options.force_noise_fraction * peak_input_N)
-
-
-def landing_push_N(push_s_inv, finger_mass_kg, landing_speed_m_s):
-    """The least normal force of a finger just after a guarded landing, N: push_s_inv × m × v_n
-    (`PlannerOptions.landing_push_s_inv`); numbers or CasADi expressions."""
-    return push_s_inv * finger_mass_kg * landing_speed_m_s
 
 
 APPROACH_PUSH_FRACTION = 0.8
@@ -310,7 +262,7 @@ def _rotation_split(task: Task) -> np.ndarray:
     return task.rotation_rad * cap / cap.sum()
 
 
-def _guess(task: Task):
+def initial_guess(task: Task):
     """A kinematically consistent initial guess: per-phase functions of tau, and the switch times.
 
     The disk turns rest-to-rest in each phase by its share (`_rotation_split`); the contact finger's
@@ -442,7 +394,7 @@ def build_problem(task: Task, options: PlannerOptions = PlannerOptions()) -> Pro
     def hold(p, i):  # the normal force that keeps a tip turning with the disk in MuJoCo's contact
         return prm["contact_hold_factor"] * st.finger_mass_kg[i - 1] * p[f"r{i}"] * p[f"theta{i}_dot"] ** 2
 
-    guesses, switch_guess = _guess(task)
+    guesses, switch_guess = initial_guess(task)
     phases = []
     for j, mode in enumerate(task.modes):
         c = task.contact_finger(j)
@@ -497,7 +449,7 @@ def build_problem(task: Task, options: PlannerOptions = PlannerOptions()) -> Pro
     x0 = ca.SX(ca.DM(initial_state(task)))
     for i in FINGERS:
         x0[FINGER[i].r] = Rc
-    ocp.subject_to_initial(lambda x: x - x0, name="initial_state")
+    ocp.subject_to_initial(lambda p: p.x - x0, name="initial_state")
     # At the end the last phase's contact finger already sits on the rim with matched velocity (its
     # landing conditions and the sticking accelerations imply it), so only φ, φ̇ and the free finger's
     # landing remain; constraining the rest again would make the equalities linearly dependent. The
@@ -505,7 +457,7 @@ def build_problem(task: Task, options: PlannerOptions = PlannerOptions()) -> Pro
     f_last = FINGER[other(task.contact_finger(task.n_switches))]
     final_idx = [PHI, PHI_DOT, f_last.r, f_last.r_dot, f_last.theta_dot]
     xf = ca.vertcat(st.rotation_rad, 0, Rc, -vn if guard else 0, 0)
-    ocp.subject_to_final(lambda x: x[final_idx] - xf, name="final_state")
+    ocp.subject_to_final(lambda p: p.x[final_idx] - xf, name="final_state")
     ocp.set_switch_guess(switch_guess)
     return ocp
 
@@ -556,10 +508,6 @@ def _departure_window(phase, finger: int, width: float, st: "_SymbolicTask", flo
                           when=_window_mask(0.0, width, False, True))
 
 
-_NLPS: "collections.OrderedDict[tuple, object]" = collections.OrderedDict()
-_NLPS_LOCK = threading.Lock()
-
-
 def structure_key(task: Task, options: PlannerOptions) -> tuple:
     """What decides the NLP's structure (the rest are parameter values): switch count, grid,
     transcription, constraint set, and the landing kind; with guarded landings the windows' grid (it
@@ -572,59 +520,17 @@ def structure_key(task: Task, options: PlannerOptions) -> tuple:
     return key
 
 
-def _assembly() -> str:
-    """GRASPGAIT_ASSEMBLY=flat selects the reference flat-graph assembly (no kernels, no compiled
-    code: the planner as it was before its kernels), for `graspgait bench`; default "kernels"."""
-    v = os.environ.get("GRASPGAIT_ASSEMBLY", "kernels").strip().lower()
-    if v not in ("kernels", "flat"):
-        raise ValueError(f"GRASPGAIT_ASSEMBLY={v!r} is unknown; use 'kernels' or 'flat'")
-    return v
-
-
 def transcribed(task: Task, options: PlannerOptions, progress: Callable[[str], None] | None = None):
-    """(NLP for task's structure, whether it was reused in this process): built once per structure and
-    process, and restored from the disk cache's snapshot of the structure where one is stored
-    (`graspgait.planner.cache`; written after the first build)."""
-    key = structure_key(task, options) + (_assembly(),)
-    with _NLPS_LOCK:
-        nlp = _NLPS.get(key)
-        if nlp is not None:
-            _NLPS.move_to_end(key)
-            return nlp, True
-    problem = build_problem(task, options)
-    # the flat assembly is the reference path as it was (no disk cache of any kind)
-    snapshots = _assembly() == "kernels"
-    snap_key = cache.snapshot_key(repr(key))
-    nlp = _restored(problem, snap_key, progress) if snapshots else None
-    if nlp is None:
-        nlp = problem.transcribe(options.transcription, assembly=_assembly(), progress=progress)
-        if snapshots:
-            cache.store_snapshot(snap_key, nlp.snapshot())
-    with _NLPS_LOCK:
-        _NLPS[key] = nlp
-        while len(_NLPS) > SOLVER_CACHE_SIZE:
-            _NLPS.popitem(last=False)
-    return nlp, False
-
-
-def _restored(problem: Problem, snap_key: str, progress):
-    """The NLP of `problem` from the disk cache's snapshot of its structure, or None (none stored, or one
-    that cannot be used: it is then built again and the snapshot replaced)."""
-    blob = cache.load_snapshot(snap_key)
-    if blob is None:
-        return None
-    try:
-        nlp = NLP.restore(problem, blob, progress=progress)
-    except ValueError as e:
-        log.warning("transcription snapshot unusable (%s); transcribing again", e)
-        return None
-    return nlp
+    """(NLP for task's structure, whether it was reused in this process): one per structure
+    (`structure_key`) and process, restored from the disk cache's snapshot where one is stored
+    (`graspgait.planner.reuse`)."""
+    return reuse.transcribed(structure_key(task, options), lambda: build_problem(task, options),
+                             Transcription(options.transcription).value, progress)
 
 
 def clear_solver_cache() -> None:
     """Forget the transcribed NLPs and solvers of this process (the disk cache is kept)."""
-    with _NLPS_LOCK:
-        _NLPS.clear()
+    reuse.clear()
 
 
 # solver statistics that say how this process got its solver, not how the plan was made: left out of
@@ -632,15 +538,12 @@ def clear_solver_cache() -> None:
 _PROCESS_STATS = ("assembly", "compiled", "kernel_cache", "nlp_reused", "nlp_restored")
 
 
-def planner_record(options: PlannerOptions) -> dict:
-    """Every planner option that shaped a plan, for plan.json's "planner" block."""
-    d = dataclasses.asdict(options)
-    d["solver_options"] = {str(k): v for k, v in options.solver_options}
-    d["solver_settings"] = {str(k): v for k, v in _solver_options(options).items()}
-    d["transcription"] = Transcription(options.transcription).value
-    d["min_phase_fraction"] = MIN_PHASE_FRACTION
-    d["export_points_per_element"] = HS_EXPORT_REFINE if d["transcription"] == "hermite-simpson" else 1
-    return d
+def planner_record(options: PlannerOptions) -> PlannerRecord:
+    """Every planner choice that shaped a plan: plan.json's "planner" block."""
+    hs = Transcription(options.transcription) is Transcription.HERMITE_SIMPSON
+    return PlannerRecord.from_options(
+        options, solver_settings={str(k): v for k, v in _solver_options(options).items()},
+        min_phase_fraction=MIN_PHASE_FRACTION, export_points_per_element=HS_EXPORT_REFINE if hs else 1)
 
 
 def to_plan(task: Task, res: OCPResult, options: PlannerOptions) -> Plan:
@@ -699,12 +602,15 @@ def plan_grasp_gait(task: Task = Task(), options: PlannerOptions = PlannerOption
     most = max(options.elements if g is None else g.size - 1 for g in grids)
     check_planner_size(most, task.n_switches + 1, options.transcription, options.solver)  # before building
     nlp, reused = transcribed(task, options, progress)
-    guesses, switch_guess = _guess(task)
+    guesses, switch_guess = initial_guess(task)
 
     def solve(peak: float):
         pv = np.array(list(parameter_values(task, options, peak).values()))
         w0 = nlp.initial_guess(guesses, switch_guess, p=pv)
-        return nlp.solve(options.solver, _solver_options(options) or None, w0=w0, p=pv)
+        settings = _solver_options(options)
+        if options.solver == "ipopt":
+            settings = {**LINEAR_SOLVER_OPTIONS, **settings}
+        return nlp.solve(options.solver, settings or None, w0=w0, p=pv)
 
     peak = peak_input_estimate_N(task, options)
     res = solve(peak)

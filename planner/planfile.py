@@ -16,12 +16,13 @@ from typing import Any
 
 import numpy as np
 
-from graspgait.models.files import atomic_write_text, json_text
+from graspgait.models.files import atomic_write_text, json_kind, json_text
 from graspgait.models.limits import BUDGET_ENV, MAX_JSON_DEPTH, PLAN_FILE_BYTES_PER_BYTE, max_plan_file_bytes
 from graspgait.models.state import CONE_AXIS_RAD, CONTACT_FORCE_NAMES, FINGER, FINGERS, INPUT_NAMES, STATE_NAMES
 from graspgait.models.task import SIM_MAX_VALUE, Task, TaskError
 from graspgait.planner.interp import sample_knots
-from graspgait.planner.ocp import Status
+from graspgait.planner.options import PlannerRecord
+from graspgait.planner.status import STATUSES, Status
 
 PLAN_FORMAT = "graspgait.plan/1"
 
@@ -50,7 +51,8 @@ class Plan:
         max_violation: largest constraint violation of the NLP at the returned point (SI units).
         sensitivity: {task field: dJ/d(field)} at the plan (from the NLP's multipliers; empty when the
             solve did not converge).
-        planner: every planner option that shaped the plan (transcription, grid, solver, margins, ...).
+        planner: what the planner chose (`PlannerRecord`: transcription, grid, solver, margins, landing
+            push, ...); readers take the plan's choices from here.
     """
 
     status: Status
@@ -67,7 +69,7 @@ class Plan:
     u_interpolation: str = "linear"
     max_violation: float = float("nan")
     sensitivity: dict = dataclasses.field(default_factory=dict)
-    planner: dict = dataclasses.field(default_factory=dict)
+    planner: PlannerRecord = dataclasses.field(default_factory=PlannerRecord)
 
     state_names = STATE_NAMES
     input_names = INPUT_NAMES
@@ -126,7 +128,7 @@ def to_json_dict(plan: Plan) -> dict[str, Any]:
         "max_constraint_violation": float(plan.max_violation) if math.isfinite(plan.max_violation) else None,
         "solver": plan.solver,
         "sensitivity": {k: float(v) for k, v in plan.sensitivity.items()},
-        "planner": plan.planner,
+        "planner": plan.planner.to_dict(),
     }
 
 
@@ -146,7 +148,6 @@ may differ by this much: far below the simulator step (1e-4 s), far above double
 STATE_TOL = 1e-6
 """Tolerance of the state conventions (SI units): the accuracy every constraint of a converged plan
 meets at every knot (docs/formats.md)."""
-STATUSES = tuple(s.value for s in Status)
 
 _EXPECT = {
     "format": f"{PLAN_FORMAT!r}",
@@ -173,25 +174,6 @@ _EXPECT = {
 _EXPECT_BY_TYPE = {"float_type": "a number", "finite_number": "a finite number", "int_type": "an integer",
                    "string_type": "a string", "list_type": "a list", "dict_type": "an object",
                    "greater_than_equal": "a number >= 0"}
-
-
-def _kind(v: Any) -> str:
-    """What a JSON value is, briefly, for messages."""
-    if isinstance(v, bool):
-        return f"a bool ({str(v).lower()})"
-    if v is None:
-        return "null"
-    if isinstance(v, str):
-        return f"a string {v[:40]!r}" + ("..." if len(v) > 40 else "")
-    if isinstance(v, dict):
-        return "an object"
-    if isinstance(v, list):
-        return f"a list of {len(v)}"
-    if isinstance(v, float) and not math.isfinite(v):
-        return {math.inf: "Infinity", -math.inf: "-Infinity"}.get(v, "NaN")
-    if isinstance(v, (int, float)):
-        return f"{v!r}"
-    return type(v).__name__
 
 
 def _path(loc: tuple) -> str:
@@ -229,7 +211,7 @@ def _schema_error(e: Any) -> PlanFileError:
         want = _EXPECT.get(str(loc[0]), "a valid value")
     else:
         want = _EXPECT_BY_TYPE.get(err["type"], err["msg"])
-    return PlanFileError(f"plan key {_path(loc)!r} must be {want}, got {_kind(err.get('input'))}")
+    return PlanFileError(f"plan key {_path(loc)!r} must be {want}, got {json_kind(err.get('input'))}")
 
 
 def _check_tree(d: Any) -> None:
@@ -243,7 +225,7 @@ def _check_tree(d: Any) -> None:
         v, loc, depth = stack.pop()
         if isinstance(v, float):
             if not math.isfinite(v):
-                raise PlanFileError(f"plan key {_path(loc)!r} is {_kind(v)}: JSON has no NaN or Infinity, and a "
+                raise PlanFileError(f"plan key {_path(loc)!r} is {json_kind(v)}: JSON has no NaN or Infinity, and a "
                                     f"plan's numbers must be finite")
             continue
         if isinstance(v, (dict, list)):
@@ -293,7 +275,7 @@ def from_json_dict(d: Any) -> Plan:
         PlanFileError: one line naming the key at fault and what would be valid.
     """
     if not isinstance(d, dict):
-        raise PlanFileError(f"plan.json must hold a JSON object, got {_kind(d)}")
+        raise PlanFileError(f"plan.json must hold a JSON object, got {json_kind(d)}")
     _check_tree(d)
     if "format" not in d:
         raise PlanFileError(f"plan.json lacks the key 'format' (this graspgait reads {PLAN_FORMAT!r})")
@@ -311,7 +293,7 @@ def from_json_dict(d: Any) -> Plan:
                             f"{list(task.modes)}")
     solver_status = m.solver.get("status", m.status)
     if solver_status != m.status:
-        raise PlanFileError(f"plan key 'solver.status' is {_kind(solver_status)} but 'status' is {m.status!r}; "
+        raise PlanFileError(f"plan key 'solver.status' is {json_kind(solver_status)} but 'status' is {m.status!r}; "
                             f"they must agree")
 
     # knot times
@@ -375,11 +357,15 @@ def from_json_dict(d: Any) -> Plan:
                                 f"r{i} >= disk_radius_m + tip_radius_m = {task.contact_radius_m:.6g} m")
     if m.status == Status.SOLVED.value:  # a failed solve keeps its last iterate, which need not be consistent
         _check_switch_knots(task, starts, x)
+    try:
+        planner = PlannerRecord.from_dict(m.planner)
+    except ValueError as e:
+        raise PlanFileError(f"plan key {e}") from None
     mv = m.max_constraint_violation
     return Plan(status=Status(m.status), message=m.message, task=task, switch_times=sw, t=t, phase=phase.astype(int),
                 x=x, u=u, contact_force=f, cost=float(m.cost), solver=dict(m.solver),
                 u_interpolation=m.u_interpolation, max_violation=float("nan") if mv is None else float(mv),
-                sensitivity=dict(m.sensitivity), planner=dict(m.planner))
+                sensitivity=dict(m.sensitivity), planner=planner)
 
 
 def _check_switch_knots(task: Task, starts: np.ndarray, x: np.ndarray) -> None:

@@ -10,7 +10,7 @@ from typing import Annotated, Any, Literal
 
 from pydantic import AllowInfNan, BaseModel, BeforeValidator, ConfigDict, Field, Strict
 
-from graspgait.planner.planfile import STATUSES
+from graspgait.planner.status import STATUSES
 
 _Num = Annotated[float, Strict(), AllowInfNan(False)]
 

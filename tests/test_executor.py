@@ -7,7 +7,7 @@ import os
 import pytest
 
 from batch_fns import always_die, pid_of_worker, square_or_fail
-from graspgait.pipeline.executor import WORKER_THREAD_CAPS, ExecutorError, LocalExecutor, make_executor
+from graspgait.validate.executor import WORKER_THREAD_CAPS, ExecutorError, LocalExecutor, make_executor
 
 TIMEOUT_S = 3.0  # the hanging input sleeps 60 s; everything else returns in milliseconds
 
@@ -70,7 +70,7 @@ def test_ray_contract(tmp_path, monkeypatch):
     # Ray is installed by .ci/run: without it this test fails (ExecutorError), it is never skipped
     from pathlib import Path
 
-    from graspgait.pipeline.executor import RayExecutor
+    from graspgait.validate.executor import RayExecutor
 
     for name in WORKER_THREAD_CAPS:
         monkeypatch.delenv(name, raising=False)

@@ -277,8 +277,8 @@ def test_perturbation_draws_depend_on_seed_and_index_only():
 ])
 def test_grid_sample_passes(args, control):
     """A sample of issue 8's grid: each passes every threshold (the full grid runs in
-    `python -m graspgait.pipeline.harness grid`)."""
-    from graspgait.pipeline.harness import run_case
+    `python -m tools.harness grid`)."""
+    from tools.harness import run_case
 
     row = run_case({"args": args, "control": control})
     assert row["passed"], row
@@ -287,7 +287,7 @@ def test_grid_sample_passes(args, control):
 @pytest.mark.slow
 def test_every_plan_the_planner_writes_is_accepted_by_simulate(tmp_path):
     """Property: random valid tasks -> plan -> plan.json -> simulate reads and replays it."""
-    from graspgait.pipeline.harness import random_family
+    from tools.harness import random_family
     from graspgait.pipeline import cli
     from graspgait.planner.grasp import plan
     from graspgait.validate.simulate import simulate
@@ -329,7 +329,7 @@ def test_default_plan_with_common_user_settings(default_plan):
 
 @pytest.mark.slow
 def test_robustness_study_same_file_with_one_and_two_workers(default_plan, tmp_path):
-    from graspgait.pipeline.robustness import ROBUSTNESS_FORMAT, run_study, study_text, write_study
+    from graspgait.validate.study import ROBUSTNESS_FORMAT, run_study, study_text, write_study
 
     a = run_study(default_plan, trials=10, seed=5, control="tracking", workers=1)
     b = run_study(default_plan, trials=10, seed=5, control="tracking", workers=2)

@@ -12,9 +12,9 @@ from pathlib import Path
 
 import pytest
 
-from graspgait.pipeline.executor import LocalExecutor
-from graspgait.pipeline.grid import MAX_POINTS, Grid, GridError, SweepSpec, load_toml, parse_axis, point_key
-from graspgait.pipeline.sweep import JOURNAL_NAME, TIMING_COLUMNS, read_rows, run_sweep
+from graspgait.validate.executor import LocalExecutor
+from graspgait.validate.grid import MAX_POINTS, Grid, GridError, SweepSpec, load_toml, parse_axis, point_key
+from graspgait.validate.sweep import JOURNAL_NAME, TIMING_COLUMNS, read_rows, run_sweep
 
 EXE = Path(sys.executable).with_name("graspgait")
 

@@ -51,12 +51,12 @@ import numpy as np
 from mujoco import rollout as mj_rollout
 
 from graspgait.models import mjcf
+from graspgait.models.dynamics import dynamics_function, landing_push_N
 from graspgait.models.limits import replay_steps
 from graspgait.models.sim_settings import SimSettings
 from graspgait.models.state import (FINGER, FINGERS, PHI, PHI_DOT, R_COLS, THETA_COLS, cartesian_to_polar,
                                     normal_tangential, polar_to_cartesian, polar_to_world)
 from graspgait.models.task import Task
-from graspgait.planner.dynamics import dynamics_function
 from graspgait.planner.interp import hermite_sample, knot_interval, sample_knots
 from graspgait.planner.planfile import Plan
 from graspgait.validate.control import Control, resolve_control
@@ -229,12 +229,10 @@ def _seed_penetration(model, data, plan: Plan, x0: np.ndarray, u0: np.ndarray) -
 def hold_controls(plan: Plan) -> np.ndarray:
     """(4,) N, controls after the plan ends: each finger pushes min_normal_force_N toward the disk axis
     from its planned final angle, the grasp a controller would hold (no torque on the disk); the finger
-    that lands at the end pushes at least its landing push (`planner.grasp.landing_push_N`, with the
+    that lands at the end pushes at least its landing push (`models.dynamics.landing_push_N`, with the
     plan's own `landing_push_s_inv`), as it would after a landing at a switch."""
-    from graspgait.planner.grasp import PlannerOptions, landing_push_N
-
     task = plan.task
-    push_s_inv = float(plan.planner.get("landing_push_s_inv", PlannerOptions.landing_push_s_inv))
+    push_s_inv = plan.planner.landing_push_s_inv
     last = 3 - task.contact_finger(task.n_switches)
     u = np.zeros(len(plan.input_names))
     for i in FINGERS:

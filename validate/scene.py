@@ -19,26 +19,10 @@ FORCE_ARROW_MAX_LENGTH_PER_DISK_RADIUS = 0.45
 """The largest planned contact force of a run is drawn this long (in disk radii): long enough to read
 its direction at the scale that shows the whole disk, short enough to stay inside the drawn cones."""
 
-_PLANNER_FRICTION_MARGIN_KEYS = ("friction_margin",)
-
-
 def friction_margin(plan: Plan) -> float | None:
-    """The fraction of μ the planner allowed the contact forces (PlannerOptions.friction_margin).
-
-    Read from the plan's solver record (`solver["friction_margin"]` or
-    `solver["planner_options"]["friction_margin"]`) when it is there, otherwise the PlannerOptions
-    default. None for the paper's constraint set, which has no friction limit.
-    """
-    solver = plan.solver or {}
-    if solver.get("constraints") == "paper":
-        return None
-    for source in (solver, solver.get("planner_options") or {}):
-        for key in _PLANNER_FRICTION_MARGIN_KEYS:
-            if isinstance(source, dict) and isinstance(source.get(key), (int, float)):
-                return float(source[key])
-    from graspgait.planner.grasp import PlannerOptions
-
-    return float(PlannerOptions().friction_margin)
+    """The fraction of μ the planner allowed the contact forces, as the plan records it (None for the
+    paper's constraint set, which has no friction limit)."""
+    return plan.planner.friction_limit_fraction
 
 
 def friction_limit_coefficient(plan: Plan) -> float | None:

@@ -1,7 +1,8 @@
 """Task grids for `graspgait sweep`: axes from the command line (`--grid alpha=10:45:5`) or a TOML file.
 
-An axis is one of the plan options, named as on the command line (`alpha`, `rotation`, `duration`,
-`inertia`, `friction`, `min-normal-force`, `switches`, `elements`, `transcription`), with its values as
+An axis is one of the sweepable plan options of the option table (`graspgait.planner.options.OPTIONS`:
+`alpha`, `switches`, `rotation`, `duration`, `inertia`, `friction`, `min-normal-force`, `landing-speed`,
+`transcription`, `elements`), named as on the command line, with its values as
 
     NAME=START:STOP:STEP     START, START+STEP, ... up to STOP inclusive (when STOP is on the grid)
     NAME=V1,V2,...           a list
@@ -42,17 +43,14 @@ class Axis:
     choices: tuple[str, ...] = ()
 
 
-AXES: dict[str, Axis] = {a.name: a for a in (
-    Axis("alpha", "deg", "float"),
-    Axis("rotation", "deg", "float"),
-    Axis("duration", "s", "float"),
-    Axis("inertia", "kg·m²", "float"),
-    Axis("friction", "", "float"),
-    Axis("min-normal-force", "N", "float"),
-    Axis("switches", "", "switches"),
-    Axis("elements", "", "int"),
-    Axis("transcription", "", "choice", ("hermite-simpson", "trapezoid")),
-)}
+def _axes() -> dict[str, Axis]:
+    from graspgait.planner.options import OPTIONS
+
+    return {o.name: Axis(o.name, o.unit, o.kind, o.choices) for o in OPTIONS if o.sweepable}
+
+
+AXES: dict[str, Axis] = _axes()
+"""Every sweepable option, from the option table."""
 
 
 def _number(text: str, axis: Axis) -> float | int:

@@ -109,7 +109,7 @@ def run_study(plan: Plan, *, trials: int, seed: int, control: str = "feedforward
         control: "feedforward" or "tracking".
         workers: worker processes (local) or concurrent tasks (ray); default the core count (local) or
             the cluster's CPUs (ray).
-        executor: "local" or "ray" (`graspgait.pipeline.executor.make_executor`); address: the Ray
+        executor: "local" or "ray" (`graspgait.validate.executor.make_executor`); address: the Ray
             cluster ("auto", "ray://HOST:PORT"; None starts a local one).
         task_timeout_s: a trial that runs longer is recorded as failed (timed out).
         distribution: the perturbation distribution (default `DEFAULT_DISTRIBUTION`).
@@ -124,7 +124,7 @@ def run_study(plan: Plan, *, trials: int, seed: int, control: str = "feedforward
     """
     import time
 
-    from graspgait.pipeline.executor import make_executor
+    from graspgait.validate.executor import make_executor
 
     if trials < 1:
         raise ValueError(f"trials must be >= 1, got {trials}")

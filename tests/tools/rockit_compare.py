@@ -1,6 +1,6 @@
 """graspgait beside rockit on the default grasp-gait task: time to plan in a fresh process.
 
-    python -m graspgait.pipeline.rockit_compare [--runs N] [--elements N] [--json]
+    python -m tools.rockit_compare [--runs N] [--elements N] [--json]
 
 needs the optional extra ``rockit`` (``pip install 'graspgait[rockit]'``, which installs rockit-meco).
 Both planners run in fresh processes, interleaved, in one run of this script: `graspgait plan
@@ -52,9 +52,10 @@ def rockit_child(elements: int) -> dict:
 
     from graspgait.models.state import CONE_AXIS_RAD, FINGER, FINGERS, NX, PHI, PHI_DOT, normal_tangential, other
     from graspgait.models.task import Task
-    from graspgait.planner.dynamics import finger_disk_rhs, sticking_contact_force
-    from graspgait.planner.grasp import MIN_PHASE_FRACTION, PlannerOptions, _guess, contact_floor_N, initial_state
-    from graspgait.planner.ocp import ipopt_settings
+    from graspgait.models.dynamics import finger_disk_rhs, sticking_contact_force
+    from graspgait.planner.grasp import (LINEAR_SOLVER_OPTIONS, MIN_PHASE_FRACTION, PlannerOptions, contact_floor_N,
+                                         initial_guess, initial_state)
+    from graspgait.planner.solvers import ipopt_settings
 
     import rockit.direct_collocation as rdc
 
@@ -67,7 +68,7 @@ def rockit_child(elements: int) -> dict:
     # the floor of graspgait's first solve (f_min as the peak-input estimate); graspgait may solve once more
     # with the floor of the plan's own peak input, which its timing includes
     f_lift, w_unload = min(contact_floor_N(task, opts, fmin), fmin), opts.unload_fraction
-    guesses, switch_guess = _guess(task)
+    guesses, switch_guess = initial_guess(task)
     bt = np.concatenate([[0.0], switch_guess, [task.duration_s]])
     ocp = rockit.Ocp()
     stages = []
@@ -122,7 +123,7 @@ def rockit_child(elements: int) -> dict:
                                            xl[f_last.theta_dot])) == ca.vertcat(task.rotation_rad, 0, Rc, 0, 0))
     # graspgait's tolerances and MUMPS settings: QAMD takes rockit far fewer iterations than IPOPT's
     # automatic ordering on both hosts measured (README, Performance); the workspace changes no arithmetic
-    ipopt = {k.split(".", 1)[1]: v for k, v in ipopt_settings().items() if k.startswith("ipopt.")}
+    ipopt = {k.split(".", 1)[1]: v for k, v in ipopt_settings(LINEAR_SOLVER_OPTIONS).items() if k.startswith("ipopt.")}
     # IPOPT's own barrier rule: on rockit's NLP the adaptive rule graspgait uses took 307 iterations at
     # 60 intervals, the monotone one 89 (measured once each); rockit gets the better of the two
     ipopt["mu_strategy"] = "monotone"
@@ -178,7 +179,7 @@ def compare(runs: int = 3, elements: int = 60, progress=None) -> dict:
         say(f"graspgait: compiling its bytecode and filling the kernel cache for {elements} elements/phase ...")
         _compile_bytecode()
         _wall(gg, env)
-        rk = [sys.executable, "-m", "graspgait.pipeline.rockit_compare", "--child", "--elements", str(elements)]
+        rk = [sys.executable, "-m", "tools.rockit_compare", "--child", "--elements", str(elements)]
         g_walls, r_walls, r_rows = [], [], []
         for i in range(runs):
             say(f"run {i + 1}/{runs}: graspgait plan, then rockit ...")
@@ -216,7 +217,7 @@ def compare(runs: int = 3, elements: int = 60, progress=None) -> dict:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m graspgait.pipeline.rockit_compare", description=__doc__.split("\n")[0])
+    ap = argparse.ArgumentParser(prog="python -m tools.rockit_compare", description=__doc__.split("\n")[0])
     ap.add_argument("--runs", type=int, default=3, help="fresh processes per planner (default 3)")
     ap.add_argument("--elements", type=int, default=60, help="elements (rockit: intervals) per phase (default 60)")
     ap.add_argument("--json", action="store_true", help="print one JSON object")

@@ -36,7 +36,7 @@ from collections import deque
 from multiprocessing.connection import wait
 from typing import Any, Callable, Sequence
 
-from graspgait.pipeline.console import THREAD_CAPS, thread_caps
+from graspgait.models.limits import THREAD_CAPS, thread_caps
 
 Progress = Callable[[int, int], None] | None
 OnResult = Callable[["TaskResult"], None] | None
@@ -45,7 +45,7 @@ EXECUTORS = ("local", "ray")
 POLL_S = 0.5
 """How often the local engine wakes to check timeouts when no worker reports (s)."""
 WORKER_THREAD_CAPS = THREAD_CAPS
-"""Thread-pool sizes every worker starts with (`console.THREAD_CAPS`; a value the caller's environment
+"""Thread-pool sizes every worker starts with (`models.limits.THREAD_CAPS`; a value the caller's environment
 sets wins), set in the worker's environment before it starts: the libraries read them when they load."""
 
 

@@ -1,5 +1,8 @@
-"""Symbolic dynamics of the two-finger / disk system (paper eqs. 17–19), in CasADi.
+"""The physics the planner and the replay share: the two-finger / disk dynamics (paper eqs. 17–19), the
+sticking contact force, and the push of a finger that has just landed.
 
+The dynamics are CasADi expressions (the planner differentiates them; the replay evaluates them at a
+plan's knots); CasADi is imported when they are built, so reading a task or a plan does not load it.
 The state, input and contact-force layouts are those of `graspgait.models.state`. Contact forces act
 at the disk's rim, R·(cos θi, sin θi).
 """
@@ -7,8 +10,6 @@ at the disk's rim, R·(cos θi, sin θi).
 from __future__ import annotations
 
 import functools
-
-import casadi as ca
 
 from graspgait.models.state import FINGER, FINGERS, NF, NU, NX, PHI, PHI_DOT, PolarFrame
 from graspgait.models.task import Task
@@ -41,12 +42,16 @@ def finger_disk_rhs(task: Task, x, u, F):
         out[f.r_dot], out[f.theta_dot] = a_r + r * thd**2, (a_t - 2 * rd * thd) / r
         torque = torque + R * frame.to_polar(F[f.fx], F[f.fy])[1]
     out[PHI_DOT] = torque / task.disk_inertia_kgm2
+    import casadi as ca
+
     return ca.vertcat(*out)
 
 
 @functools.lru_cache(maxsize=64)
-def dynamics_function(task: Task) -> ca.Function:
+def dynamics_function(task: Task):
     """CasADi Function f(x[10], u[4], F[4]) -> xdot[10] (see `finger_disk_rhs`), one per task."""
+    import casadi as ca
+
     x, u, F = ca.SX.sym("x", NX), ca.SX.sym("u", NU), ca.SX.sym("F", NF)
     return ca.Function("finger_disk", [x, u, F], [finger_disk_rhs(task, x, u, F)], ["x", "u", "F"], ["xdot"])
 
@@ -72,4 +77,16 @@ def sticking_contact_force(task: Task, x, u, finger: int):
     Fx, Fy = frame.to_world(F_r, F_t)
     out = [0] * NF
     out[f.fx], out[f.fy] = Fx, Fy
+    import casadi as ca
+
     return ca.vertcat(*out)
+
+
+def landing_push_N(push_s_inv, finger_mass_kg, landing_speed_m_s):
+    """The least normal force of a finger just after a guarded landing, N: push_s_inv × m × v_n.
+
+    A finger that lands at v_n with a plastic radial impact must be pressed on hard enough that the soft
+    contact cannot throw it back off; `push_s_inv` (1/s) is the planner's `landing_push_s_inv`, and a plan
+    records the value it used. Numbers or CasADi expressions.
+    """
+    return push_s_inv * finger_mass_kg * landing_speed_m_s

@@ -5,8 +5,8 @@ the way `graspgait run` does it, and the row records pass/fail, the thresholds m
 and, per planned landing and lift-off, the radial position and velocity error of the finger (the
 figures the landing and lift-off margins are derived from).
 
-    python -m graspgait.pipeline.harness grid   [--control tracking] [--workers K] [--json out.json]
-    python -m graspgait.pipeline.harness family --n 50 --seed 1 [...]
+    python -m tools.harness grid   [--control tracking] [--workers K] [--json out.json]
+    python -m tools.harness family --n 50 --seed 1 [...]
 
 `GRID` is the issue's 20 option sets; `random_family(n, seed)` draws valid tasks over the ranges below
 (every draw is reachable with `--switches auto`, so a case that fails is the pipeline's failure).
@@ -190,7 +190,7 @@ def sweep(args_list: list[str], control: str = "feedforward", settings: dict | N
           workers: int | None = None, progress=None, log: str | None = None,
           max_solve_s: float | None = None) -> list[dict[str, Any]]:
     """Run every option string of `args_list`; rows in order (a crashing case has "status": "error")."""
-    from graspgait.pipeline.executor import LocalExecutor
+    from graspgait.validate.executor import LocalExecutor
 
     cases = [{"args": a, "control": control, "settings": settings or {}, "log": log, "max_solve_s": max_solve_s}
              for a in args_list]
@@ -222,7 +222,7 @@ def format_table(rows: list[dict[str, Any]]) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m graspgait.pipeline.harness", description=__doc__.split("\n")[0])
+    ap = argparse.ArgumentParser(prog="python -m tools.harness", description=__doc__.split("\n")[0])
     ap.add_argument("which", choices=("grid", "family"))
     ap.add_argument("--n", type=int, default=50, help="family size")
     ap.add_argument("--seed", type=int, default=1, help="family seed")

@@ -24,8 +24,8 @@ from typing import Any, Callable
 import numpy as np
 
 from graspgait.models.files import atomic_write_bytes
-from graspgait.pipeline.executor import TaskResult
-from graspgait.pipeline.grid import AXES, SweepSpec, point_key
+from graspgait.validate.executor import TaskResult
+from graspgait.validate.grid import AXES, SweepSpec, point_key
 
 TABLE_NAME, FIGURE_NAME, JOURNAL_NAME = "sweep.parquet", "sweep.png", "sweep.journal.jsonl"
 SWEEP_NAMES = (TABLE_NAME, FIGURE_NAME, JOURNAL_NAME)
@@ -45,22 +45,12 @@ class SweepError(ValueError):
 
 # --- one grid point (runs in a worker) -------------------------------------------------------------
 def point_task(point: dict[str, Any]):
-    """(Task, PlannerOptions, switches) of a grid point; options not on the grid keep their defaults."""
-    from graspgait.models.task import Task
-    from graspgait.planner.grasp import PlannerOptions
+    """(Task, PlannerOptions, switches) of a grid point (the option table's converters); options not on
+    the grid keep their defaults; switches is "auto" or None (the task's count)."""
+    from graspgait.planner.options import task_and_options
 
-    t = {}
-    conv = {"alpha": ("workspace_half_angle_rad", math.radians), "rotation": ("rotation_rad", math.radians),
-            "duration": ("duration_s", float), "inertia": ("disk_inertia_kgm2", float),
-            "friction": ("friction_coefficient", float), "min-normal-force": ("min_normal_force_N", float)}
-    for name, (field, f) in conv.items():
-        if name in point:
-            t[field] = f(point[name])
-    switches = point.get("switches", None)
-    if isinstance(switches, int):
-        t["n_switches"] = switches
-    opts = {k: point[k] for k in ("elements", "transcription") if k in point}
-    return Task(**t), PlannerOptions(**opts), ("auto" if switches == "auto" else None)
+    task, options, switches = task_and_options(point)
+    return task, options, ("auto" if switches == "auto" else None)
 
 
 def run_point(item: tuple[dict[str, Any], tuple[str, ...]]) -> dict[str, Any]:
@@ -205,7 +195,7 @@ def run_sweep(spec: SweepSpec, out_dir: str | os.PathLike, executor, *, resume: 
     Args:
         spec: the grid, the control modes to replay with, the figure axes, the task timeout.
         out_dir: the out folder (created).
-        executor: an engine of `graspgait.pipeline.executor` (local or ray).
+        executor: an engine of `graspgait.validate.executor` (local or ray).
         resume: keep the rows of an earlier, interrupted run of this sweep in `out_dir`.
         progress: called with (done, total) over the points run now.
     """
