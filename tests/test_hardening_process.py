@@ -18,6 +18,7 @@ import numpy as np
 import pytest
 
 from corpus import random_valid_tasks
+from rrd_content import content_differences, read_rrd_content
 from graspgait.models.task import Task
 from graspgait.pipeline.cli import EXIT_NO_PLAN, EXIT_OK, EXIT_VALIDATION_FAILED, OUTPUT_NAMES, main
 from graspgait.pipeline.console import EXIT_INTERRUPTED, SIGNALS
@@ -302,14 +303,15 @@ def test_more_random_valid_tasks_do_not_crash(tmp_path, capsys):
 
 # --- determinism ----------------------------------------------------------------------------------------------
 @pytest.mark.slow
-def test_two_default_runs_write_identical_bytes(tmp_path, capsys):
+def test_two_default_runs_write_identical_outputs(tmp_path, capsys):
     """plan.json apart from the solver's wall-clock figures; report.json, sim.mcap and figure5.png byte for
-    byte. (session.rrd's ids and start time are issue 12's part and checked there.)"""
+    byte; session.rrd by its content read back with Rerun's reader (its bytes are Rerun's and differ)."""
     for name in ("a", "b"):
         assert main(["run", "--out", str(tmp_path / name)]) == EXIT_OK
     capsys.readouterr()
     for f in ("report.json", "sim.mcap", "figure5.png"):
         assert (tmp_path / "a" / f).read_bytes() == (tmp_path / "b" / f).read_bytes(), f
+    assert content_differences(*(read_rrd_content(tmp_path / name / "session.rrd") for name in ("a", "b"))) == []
     plans = []
     for name in ("a", "b"):
         d = json.loads((tmp_path / name / "plan.json").read_text())

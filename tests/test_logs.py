@@ -17,11 +17,13 @@ import pytest
 from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
 
+from graspgait.models.state import PHI
 from graspgait.validate import mcap_log
 from graspgait.validate.figure import time_to_s
 from graspgait.validate.logs import open_instructions, write_logs
 from graspgait.validate.rerun_log import spawn_viewer, write_rrd
 from graspgait.validate.metrics import compute_report
+from rrd_content import content_differences, read_rrd_content
 from synthetic import synthetic_plan, synthetic_replay
 
 
@@ -246,33 +248,35 @@ def test_rrd_verify_and_entities(out):
     assert "1001 rows" in text  # plots at 100 Hz over 10 s
 
 
-def test_rrd_is_byte_reproducible(tmp_path, data):
-    """Two writes of the same replay give identical bytes (ids, store ids, footer order fixed), and Rerun
-    accepts the file; another replay gets other ids."""
-    from graspgait.validate import rrd_ids
-
+def test_rrd_content_is_reproducible(tmp_path, data):
+    """Two writes of the same replay give the same content read back with Rerun's reader (the bytes may
+    differ); a replay with one value changed gives other content, and Rerun accepts the files."""
     plan, replay, report = data
     a, b = tmp_path / "a.rrd", tmp_path / "b.rrd"
     write_rrd(plan, replay, report, a)
     write_rrd(plan, replay, report, b)
-    assert a.read_bytes() == b.read_bytes()
     r = subprocess.run([_rerun(), "rrd", "verify", str(a)], capture_output=True, text=True, timeout=60)
     assert r.returncode == 0, r.stdout + r.stderr
-    ids = rrd_ids.row_ids(a.read_bytes())
-    assert len({bytes(x) for x in ids}) == len(ids)  # row ids stay unique
-    assert b"start_time" not in a.read_bytes()  # no wall-clock recording property
-    other = dataclasses.replace(replay, x_sim=replay.x_sim + 1e-6)
+    ca, cb = read_rrd_content(a), read_rrd_content(b)
+    assert content_differences(ca, cb) == []
+    assert ca.application_id == "graspgait" and set(ca.stores) == {"recording", "blueprint"}
+    assert len(ca.stores["blueprint"]) > 20  # the default layout's views and containers are compared too
+    props = {k[1] for k in ca.stores["recording"] if k[0] == "/__properties"}
+    assert props == {"RecordingInfo:name"}  # no wall-clock start time
+
+    x_sim = replay.x_sim.copy()
+    x_sim[400, PHI] += 1e-3  # one sample (t = 0.4 s), logged on the 100 Hz plots and the 25 Hz scene
     c = tmp_path / "c.rrd"
-    write_rrd(plan, other, report, c)
-    ids_c = {bytes(x) for x in rrd_ids.row_ids(c.read_bytes())}
-    assert not ids_c & {bytes(x) for x in ids}  # ids derive from the recording
+    write_rrd(plan, dataclasses.replace(replay, x_sim=x_sim), report, c)
+    diff = content_differences(ca, read_rrd_content(c))
+    assert "recording_id" in diff[0]  # the id derives from the logged data
+    changed = {line.split(" ")[1] for line in diff[1:]}
+    assert {"/plots/angles", "/plots/tracking_error/angles", "/scene/disk"} <= changed, diff
 
 
-def test_rrd_static_latest_row_wins_after_renumbering(tmp_path):
-    """Renumbering keeps the order of row ids: of two static writes to one entity, the later stays the latest."""
+def test_rrd_content_static_is_the_latest_write(tmp_path):
+    """Of two static writes to one component, the content holds the later (as Rerun resolves it)."""
     import rerun as rr
-
-    from graspgait.validate import rrd_ids
 
     p = tmp_path / "x.rrd"
     rec = rr.RecordingStream("graspgait_test", recording_id="fixed", send_properties=False)
@@ -282,12 +286,9 @@ def test_rrd_static_latest_row_wins_after_renumbering(tmp_path):
     rec.log("thing", rr.TextDocument("second"), static=True)
     rec.flush()
     rec.disconnect()
-    out = rrd_ids.canonical_rrd(p.read_bytes(), "fixed")
-    p.write_bytes(out)
-    rows = rrd_ids.row_ids(out)
-    assert rows.shape[0] == 2 and bytes(rows[0]) < bytes(rows[1])
-    r = subprocess.run([_rerun(), "rrd", "print", "-vvv", str(p)], capture_output=True, text=True, timeout=60)
-    assert r.stdout.index("first") < r.stdout.index("second")
+    # the file holds both writes (two chunks); the content, the later one
+    col = read_rrd_content(p).stores["recording"][("/thing", "TextDocument:text", True)]
+    assert col.timelines == () and dict(col.values)["[]"].tolist() == ["second"]
 
 
 def _walk(msg):

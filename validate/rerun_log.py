@@ -2,8 +2,10 @@
 
 Everything time-varying is sent with `send_columns` on the duration timeline `sim_time` (simulated
 time since the start of the run): plots at mcap_log.LOG_RATE_HZ, the scene at mcap_log.SCENE_RATE_HZ.
-The file is made byte-reproducible afterwards (validate/rrd_ids.py): the same replay gives the same
-bytes.
+The same replay gives a file of the same content as Rerun's reader reads it back (entities, components,
+values, timelines, static data and the blueprint): the recording id is derived from the logged data,
+view and container ids from their place in the layout, and no wall-clock start time is sent. The bytes
+are Rerun's own and differ between writes (it draws row and chunk ids from the clock).
 
 Entity tree (the blueprint's views are rooted at these):
 
@@ -31,7 +33,6 @@ Entity tree (the blueprint's views are rooted at these):
 from __future__ import annotations
 
 import hashlib
-import logging
 import math
 import os
 import shutil
@@ -44,17 +45,14 @@ import numpy as np
 import rerun as rr  # imported with the module: its ~0.3 s import is not part of writing a log
 
 from graspgait.models import geometry, palette
-from graspgait.models.files import atomic_path, atomic_write_bytes
+from graspgait.models.files import atomic_path
 from graspgait.models.state import FINGER, FINGERS, PHI, PHI_DOT, THETA_COLS, contact_components
 from graspgait.planner.planfile import Plan
 from graspgait.validate import scene
 from graspgait.validate.events import ERROR, INFO, WARNING, event_log
 from graspgait.validate.mcap_log import LOG_RATE_HZ, SCENE_RATE_HZ, logged_indices
 from graspgait.validate.metrics import Report
-from graspgait.validate.rrd_ids import RrdFormatError, canonical_rrd
 from graspgait.validate.types import Replay
-
-log = logging.getLogger(__name__)
 
 APPLICATION_ID = "graspgait"
 TIMELINE = "sim_time"
@@ -194,8 +192,7 @@ def _report_markdown(report: Report) -> str:
 def write_rrd(plan: Plan, replay: Replay, report: Report | None, path: str | os.PathLike) -> None:
     """Write the Rerun recording of a replay to `path` (atomically), with its default blueprint.
 
-    The same plan, replay and report give the same bytes (ids made deterministic by
-    `validate.rrd_ids.canonical_rrd`).
+    The file is Rerun's own; the same plan, replay and report give the same content (module docstring).
 
     Args:
         plan: the plan that was replayed.
@@ -213,11 +210,6 @@ def write_rrd(plan: Plan, replay: Replay, report: Report | None, path: str | os.
         _log_all(rec, plan, replay, report)
         rec.flush()
         rec.disconnect()
-        data = Path(tmp).read_bytes()
-        try:
-            atomic_write_bytes(tmp, canonical_rrd(data, rec_id))
-        except RrdFormatError as e:  # keep Rerun's own file: valid, only not byte-reproducible
-            log.warning("session.rrd left as Rerun wrote it (ids not made deterministic): %s", e)
 
 
 def _log_all(rec, plan: Plan, replay: Replay, report: Report | None, dry_run: bool = False):
