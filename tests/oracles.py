@@ -10,7 +10,7 @@ import numpy as np
 
 from graspgait.models.state import FINGER, PHI_DOT
 from graspgait.models.task import Task
-from graspgait.planner.dynamics import dynamics_function, finger_disk_rhs, sticking_contact_force
+from graspgait.models.dynamics import dynamics_function, finger_disk_rhs, sticking_contact_force
 from graspgait.planner.interp import sample_knots
 from graspgait.planner.planfile import Plan
 

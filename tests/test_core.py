@@ -138,23 +138,24 @@ def test_a_snapshot_is_refused_by_a_problem_of_another_structure():
     """NLP.restore checks that the snapshot fits the problem (parameters, state size, elements)."""
     import casadi as ca
 
-    from graspgait.planner.ocp import NLP, Problem
+    from graspgait.planner import snapshot
+    from graspgait.planner.ocp import Problem, transcribe
 
     def problem(elements):
         ocp = Problem(["p", "v"], ["u"], [], 0.0, 1.0)
         ocp.add_phase("A", lambda x, u, z: ca.vertcat(x[1], u[0]), lambda x, u, z: 0.5 * u[0] ** 2,
                       elements=elements)
-        ocp.subject_to_initial(lambda x: x)
-        ocp.subject_to_final(lambda x: x - ca.DM([1.0, 0.0]))
+        ocp.subject_to_initial(lambda pt: pt.x)
+        ocp.subject_to_final(lambda pt: pt.x - ca.DM([1.0, 0.0]))
         return ocp
 
-    blob = problem(8).transcribe(compile=False).snapshot()
-    again = NLP.restore(problem(8), blob, compile=False)
+    blob = snapshot.snapshot(transcribe(problem(8), compile=False))
+    again = snapshot.restore(problem(8), blob, compile=False)
     assert again.restored and again.solve().status is Status.SOLVED
     with pytest.raises(ValueError, match="does not fit"):
-        NLP.restore(problem(9), blob)
+        snapshot.restore(problem(9), blob)
     with pytest.raises(ValueError, match="not an NLP snapshot"):
-        NLP.restore(problem(8), b"\x80junk")
+        snapshot.restore(problem(8), b"\x80junk")
 
 
 @pytest.mark.parametrize("compiler", ["missing", "broken"])
@@ -187,14 +188,14 @@ def test_without_a_working_compiler_the_uncompiled_kernels_plan(tmp_path, monkey
 _SMALL_PROBLEM = textwrap.dedent("""
     import sys
     import casadi as ca
-    from graspgait.planner.ocp import Problem, Status
+    from graspgait.planner.ocp import Problem, Status, transcribe
     ocp = Problem(["p", "v"], ["u"], [], 0.0, 1.0)
     ocp.add_phase("A", lambda x, u, z: ca.vertcat(x[1], u[0]), lambda x, u, z: 0.5 * u[0] ** 2, elements=8)
     ocp.add_phase("B", lambda x, u, z: ca.vertcat(x[1], 2 * u[0]), lambda x, u, z: 0.5 * u[0] ** 2, elements=8)
     ocp.link_phases()
-    ocp.subject_to_initial(lambda x: x)
-    ocp.subject_to_final(lambda x: x - ca.DM([1.0, 0.0]))
-    nlp = ocp.transcribe(compile=True)
+    ocp.subject_to_initial(lambda pt: pt.x)
+    ocp.subject_to_final(lambda pt: pt.x - ca.DM([1.0, 0.0]))
+    nlp = transcribe(ocp, compile=True)
     r = nlp.solve()
     print(nlp.cache_event, r.status.value, repr(r.cost))
     sys.exit(0 if r.status is Status.SOLVED and nlp.compiled else 1)

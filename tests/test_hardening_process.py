@@ -21,7 +21,7 @@ from corpus import random_valid_tasks
 from rrd_content import content_differences, read_rrd_content
 from graspgait.models.task import Task
 from graspgait.pipeline.cli import EXIT_NO_PLAN, EXIT_OK, EXIT_VALIDATION_FAILED, OUTPUT_NAMES, main
-from graspgait.pipeline.console import EXIT_INTERRUPTED, SIGNALS
+from graspgait.pipeline.signals import EXIT_INTERRUPTED, SIGNALS
 from graspgait.planner import grasp, ocp
 from graspgait.planner.grasp import PlannerOptions
 from graspgait.planner.planfile import load_plan

@@ -11,7 +11,7 @@ import pytest
 from graspgait.models import mjcf
 from graspgait.models.state import CONE_AXIS_RAD, FINGER, FINGERS, INPUT_NAMES, PHI, PHI_DOT, STATE_NAMES
 from graspgait.models.task import Task
-from graspgait.planner.dynamics import finger_disk_rhs
+from graspgait.models.dynamics import finger_disk_rhs
 
 OTHER_TASK = Task(disk_radius_m=0.5, disk_inertia_kgm2=0.3, finger_mass_kg=(2.0, 3.0), tip_radius_m=0.02,
                   friction_coefficient=0.7)

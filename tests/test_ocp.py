@@ -9,7 +9,8 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from graspgait.planner.ocp import MUMPS_MEM_PERCENT, Problem, Status
+from graspgait.planner.grasp import LINEAR_SOLVER_OPTIONS
+from graspgait.planner.ocp import Problem, Status, solve, transcribe
 
 TRANSCRIPTIONS = ("hermite-simpson", "trapezoid")
 # Both transcriptions integrate ẋ = u exactly when u is constant over each phase (the optima below), so
@@ -36,8 +37,8 @@ def two_phase(c_a=C_A, w=W, t_final=T_S, elements=10, reset=None, params=False):
     a = ocp.add_phase("A", lambda x, u, z: u, lambda x, u, z: 0.5 * u[0] ** 2 + c_a, elements=elements)
     b = ocp.add_phase("B", lambda x, u, z: u, lambda x, u, z: 0.5 * w * u[0] ** 2, elements=elements)
     ocp.link_phases(reset)
-    ocp.subject_to_initial(lambda x: x)
-    ocp.subject_to_final(lambda x: x - 1.0)
+    ocp.subject_to_initial(lambda pt: pt.x)
+    ocp.subject_to_final(lambda pt: pt.x - 1.0)
     # a guess on the straight line x = t/T, each phase half the time
     a.set_guess(lambda tau: (0.5 * tau, np.full(tau.size, 1.0 / T_S), np.zeros((tau.size, 0))))
     b.set_guess(lambda tau: (0.5 + 0.5 * tau, np.full(tau.size, 1.0 / T_S), np.zeros((tau.size, 0))))
@@ -52,7 +53,7 @@ def phase_rows(r, j):
 @pytest.mark.parametrize("tr", TRANSCRIPTIONS)
 def test_free_switch_time_matches_analytic_optimum(tr):
     ocp, *_ = two_phase()
-    r = ocp.solve(tr)
+    r = solve(ocp, tr)
     assert r.status is Status.SOLVED
     assert abs(r.switch_times[0] - D_STAR) < SOLVE_TOL
     assert abs(r.cost - J_STAR) < SOLVE_TOL
@@ -92,7 +93,7 @@ def test_phase_b_constraint_holds_at_every_point(tr, case):
     constraint is active at B's first point, whatever phase A imposes there under whatever name."""
     ocp, a, b, _ = two_phase()
     CASES[case](a, b)
-    r = ocp.solve(tr)
+    r = solve(ocp, tr)
     assert r.status is Status.SOLVED, r.message
     xb = r.x[r.phase == 1, 0]
     assert np.all(xb >= 0.9 - ROW_TOL), f"x = {xb.min():.4f} at a phase-B point"
@@ -105,7 +106,7 @@ def test_bounds_meeting_at_a_switch_are_intersected():
     ocp, a, b, _ = two_phase()
     a.bound("x", -10.0, 10.0)
     b.bound("x", 0.9, 20.0)
-    nlp = ocp.transcribe("trapezoid")
+    nlp = transcribe(ocp, "trapezoid")
     lb, ub = nlp.bounds()
     shared = nlp.xi[0][0, -1]
     assert shared == nlp.xi[1][0, 0], "the switch knot's state is one variable"
@@ -120,7 +121,7 @@ def test_identical_rows_at_a_switch_are_imposed_once_and_others_kept():
         a.subject_to_path("floor", fa, "<=")
         b.subject_to_path("floor", fb, "<=")
         base, *_ = two_phase(elements=4)
-        return ocp.transcribe("trapezoid").ng - base.transcribe("trapezoid").ng
+        return transcribe(ocp, "trapezoid").ng - transcribe(base, "trapezoid").ng
 
     npts = 5  # trapezoid, 4 elements: 5 points per phase
     same = lambda p: -1.0 - p["x"]  # noqa: E731
@@ -135,7 +136,7 @@ def test_reset_map_jump_matches_analytic_optimum(tr):
     d* = 2/3 s, J* = 0.1875, u = 0.5 in A and 0.125 in B, and x jumps from 1/3 to 5/6."""
     jump = 0.5
     ocp, *_ = two_phase(c_a=0.09375, reset=lambda j, x: x + jump)
-    r = ocp.solve(tr)
+    r = solve(ocp, tr)
     assert r.status is Status.SOLVED, r.message
     assert abs(r.switch_times[0] - D_STAR) < SOLVE_TOL and abs(r.cost - 0.1875) < SOLVE_TOL
     k = np.flatnonzero(r.phase == 1)[0]
@@ -149,9 +150,9 @@ def test_reset_map_that_keeps_a_component_shares_its_variable():
     for name in ("A", "B"):
         ocp.add_phase(name, lambda x, u, z: ca.vertcat(x[1], u[0]), lambda x, u, z: 0.5 * u[0] ** 2, elements=6)
     ocp.link_phases(lambda j, x: ca.vertcat(x[0], 0.5 * x[1]))
-    ocp.subject_to_initial(lambda x: x)
-    ocp.subject_to_final(lambda x: x - ca.DM([1.0, 0.0]))
-    nlp = ocp.transcribe()
+    ocp.subject_to_initial(lambda pt: pt.x)
+    ocp.subject_to_final(lambda pt: pt.x - ca.DM([1.0, 0.0]))
+    nlp = transcribe(ocp)
     assert nlp.xi[0][0, -1] == nlp.xi[1][0, 0] and nlp.xi[0][1, -1] != nlp.xi[1][1, 0]
     r = nlp.solve()
     assert r.status is Status.SOLVED
@@ -164,7 +165,7 @@ def test_sensitivities_match_envelope_theorem(tr):
     """dJ/dc_A = d* (envelope theorem) and dJ/dT = −D²w/(2(T + (w−1)d*)²) = −1/8; T enters through the
     last phase's end time and the switch time's upper bound."""
     ocp, _, _, syms = two_phase(params=True)
-    r = ocp.solve(tr)
+    r = solve(ocp, tr)
     assert r.status is Status.SOLVED
     assert abs(r.sensitivity["c_a"] - D_STAR) < 1e-6
     assert abs(r.sensitivity["T"] - (-1.0 / 8.0)) < 1e-6
@@ -173,7 +174,7 @@ def test_sensitivities_match_envelope_theorem(tr):
 def test_parametric_nlp_serves_every_parameter_value():
     """One transcription, solved at other parameter values, gives those values' optimum."""
     ocp, _, _, _ = two_phase(params=True)
-    nlp = ocp.transcribe("trapezoid")
+    nlp = transcribe(ocp, "trapezoid")
     for c_a in (0.2, 0.375, 0.6):
         d = (math.sqrt(W * (W - 1) / (2 * c_a)) - T_S) / (W - 1)
         r = nlp.solve(p=[c_a, T_S])
@@ -185,9 +186,10 @@ def test_mumps_workspace_changes_no_arithmetic():
     """The planner's MUMPS workspace is a memory setting, chosen for speed (fewer fresh pages per
     factorisation): every solve is the same to the last bit with IPOPT's own, ten times larger."""
     ocp, _, _, _ = two_phase(elements=30)
-    nlp = ocp.transcribe("hermite-simpson")
-    assert nlp.ipopt_options()["ipopt.mumps_mem_percent"] == MUMPS_MEM_PERCENT < 1000
-    ours, stock = nlp.solve(), nlp.solve(options={"ipopt.mumps_mem_percent": 1000})
+    nlp = transcribe(ocp, "hermite-simpson")
+    assert LINEAR_SOLVER_OPTIONS["ipopt.mumps_mem_percent"] < 1000
+    ours, stock = nlp.solve(options=LINEAR_SOLVER_OPTIONS), nlp.solve(options={**LINEAR_SOLVER_OPTIONS,
+                                                                               "ipopt.mumps_mem_percent": 1000})
     assert ours.status is stock.status is Status.SOLVED
     assert ours.stats["iterations"] == stock.stats["iterations"]
     np.testing.assert_array_equal(ours.x, stock.x)
@@ -205,7 +207,7 @@ def test_switch_knots_are_exact_and_times_never_decrease():
         for j in range(P):
             ocp.add_phase(f"P{j}", lambda x, u, z: u, lambda x, u, z: 0.5 * u[0] ** 2, elements=int(rng.integers(1, 9)))
         ocp.link_phases()
-        nlp = ocp.transcribe(rng.choice(TRANSCRIPTIONS))
+        nlp = transcribe(ocp, rng.choice(TRANSCRIPTIONS))
         w = nlp.initial_guess()
         w[nlp.T_idx] = np.sort(rng.uniform(0, t_final, P - 1))
         r = nlp.result(w, 0.0, 0.0, Status.SOLVED, "", {})
@@ -228,8 +230,8 @@ def test_kernel_assembly_matches_flat_graph_derivatives():
         ph.subject_to_path("c", lambda p: ca.vertcat(p["p"] * p["u"] - p.tau * p.duration, p.dot("v") ** 2 - 4), "<=")
         ph.bound("p", -2.0, lambda tau: 2.0 + tau)
     ocp.link_phases(lambda j, x: ca.vertcat(x[0], -x[1]))
-    ocp.subject_to_initial(lambda x: x - ca.DM([0.1, 0.0]))
-    nlp = ocp.transcribe("hermite-simpson", compile=False)
+    ocp.subject_to_initial(lambda pt: pt.x - ca.DM([0.1, 0.0]))
+    nlp = transcribe(ocp, "hermite-simpson", compile=False)
     fns = nlp.functions()
     w, p, f, g = nlp.flat_functions()
     lam_f, lam_g = ca.SX.sym("lf"), ca.SX.sym("lg", g.numel())
@@ -256,7 +258,7 @@ def test_failed_solve_names_phase_constraint_time_and_size():
     """An infeasible requirement: the message names the worst row, its phase and time, and its size."""
     ocp, a, b, _ = two_phase()
     b.subject_to_path("ceiling", lambda p: p["x"] - 0.5, "<=")  # x(T) = 1 cannot hold
-    r = ocp.solve("trapezoid", options={"ipopt.max_iter": 50})
+    r = solve(ocp, "trapezoid", options={"ipopt.max_iter": 50})
     assert r.status is not Status.SOLVED
     assert r.worst["phase"] == "B" and r.worst["violation"] > 0.1
     assert 0.0 <= r.worst["time_s"] <= T_S

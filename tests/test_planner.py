@@ -12,10 +12,10 @@ import pytest
 
 from graspgait.models.task import Task, TaskError
 from oracles import reintegrate
-from graspgait.planner.dynamics import finger_disk_rhs
+from graspgait.models.dynamics import finger_disk_rhs
 from graspgait.planner.grasp import (InfeasibleTaskError, PlannerOptions, build_problem, phase_grid, plan,
                                      plan_grasp_gait)
-from graspgait.planner.ocp import HS_EXPORT_REFINE, Problem
+from graspgait.planner.ocp import HS_EXPORT_REFINE, Problem, solve, transcribe
 from graspgait.models.state import (CONE_AXIS_RAD, CONTACT_FORCE_NAMES, FINGER, FINGERS, INPUT_NAMES, PHI, PHI_DOT,
                                     STATE_NAMES)
 from graspgait.planner.ocp import Status
@@ -84,9 +84,9 @@ def test_double_integrator_matches_analytic_solution():
     for tr in ("hermite-simpson", "trapezoid"):
         ocp = Problem(["p", "v"], ["u"], [], 0.0, 1.0)
         ocp.add_phase("only", lambda x, u, z: ca.vertcat(x[1], u[0]), lambda x, u, z: 0.5 * u[0] ** 2, elements=10)
-        ocp.subject_to_initial(lambda x: x - np.array([0.0, 0.0]))
-        ocp.subject_to_final(lambda x: x - np.array([1.0, 0.0]))
-        r = ocp.solve(tr)
+        ocp.subject_to_initial(lambda pt: pt.x - np.array([0.0, 0.0]))
+        ocp.subject_to_final(lambda pt: pt.x - np.array([1.0, 0.0]))
+        r = solve(ocp, tr)
         assert r.status is Status.SOLVED
         # the trapezoid's piecewise-linear u is off by O(h·|u̇|) ≈ 0.1 s × 12 N/s/3 at the ends
         tol = 1e-6 if tr == "hermite-simpson" else 0.5
@@ -97,7 +97,7 @@ def test_double_integrator_matches_analytic_solution():
 def test_time_scaling_s_to_t(default_plan):
     """Paper §3.2: s_i = i/(N+1) at the switches and t linear in s with slope (N+1)(t_{i+1} − t_i)."""
     task = default_plan.task
-    nlp = build_problem(task).transcribe("hermite-simpson")
+    nlp = transcribe(build_problem(task), "hermite-simpson")
     res = nlp.solve()
     P = task.n_switches + 1
     bt = np.concatenate([[0.0], res.switch_times, [task.duration_s]])
@@ -312,7 +312,7 @@ def test_augmented_lagrangian_reaches_ipopt_solution(default_plan):
 
 def test_closed_form_sticking_force_solves_the_contact_conditions():
     """The closed-form sticking force equals the one solved numerically from r̈ = 0, (R+ρ)θ̈ = Rφ̈."""
-    from graspgait.planner.dynamics import sticking_contact_force
+    from graspgait.models.dynamics import sticking_contact_force
     from oracles import rigid_contact_force
 
     task = Task(disk_inertia_kgm2=0.7, finger_mass_kg=(1.3, 0.8))

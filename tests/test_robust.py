@@ -16,7 +16,7 @@ from graspgait.models import mjcf
 from graspgait.models.sim_settings import SimSettings
 from graspgait.models.state import FINGER, FINGERS, PHI, STATE_NAMES
 from graspgait.models.task import Task, TaskError
-from graspgait.planner.ocp import HS_EXPORT_REFINE, Problem, Status
+from graspgait.planner.ocp import HS_EXPORT_REFINE, Problem, Status, solve
 from graspgait.planner.planfile import PlanFileError, from_json_dict, load_plan, save_plan, to_json_dict
 from graspgait.validate.control import Control, ControlError, resolve_control
 from graspgait.validate.perturb import DEFAULT_DISTRIBUTION, Perturbation, perturbed_settings, perturbed_task
@@ -37,15 +37,15 @@ def _impact_problem(grid=None, reset=True):
     p0.subject_to_end("arrive", lambda p: p["x"] - 1.0)
     p0.subject_to_end("impact_speed", lambda p: p["v"] - 0.5)  # it hits at 0.5 m/s
     ocp.link_phases((lambda j, x: ca.vertcat(x[0], 0)) if reset else None)
-    ocp.subject_to_initial(lambda x: x - np.array([0.0, 0.0]))
-    ocp.subject_to_final(lambda x: x - np.array([2.0, 0.0]))
+    ocp.subject_to_initial(lambda pt: pt.x - np.array([0.0, 0.0]))
+    ocp.subject_to_final(lambda pt: pt.x - np.array([2.0, 0.0]))
     ocp.set_switch_guess([1.0])
     return ocp, p1
 
 
 def test_reset_map_jumps_only_its_component_and_meets_the_optimum():
     ocp, _ = _impact_problem()
-    r = ocp.solve("hermite-simpson")
+    r = solve(ocp, "hermite-simpson")
     assert r.status is Status.SOLVED
     k = np.flatnonzero(np.diff(r.phase) == 1)[0]
     assert r.t[k] == r.t[k + 1] == r.switch_times[0]
@@ -69,7 +69,7 @@ def test_reset_map_jumps_only_its_component_and_meets_the_optimum():
 
 def test_continuity_without_reset_map():
     ocp, _ = _impact_problem(reset=False)
-    r = ocp.solve("hermite-simpson")
+    r = solve(ocp, "hermite-simpson")
     assert r.status is Status.SOLVED  # x = 1 at 0.5 m/s at the switch, continuing through it
     k = np.flatnonzero(np.diff(r.phase) == 1)[0]
     np.testing.assert_allclose(r.x[k], r.x[k + 1], atol=KNOT_TOL)
@@ -80,9 +80,9 @@ def test_graded_grid_keeps_hermite_simpson_exact_on_the_double_integrator():
     grid = np.array([0.0, 0.01, 0.03, 0.07, 0.2, 0.5, 0.8, 0.95, 1.0])
     ocp = Problem(["p", "v"], ["u"], [], 0.0, 1.0)
     ocp.add_phase("only", lambda x, u, z: ca.vertcat(x[1], u[0]), lambda x, u, z: 0.5 * u[0] ** 2, grid=grid)
-    ocp.subject_to_initial(lambda x: x - np.array([0.0, 0.0]))
-    ocp.subject_to_final(lambda x: x - np.array([1.0, 0.0]))
-    r = ocp.solve("hermite-simpson")
+    ocp.subject_to_initial(lambda pt: pt.x - np.array([0.0, 0.0]))
+    ocp.subject_to_final(lambda pt: pt.x - np.array([1.0, 0.0]))
+    r = solve(ocp, "hermite-simpson")
     assert r.status is Status.SOLVED and abs(r.cost - 6.0) < 1e-6
     np.testing.assert_allclose(r.u[:, 0], 6 - 12 * r.t, atol=1e-6)
     assert set(np.round(grid, 12)) <= set(np.round(r.t, 12))  # the knots are the grid
@@ -142,7 +142,7 @@ def test_peak_input_estimate_bounds_the_plan_and_spares_the_second_solve(default
 def test_guarded_plan_windows_hold_at_their_points(default_plan):
     """In the approach window before each landing the free finger moves with the rim and pushes in; in
     the departure window after each lift-off it moves with the rim and is pulled out."""
-    from graspgait.planner.dynamics import dynamics_function
+    from graspgait.models.dynamics import dynamics_function
     from graspgait.planner.grasp import PlannerOptions, landing_push_N
 
     p, task, opts = default_plan, default_plan.task, PlannerOptions()
