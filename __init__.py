@@ -27,7 +27,7 @@ _EXPORTS = {
     "TaskError": "graspgait.models.task",
     "LimitError": "graspgait.models.limits",
     "PlannerOptions": "graspgait.planner.options",
-    "InfeasibleTaskError": "graspgait.planner.grasp",
+    "InfeasibleTaskError": "graspgait.planner.status",
     "plan": "graspgait.planner.grasp",
     "Plan": "graspgait.planner.planfile",
     "PlanFileError": "graspgait.planner.planfile",
@@ -50,9 +50,9 @@ if TYPE_CHECKING:  # pragma: no cover - for type checkers and IDEs only
     from graspgait.models.limits import LimitError
     from graspgait.models.sim_settings import SimSettings
     from graspgait.models.task import Task, TaskError
-    from graspgait.planner.grasp import InfeasibleTaskError, plan
+    from graspgait.planner.grasp import plan
     from graspgait.planner.options import PlannerOptions
-    from graspgait.planner.status import Status
+    from graspgait.planner.status import InfeasibleTaskError, Status
     from graspgait.validate.study import Study, run_study
     from graspgait.planner.planfile import Plan, PlanFileError, load_plan, save_plan
     from graspgait.validate.logs import write_logs

@@ -24,7 +24,6 @@ from typing import Callable
 import numpy as np
 
 from graspgait.models.task import Task
-from graspgait.pipeline.console import command
 from graspgait.planner.grasp import PlannerOptions, clear_solver_cache, plan_grasp_gait
 
 TRANSCRIPTIONS = ("hermite-simpson", "trapezoid")
@@ -32,6 +31,11 @@ MUMPS_ORDERS = {"auto": 7, "qamd": 6, "amd": 0, "metis": 5}
 """MUMPS fill-reducing orderings compared on every Hermite–Simpson grid (ICNTL(7) values)."""
 REUSE_TASKS = 10  # tasks of one structure planned in one process for the reuse figure
 
+
+def command() -> list[str]:
+    """The argv of a fresh `graspgait` process on this interpreter: what the installed console script
+    runs (`graspgait.pipeline.console.console`), so timing it times the command a user types (teardown skipped and all)."""
+    return [sys.executable, "-c", "import sys; from graspgait.pipeline.console import console; sys.exit(console())"]
 
 def machine_info() -> dict:
     """The machine, Python and library versions a benchmark ran on."""
@@ -289,9 +293,10 @@ so each worker builds its solver once and reuses it."""
 
 def _sweep_items() -> list:
     """The run_point inputs of SWEEP_BENCH_GRID (plan only)."""
+    from graspgait.planner.grasp import plan
     from graspgait.validate.grid import Grid, parse_axis
 
-    return [(p, ()) for p in Grid(tuple(parse_axis(a) for a in SWEEP_BENCH_GRID)).points()]
+    return [(p, (), plan) for p in Grid(tuple(parse_axis(a) for a in SWEEP_BENCH_GRID)).points()]
 
 
 CEILING_LOOP_ITERATIONS = 10_000_000

@@ -720,7 +720,9 @@ def do_sweep(a) -> int:
     _say(f"sweep: {grid.size} tasks ({' × '.join(f'{n} {len(v)}' for n, v in grid.axes)}), "
          f"replay: {', '.join(simulate) or 'none'}; executor {executor.describe()}")
     try:
-        res = run_sweep(spec, a.out, executor, resume=a.resume, progress=progress_bar("sweep"))
+        from graspgait.planner.grasp import plan
+
+        res = run_sweep(spec, a.out, executor, planner=plan, resume=a.resume, progress=progress_bar("sweep"))
     finally:
         executor.close()
     solved = sum(r.get("status") == "solved" for r in res.rows)

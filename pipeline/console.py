@@ -16,12 +16,6 @@ import sys
 from graspgait.pipeline.signals import EXIT_INTERRUPTED, INTERRUPTED_LINE, SIGNALS, write_line
 
 
-def command() -> list[str]:
-    """The argv of a fresh `graspgait` process on this interpreter: what the installed console script
-    runs (`console`), so timing it times the command a user types (teardown skipped and all)."""
-    return [sys.executable, "-c", "import sys; from graspgait.pipeline.console import console; sys.exit(console())"]
-
-
 def console() -> int:
     """The `graspgait` console script: one command, then the process ends here.
 

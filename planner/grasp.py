@@ -41,7 +41,7 @@ from graspgait.planner import reuse
 from graspgait.planner.options import CONSTRAINT_SETS, PlannerOptions, PlannerRecord
 from graspgait.planner.planfile import Plan
 from graspgait.planner.problem import OCPResult, Problem
-from graspgait.planner.status import Status, Transcription
+from graspgait.planner.status import InfeasibleTaskError, Status, Transcription
 from graspgait.planner.transcription import HS_EXPORT_REFINE
 
 log = logging.getLogger(__name__)
@@ -79,10 +79,6 @@ DERIVED_PARAMETERS = ("contact_floor_N",)
 SENSITIVITY_FIELDS = ("duration_s", "rotation_rad", "disk_inertia_kgm2", "friction_coefficient",
                       "min_normal_force_N", "workspace_half_angle_rad")
 """Task fields whose cost sensitivity dJ/d(field) a plan records."""
-
-
-class InfeasibleTaskError(ValueError):
-    """The task cannot be done as asked (e.g. too few switches); the message says what would work."""
 
 
 def check_reachable(task: Task) -> None:

@@ -22,6 +22,10 @@ STATUSES = tuple(s.value for s in Status)
 """The status names plan.json may carry."""
 
 
+class InfeasibleTaskError(ValueError):
+    """The task cannot be done as asked (e.g. too few switches); the message says what would work."""
+
+
 class Transcription(enum.Enum):
     """How a phase's dynamics are turned into constraints between its points (paper §2)."""
 

@@ -53,14 +53,16 @@ def point_task(point: dict[str, Any]):
     return task, options, ("auto" if switches == "auto" else None)
 
 
-def run_point(item: tuple[dict[str, Any], tuple[str, ...]]) -> dict[str, Any]:
-    """Plan one grid point and replay it per control mode: its table row (without key/index)."""
+def run_point(item: tuple[dict[str, Any], tuple[str, ...], Callable]) -> dict[str, Any]:
+    """Plan one grid point with the sweep's planner and replay it per control mode: its table row
+    (without key/index). item = (point, control modes, planner), the planner being a picklable
+    `plan(task, options, switches=...) -> Plan` (the grasp gait's `graspgait.planner.grasp.plan`)."""
     import time
 
     from graspgait.models.task import TaskError
-    from graspgait.planner.grasp import InfeasibleTaskError, plan
+    from graspgait.planner.status import InfeasibleTaskError
 
-    point, controls = item
+    point, controls, plan = item
     t0 = time.perf_counter()
     row: dict[str, Any] = {"status": "invalid", "n_switches": None, "switch_times_s": None, "cost": None,
                            "iterations": None, "max_violation": None, "solve_time_s": None, "error": None}
@@ -188,7 +190,7 @@ def check_out_dir(out: Path, resume: bool) -> None:
                          f"another --out")
 
 
-def run_sweep(spec: SweepSpec, out_dir: str | os.PathLike, executor, *, resume: bool = False,
+def run_sweep(spec: SweepSpec, out_dir: str | os.PathLike, executor, *, planner: Callable, resume: bool = False,
               progress: Callable[[int, int], None] | None = None) -> SweepResult:
     """Run every grid point not already done, write sweep.parquet and sweep.png into `out_dir`.
 
@@ -196,6 +198,8 @@ def run_sweep(spec: SweepSpec, out_dir: str | os.PathLike, executor, *, resume: 
         spec: the grid, the control modes to replay with, the figure axes, the task timeout.
         out_dir: the out folder (created).
         executor: an engine of `graspgait.validate.executor` (local or ray).
+        planner: `plan(task, options, switches=...) -> Plan`, picklable (a module-level function: the
+            workers call it), e.g. `graspgait.planner.grasp.plan`.
         resume: keep the rows of an earlier, interrupted run of this sweep in `out_dir`.
         progress: called with (done, total) over the points run now.
     """
@@ -224,7 +228,7 @@ def run_sweep(spec: SweepSpec, out_dir: str | os.PathLike, executor, *, resume: 
         _append_journal(journal, row)
         done[keys[i]] = row
 
-    items = [(points[i], tuple(spec.simulate)) for i in todo]
+    items = [(points[i], tuple(spec.simulate), planner) for i in todo]
     if items:
         executor.map(run_point, items, on_result=on_result, progress=progress, task_timeout_s=spec.task_timeout_s)
     rows = sorted(done.values(), key=lambda r: r["index"])

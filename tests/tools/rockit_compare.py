@@ -4,7 +4,7 @@
 
 needs the optional extra ``rockit`` (``pip install 'graspgait[rockit]'``, which installs rockit-meco).
 Both planners run in fresh processes, interleaved, in one run of this script: `graspgait plan
---elements N` as the installed console script runs it (`console.command`), with a warm cache (its
+--elements N` as the installed console script runs it (`bench.command`), with a warm cache (its
 bytecode, kernels and transcription are cached once before timing, as an installed graspgait has them
 after its first plan of that structure), and the same task posed in rockit as three free-time stages,
 each Radau collocation of degree 3 on N intervals, solved by IPOPT (MUMPS) with the same tolerances
@@ -40,7 +40,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from graspgait.pipeline.console import command
+from graspgait.pipeline.bench import command
 
 
 def rockit_child(elements: int) -> dict:
