@@ -47,9 +47,12 @@ def restore(problem: Problem, blob: bytes, compile: bool | None = None,
     nlp.__dict__.update(state)
     per_element = 2 if nlp.transcription is Transcription.HERMITE_SIMPSON else 1
     fits = (problem.p.numel() == nlp.np and problem.nx == nlp.xi[0].shape[0]
-            and [ph.elements for ph in problem.phases] == [(n - 1) // per_element for n in nlp.npts])
+            and [ph.elements for ph in problem.phases] == [(n - 1) // per_element for n in nlp.npts]
+            # a free final time is one more variable, and the kernels read it instead of t_final
+            and problem.free_final_time == (nlp.Tf_idx.size > 0))
     if not fits:
-        raise ValueError("the NLP snapshot does not fit the problem (parameters, phases or elements differ)")
+        raise ValueError("the NLP snapshot does not fit the problem (parameters, phases, elements or a free "
+                         "final time differ)")
     nlp.problem, nlp.p_sym = problem, problem.p
     nlp._progress, nlp._compile = progress, compile
     nlp._functions, nlp._solvers = None, {}

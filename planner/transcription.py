@@ -278,7 +278,9 @@ class NLP:
         if nt > 0:
             Ts = ca.SX.sym("T", nt)
             end = Ts[N] if pr.free_final_time else _sx(pr.t_final)
-            bt = ca.vertcat(_sx(pr.t_initial), Ts[:N], end)
+            # no switch times: an empty column (slicing a 1×1 SX to nothing gives 1×0, which vertcat
+            # would keep as a structural zero row, an extra 'phase' of length 0)
+            bt = ca.vertcat(_sx(pr.t_initial), Ts[:N] if N else ca.SX(0, 1), end)
             rows = _sx(pr.min_phase_duration) - (bt[1:] - bt[:-1])
             fn = ca.Function("phase_duration", [Ts, p, ca.SX(0, 1)], [rows, ca.SX(0)])
             self._add_group("phase_duration", None, fn, self.time_idx[None, :], np.zeros((1, 0)), None,
