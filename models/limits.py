@@ -2,19 +2,10 @@
 
 Every limit is a memory budget divided by a measured cost per unit of work, so a request that would
 exhaust the machine is refused up front with a message that says the limit and why, instead of growing
-for minutes and dying. The costs are the peak resident memory of `graspgait` commands, measured with
-`/usr/bin/time -f %M` on the default task (α = 15°, two switches) at several sizes, fitted as a base
-plus a slope, and rounded up:
-
-- planning, per finite element (elements per phase × phases): IPOPT with Hermite–Simpson 0.50 MB
-  (45 .. 1 440 elements: 92, 113, 159, 251, 435, 796 MB), IPOPT with trapezoid 0.23 MB (45 .. 2 880
-  elements: 78 .. 723 MB), the augmented Lagrangian 1.67 MB (Hermite–Simpson, 90 and 180 elements: 209,
-  359 MB) and 0.67 MB (trapezoid, 90 and 270 elements: 131, 251 MB); a base of 70 .. 150 MB (imports);
-- replay, per simulator step of 0.1 ms: `simulate` 890 B (40 s and 120 s: 462 and 1 173 MB), a whole
-  `run` (planning, replay, metrics, sim.mcap, session.rrd, figure) 870 B (40 s and 120 s: 499 and
-  1 193 MB);
-- reading plan.json: 3.2 .. 4.3 bytes per byte of file (tracemalloc peak of `load_plan` on planner
-  output of 0.3 .. 5 MB).
+for minutes and dying. The costs are the peak resident memory of `graspgait` commands on the default
+task at several sizes, fitted as a base plus a slope per unit of work (a finite element of the plan, a
+simulator step, a byte of plan file), and rounded up (the measurements: docs/performance.md, "Memory
+per unit of work").
 
 The budget is MEMORY_BUDGET_BYTES (4 GiB: one command fits beside other work on a 16 GiB laptop, and four
 side by side on a 24 GiB machine); set GRASPGAIT_MEMORY_BUDGET_GIB to change it.
@@ -37,10 +28,10 @@ PLAN_BYTES_PER_ELEMENT = {("ipopt", "hermite-simpson"): 0.55e6, ("ipopt", "trape
 """Planner memory per finite element (all phases) by (solver, transcription): measured slopes rounded up
 (see module docstring). A pair not listed costs the most of any."""
 REPLAY_BYTES_PER_STEP = 1000.0
-"""Replay + metrics + recordings memory per simulator step: the larger measured slope (890 B) rounded up."""
+"""Replay + metrics + recordings memory per simulator step: the larger measured slope rounded up."""
 PLAN_FILE_BYTES_PER_BYTE = 6.0
 """Memory to read and check plan.json, per byte of file (JSON objects, then numpy arrays): the largest
-measured ratio (4.3) rounded up."""
+measured ratio rounded up."""
 MAX_JSON_DEPTH = 32
 """Deepest nesting a plan.json may have. The format itself is 3 deep (rows of a table, lists in
 `solver`); the bound keeps every reader (and JSON libraries in other languages) clear of recursion

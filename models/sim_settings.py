@@ -12,28 +12,26 @@ from typing import Any, Mapping
 
 TIMESTEP_S = 0.0001
 """Integration step. It must resolve the contact time constant (MuJoCo wants timeconst >= 2 steps), and
-a stiffer contact releases a lifting finger more cleanly: measured on the default plan (damping ratio 2),
-the latest landing is 20 ms late at a 0.25 ms step and 9 ms at 0.1 ms; with the default contact
-(1 ms / 2 ms) it was 41 ms. 100 000 steps for the 10 s task still replay in well under a second.
-Events are timed to 0.1 ms."""
+a stiffer contact releases a lifting finger more cleanly, so landings come later the longer the step
+(docs/physics.md, "The simulator settings"). Events are timed to 0.1 ms."""
 
 CONTACT_TIMECONST_S = 2 * TIMESTEP_S
 """solref[0] of the finger-disk pairs, the stiffest MuJoCo integrates stably (2 steps). The default
-0.02 s makes the contact a soft spring: an open-loop replay drifts ~0.25 deg and a finger that lifts
-off a loaded contact is pushed off late and too fast by the stored penetration."""
+0.02 s makes the contact a soft spring: an open-loop replay drifts and a finger that lifts off a loaded
+contact is pushed off late and too fast by the stored penetration (docs/physics.md, "The margins")."""
 
 CONTACT_DAMPRATIO = 2.0
 """solref[1]: over-damped. A critically damped spring-damper contact still rebounds with restitution
 about e^-2 = 0.14 (the force reaches zero before the penetration does), and a finger landing a few
-milliseconds late at a few mm/s bounced off once; at 2 the rebound is too slow to separate (measured:
-no spurious events on the default task and 5 of 6 varied tasks, against 1 of 6 at 1)."""
+milliseconds late at a few mm/s bounced off once; at 2 the rebound is too slow to separate
+(docs/physics.md, "The simulator settings")."""
 
 CONTACT_SOLIMP = (0.9, 0.95, 0.001, 0.5, 2.0)
 """solimp (dmin, dmax, width_m, midpoint, power), MuJoCo's default impedance, on purpose. MuJoCo's contact
 constraint drives the *Cartesian* normal acceleration to its reference and ignores the centripetal term
 (J̇·q̇), so a tip sliding round the rim with the disk is pulled off it unless the soft-contact share of the
 push covers it: (1 − d)·F_n/m > d·r·θ̇². d = 0.99 breaks that at θ̇ ≈ 0.07 rad/s (the default plan turns at
-0.15 rad/s) and the contact chatters every ~20 ms; d = 0.9 holds it up to θ̇ ≈ 0.23 rad/s at F_n = 0.5 N."""
+0.15 rad/s) and the contact chatters; d = 0.9 holds it up to θ̇ ≈ 0.23 rad/s at F_n = 0.5 N."""
 
 INTEGRATOR = "implicitfast"
 """Implicit in velocity-dependent forces, explicit in positions; stable with the stiff 2 ms contact and

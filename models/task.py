@@ -32,7 +32,7 @@ SIM_MAX_VALUE = 1e10
 bad. Within [SIM_MIN_VALUE, SIM_MAX_VALUE] every product the planner and the replay form stays finite."""
 MAX_LANDING_SPEED_M_S = 0.05
 """The fastest guarded landing a Task accepts, m/s: beyond it the soft contact rebounds even under a
-0.5 N push (measured in MuJoCo at the finger mass of 1 kg; see README "Guarded landings")."""
+0.5 N push (measured in MuJoCo at the finger mass of 1 kg; docs/physics.md, "The margins")."""
 
 
 class TaskError(ValueError):

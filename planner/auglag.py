@@ -60,20 +60,19 @@ when ρ is at rho_max and V has stopped decreasing for stall_outer outer iterati
 problem ends here), on non-finite values, or on repeated sub-problem breakdown; "max_iterations" on
 max_outer / max_newton_total / max_time_s. The last iterate is always returned.
 
-ε-active set: ``active_eps`` = 1e-8. A wide ε (1e-3 was tried) leaves variables that sit just off a bound
-(a free finger skimming its clearance bound 0.4 mm above it, say) in the ε-active set, where they only
-take scaled gradient steps: on the grasp-gait NLP the solve then crept for 3 000 Newton steps without
-certifying stationarity; with 1e-8 it converges in under 500.
+ε-active set: ``active_eps`` = 1e-8. A wide ε leaves variables that sit just off a bound (a free finger
+skimming its clearance bound, say) in the ε-active set, where they only take scaled gradient steps, and
+the solve creeps without certifying stationarity (docs/performance.md, "The augmented Lagrangian").
 
 Default ρ0 (``rho0=None``): ALGENCAN's 10·max(1, |f(w0)|)/max(1, ½‖viol(w0)‖²) clipped to
 [rho0_min, rho0_max] = [1e-2, 1e3] — for the planner's O(1–10) costs and O(1) SI-unit defects this
 starts with a penalty comparable to the cost and lets the ρ-update rule raise it (to ~1e4–1e8 for
 1e-8 feasibility), rather than starting ill-conditioned.
 
-Limitations: on nonconvex problems (cart-pole swing-up collocation) the Newton sub-problems at the
-ρ increases take tens of damped steps along curved penalty valleys: ~250–500 Newton steps in total,
-5 s for 5 000 variables vs 0.3 s for IPOPT (it did reach an equal or lower local minimum there); convex
-/ mildly nonlinear collocation is on par with IPOPT. Local method (like IPOPT) — converges to a local KKT point from a given start, with no
+Limitations: on nonconvex problems the Newton sub-problems at the ρ increases take tens of damped steps
+along curved penalty valleys, so it needs many times IPOPT's time (docs/performance.md, "The augmented
+Lagrangian"); convex / mildly nonlinear collocation is on par with IPOPT.
+Local method (like IPOPT) — converges to a local KKT point from a given start, with no
 feasibility-restoration phase; the optimality test is absolute (no IPOPT-style scaling), so very large
 multipliers make tol_optimality relatively tighter; convergence in the final outer iterations is linear
 in 1/ρ (typical of AL methods), so it needs more (cheap, warm-started) Newton steps than IPOPT.

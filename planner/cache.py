@@ -6,8 +6,8 @@ compiler and kept under a key of everything that defines them: the NLP's content
 rows; see `NLP.key`), the planner's code, CasADi's version and the compiler flags. A later process with
 the same structure loads the library in milliseconds.
 
-Beside the libraries, the cache keeps transcription snapshots (`NLP.snapshot`, files ``*.nlp``): the
-NLP's layout, kernels and index tables, keyed by the caller's structure key, the code that builds
+Beside the libraries, the cache keeps transcription snapshots (`graspgait.planner.snapshot`, files
+``*.nlp``): the NLP's layout, kernels and index tables, keyed by the caller's structure key, the code that builds
 problems and the Python, CasADi and numpy versions. A fresh process restores its NLP from one instead of
 transcribing the problem again (`graspgait.planner.reuse`).
 
@@ -39,13 +39,14 @@ from graspgait.models.files import atomic_write_bytes, atomic_write_text
 log = logging.getLogger(__name__)
 
 CFLAGS = ("-O2", "-fPIC", "-shared")
-"""Compiler flags (part of the key). -O2 against -O1: measured in README, Performance."""
+"""Compiler flags (part of the key)."""
 FUNCTIONS = ("gg_nlp", "gg_grad_f", "gg_jac_g", "gg_hess_l", "adj1_gg_nlp")
 """The functions a library holds (`NLP._assemble`)."""
 COMPILE_TIMEOUT_S = 600
 _SUFFIX = ".dll" if sys.platform == "win32" else ".so"
 SNAPSHOT_SUFFIX = ".nlp"
-"""Transcription snapshots (`NLP.snapshot`): a fresh process loads one instead of building the NLP."""
+"""Transcription snapshots (`graspgait.planner.snapshot`): a fresh process loads one instead of building
+the NLP."""
 _OFF = ("0", "no", "false", "off")
 
 

@@ -49,17 +49,15 @@ log = logging.getLogger(__name__)
 AUTO_EXTRA_COUNTS = 2  # switches="auto": after the first reachable count fails, try at most this many more
 AUGLAG_OPTIONS = {"rho0": 1e3, "max_newton": 200, "max_newton_total": 3000}
 """The grasp gait's first penalty and Newton budget for the augmented Lagrangian. A firm first penalty
-keeps the first sub-problems from trading feasibility for cost (measured on the default task: rho0 = 1e3
-converges in 10 outer / 475 Newton steps, ~10 s; ALGENCAN's default rule, 50, reaches the same plan in
-1 700 Newton steps, ~36 s; without slack variables, 830)."""
+keeps the first sub-problems from trading feasibility for cost, so the solve reaches IPOPT's plan in far
+fewer Newton steps than ALGENCAN's default rule (docs/performance.md, "The augmented Lagrangian")."""
 IPOPT_OPTIONS = {"ipopt.corrector_type": "affine"}
-"""The grasp gait's IPOPT settings beyond the general planner's (`ocp.IPOPT_DEFAULTS`), chosen by
-measurement (README, Performance): the affine (Mehrotra) corrector, one more back-solve per iteration
-for fewer iterations. On the 20 grid and 50 random-family tasks it planned the same 70 plans (switch
-counts; costs within 1e-6) in 16 % fewer iterations, and the default task in 24 % fewer instructions
-(valgrind). It is not the general planner's default: on the analytic two-phase problem of the tests,
-whose phases may shrink to nothing, it converges to the worse optimum with an empty second phase; the
-grasp gait's phases last at least MIN_PHASE_FRACTION of the duration."""
+"""The grasp gait's IPOPT settings beyond the general planner's (`solvers.IPOPT_DEFAULTS`), chosen by
+measurement (docs/performance.md, "The affine corrector"): the affine (Mehrotra) corrector, one more
+back-solve per iteration for fewer iterations, the same plans. It is not the general planner's default:
+on the analytic two-phase problem of the tests, whose phases may shrink to nothing, it converges to the
+worse optimum with an empty second phase; the grasp gait's phases last at least MIN_PHASE_FRACTION of
+the duration."""
 LINEAR_SOLVER_OPTIONS = {"ipopt.mumps_pivot_order": 6, "ipopt.mumps_mem_percent": 100}
 """MUMPS inside IPOPT for the grasp gait, chosen by measurement (docs/performance.md): the QAMD ordering
 (ICNTL(7) = 6), faster than IPOPT's automatic choice on this NLP; a working space 100 % above MUMPS's own
@@ -137,10 +135,10 @@ APPROACH_PUSH_FRACTION = 0.8
 """The approach window's push as a fraction of the most a descending finger allows, m·v_n/(0.75·window)
 (`approach_push_N`). At that most the finger would have to be at rest at the window's start (the
 planner then brings it down onto the rim before the window and bounces it off: a planned touch); at
-0.8 it enters the window still descending at v_n/5. The push holds an early touch: drop tests of a
-1 kg finger at 3 mm/s over 40 step phases need 0.075 N (25 s⁻¹·m·v_n) at the default contact and
-0.1 N (33 s⁻¹) at the common 1 ms / 2 ms / ζ = 1 settings; 0.8 of the 40 ms window's most is
-26.7 s⁻¹·m·v_n = 0.08 N, and an early touch arrives slower than v_n (by the push's own acceleration)."""
+0.8 it enters the window still descending at v_n/5. The push holds an early touch: 0.8 of the 40 ms
+window's most is 26.7 s⁻¹·m·v_n, above what drop tests need at the default and at the common MuJoCo
+settings (docs/physics.md, "Guarded landings"), and an early touch arrives slower than v_n (by the
+push's own acceleration)."""
 
 
 def approach_push_N(finger_mass_kg, landing_speed_m_s, approach_window_s):
@@ -472,9 +470,7 @@ def _approach_window(phase, finger: int, width: float, window_s: float, st: "_Sy
     to 1 at half that (a push that began abruptly would need a jump of u). A push that over 3/4 of the
     window changed ṙ by v_n or more would have the finger rise at the window's start; 0.8 of that most
     (APPROACH_PUSH_FRACTION) is what holds an early touch: a finger that touches before its landing is
-    pressed on by what it pushes with (drop tests over every step phase, 1 kg at 3 mm/s: 0.075 N
-    always holds at the default contact, 0.1 N at the common 1 ms / 2 ms / ζ = 1 settings; 0.03 N, the
-    noise floor plus contact hold the window used before, holds 65 % and 35 %).
+    pressed on by what it pushes with (docs/physics.md, "Guarded landings").
     """
     R, Rc = st.disk_radius_m, st.contact_radius_m
     m = st.finger_mass_kg[finger - 1]

@@ -19,7 +19,7 @@ variable, t_{N+1}). Usage reads like the paper::
     ocp.link_phases()                              # or link_phases(reset=lambda j, x_minus: x_plus)
     ocp.subject_to_initial(lambda pt: pt.x - x0)   # boundary conditions get the named point too
     ocp.subject_to_final(lambda pt: pt["y"] - 1.0)
-    result = ocp.solve()
+    result = solve(ocp)                            # graspgait.planner.ocp.solve
 
 Constraints hold because of their values (see `graspgait.planner.transcription`). Nothing here knows
 about fingers or contact; `graspgait.planner.grasp` builds the grasp gait on it.

@@ -68,7 +68,7 @@ class _Group:
         return self.widx.shape[0]
 
     # A snapshot keeps the kernel serialized, deserialized on first use: with compiled functions a
-    # restored NLP never calls it (it would cost ~6 ms per restore on the default structure).
+    # restored NLP never calls it, so a restore pays no deserialization for it.
     def __getstate__(self) -> dict:
         state = dict(self.__dict__)
         state["fn"] = state["fn"].serialize() if "fn" in state else state.pop("_fn_serialized")
@@ -514,7 +514,7 @@ class NLP:
             return num, idx, (ca.vertcat(*[_sx(vals[i]) for i in idx]) if idx.size else ca.SX(0, 1))
 
         # Most bounds are numbers: only the few that read the parameters are a function of them, so a
-        # snapshot restores in a millisecond (a function of every bound took ~13 ms to deserialize)
+        # snapshot deserializes a small function, not one of every bound
         (self._lb_num, self._lb_idx, lbe), (self._ub_num, self._ub_idx, ube) = split(lb, -inf), split(ub, inf)
         p = self.p_sym
         self._bounds_fn = ca.Function("bounds", [p], [lbe, ube])

@@ -1,8 +1,8 @@
 """A fast writer of complete indexed MCAP files from pre-serialised messages.
 
-`mcap.writer.Writer.add_message` builds one record object per message; for the replay's ~7 000 messages
-that costs ~8× more than the whole rest of the logging. Here the Message records and the message
-indexes are built with numpy in bulk; every other record (header, schemas, channels, chunks, chunk
+`mcap.writer.Writer.add_message` builds one record object per message, which for the replay's thousands
+of messages costs more than the rest of the logging (docs/performance.md). Here the Message records and
+the message indexes are built with numpy in bulk; every other record (header, schemas, channels, chunks, chunk
 indexes, statistics, summary offsets, footer) is written by the `mcap` library's own record classes, so
 the layout is the library's. The output is a standard chunked, zstd-compressed MCAP with a summary and
 CRCs; tests read it back with `mcap.reader` and check it with `rerun mcap check`.

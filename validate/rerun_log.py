@@ -42,7 +42,7 @@ import uuid
 from pathlib import Path
 
 import numpy as np
-import rerun as rr  # imported with the module: its ~0.3 s import is not part of writing a log
+import rerun as rr  # imported with the module: its slow import is not part of writing a log
 
 from graspgait.models import geometry, palette
 from graspgait.models.files import atomic_path

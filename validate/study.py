@@ -3,7 +3,7 @@
 Each trial replays the nominal plan in a perturbed MuJoCo model (`validate.perturb`: inertia, masses,
 friction, contact softness and damping, force noise, command delay, initial offsets), scores it with
 the thresholds of report.json, and records its draws and metrics. Trial i's draws come from
-`numpy.random.default_rng([seed, i])` alone, trials run on the executor layer (`pipeline.executor`:
+`numpy.random.default_rng([seed, i])` alone, trials run on the executor layer (`validate.executor`:
 local processes, or Ray tasks on a cluster), and the results are kept in trial order, so the same seed
 gives the same robustness.json whatever the engine or number of workers. A trial that raises (or whose
 worker dies twice, or that exceeds the task timeout) is recorded as failed with its error; the study

@@ -81,7 +81,7 @@ def run_point(item: tuple[dict[str, Any], tuple[str, ...]]) -> dict[str, Any]:
                solve_time_s=float(p.solver.get("solve_time_s", float("nan"))),
                error=None if p.ok else p.message)
     if p.ok and controls:
-        from graspgait.validate.simulate import simulate  # MuJoCo: only a worker that replays loads it (~0.3 s)
+        from graspgait.validate.simulate import simulate  # MuJoCo: only a worker that replays loads it
 
         for control in controls:
             report = simulate(p) if control == "feedforward" else simulate(p, control=control)
