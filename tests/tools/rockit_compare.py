@@ -8,7 +8,7 @@ Both planners run in fresh processes, interleaved, in one run of this script: `g
 bytecode, kernels and transcription are cached once before timing, as an installed graspgait has them
 after its first plan of that structure), and the same task posed in rockit as three free-time stages,
 each Radau collocation of degree 3 on N intervals, solved by IPOPT (MUMPS) with the same tolerances
-and MUMPS settings (`planner.ocp`: QAMD ordering, workspace), and the monotone barrier rule, which
+and MUMPS settings (`planner.grasp.LINEAR_SOLVER_OPTIONS`: QAMD ordering, workspace), and the monotone barrier rule, which
 suits rockit's NLP better: rockit gets the better of each choice measured on its NLP.
 
 What differs between the two NLPs (rockit cannot pose the grasp gait identically):
@@ -122,7 +122,7 @@ def rockit_child(elements: int) -> dict:
     ocp.subject_to(last[0].at_tf(ca.vertcat(xl[PHI], xl[PHI_DOT], xl[f_last.r], xl[f_last.r_dot],
                                            xl[f_last.theta_dot])) == ca.vertcat(task.rotation_rad, 0, Rc, 0, 0))
     # graspgait's tolerances and MUMPS settings: QAMD takes rockit far fewer iterations than IPOPT's
-    # automatic ordering on both hosts measured (README, Performance); the workspace changes no arithmetic
+    # automatic ordering on both hosts measured (docs/performance.md); the workspace changes no arithmetic
     ipopt = {k.split(".", 1)[1]: v for k, v in ipopt_settings(LINEAR_SOLVER_OPTIONS).items() if k.startswith("ipopt.")}
     # IPOPT's own barrier rule: on rockit's NLP the adaptive rule graspgait uses took 307 iterations at
     # 60 intervals, the monotone one 89 (measured once each); rockit gets the better of the two
@@ -197,7 +197,7 @@ def compare(runs: int = 3, elements: int = 60, progress=None) -> dict:
                      "switch_times_s": r_rows[-1]["switch_times_s"], "iterations": r_rows[-1]["iterations"],
                      "status": r_rows[-1]["status"]}
     out["graspgait_to_rockit_ratio"] = out["graspgait"]["wall_s_median"] / out["rockit"]["wall_s_median"]
-    # each round's two timings are seconds apart: their ratio shows how much of the spread is the host's drift
+    # each run's two timings are seconds apart: their ratio shows how much of the spread is the host's drift
     paired = [g / r for g, r in zip(g_walls, r_walls)]
     out["paired_ratios"] = {"median": med(paired), "min": min(paired), "max": max(paired), "runs": paired}
     out["graspgait"]["wall_s_runs"], out["rockit"]["wall_s_runs"] = g_walls, r_walls
