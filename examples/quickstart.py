@@ -13,5 +13,6 @@ p = plan(task, switches="auto")               # the variational planner: a froze
 print(p.status, p.switch_times, p.cost)       # Status.SOLVED [3.197 7.157] 1.3985...
 report = simulate(p)                          # open-loop MuJoCo replay of the plan's forces
 print("passed:", report.passed, report.metrics["final_angle_error_deg"])
+print("tracking:", simulate(p, control="tracking").passed)   # the same plan with feedback around it
 write_logs(report, out)                       # report.json, sim.mcap, session.rrd, figure5.png, ...
 print("logs:", out)
