@@ -119,12 +119,12 @@ class PlannerRecord(PlannerOptions):
         """
         if not isinstance(d, Mapping):
             raise ValueError(f"planner must be an object, got {type(d).__name__}")
-        known = {f.name: f for f in dataclasses.fields(cls) if f.name != "extra"}
+        known = [f.name for f in dataclasses.fields(cls) if f.name != "extra"]
         kwargs: dict[str, Any] = {}
-        for name, f in known.items():
+        for name in known:
             if name not in d:
                 continue
-            kwargs[name] = _field_value(name, cls._kinds().get(name), d[name])
+            kwargs[name] = _field_value(name, _RECORD_KINDS.get(name), d[name])
         return cls(**kwargs, extra={k: v for k, v in d.items() if k not in known})
 
     @classmethod
@@ -132,10 +132,6 @@ class PlannerRecord(PlannerOptions):
         """The record of `options` and what the planner derived from them."""
         names = [f.name for f in dataclasses.fields(PlannerOptions)]
         return cls(**{n: getattr(options, n) for n in names}, **derived)
-
-    @staticmethod
-    def _kinds() -> dict[str, str]:
-        return _RECORD_KINDS
 
 
 _RECORD_KINDS = {
@@ -295,5 +291,4 @@ def task_and_options(values: Mapping[str, Any], base: Task | None = None) -> tup
                 task_kw[o.field] = int(v)
             continue
         (task_kw if o.target == "task" else plan_kw)[o.field] = o.to_field(v)
-    task = (base or Task()).replace(**task_kw) if task_kw or base is None else base
-    return task, PlannerOptions(**plan_kw), switches
+    return (base or Task()).replace(**task_kw), PlannerOptions(**plan_kw), switches
