@@ -13,6 +13,7 @@ import copy
 import dataclasses
 import json
 import math
+import pickle
 from typing import Any, Callable, Iterator
 
 from graspgait.models.state import FINGER, STATE_NAMES
@@ -26,8 +27,13 @@ def _dump(d: Any) -> bytes:
     return json.dumps(d).encode()  # Python writes NaN and Infinity as bare tokens: not JSON, readers refuse
 
 
+def _copy(d: dict) -> dict:
+    """A deep copy of a plan's JSON dictionary (through pickle: a few times faster than copy.deepcopy)."""
+    return pickle.loads(pickle.dumps(d, pickle.HIGHEST_PROTOCOL))
+
+
 def _mutated(d: dict, fn: Callable[[dict], Any]) -> bytes:
-    c = copy.deepcopy(d)
+    c = _copy(d)
     fn(c)
     return _dump(c)
 

@@ -447,13 +447,54 @@ def test_out_folder_holds_the_tasks_own_model(tmp_path, data):
     assert f"--mjcf {paths['scene']}" in "\n".join(open_instructions(paths))
 
 
-@pytest.mark.slow
-def test_real_pipeline_logs(tmp_path):
-    """Plan the default task, replay it in MuJoCo, and log it: the files pass the rerun checks."""
+FRICTION_MARGIN = 0.4
+"""Not the default margin (0.6): what the logs draw must come from the plan, not the planner's default."""
+
+
+def test_the_friction_limit_drawn_is_the_plans_margin(tmp_path):
+    """A plan made with PlannerOptions(friction_margin=0.4) draws 0.4·μ: in sim.mcap, each finger's
+    friction_limit_N on /plan/contact and /sim/contact is 0.4 × its mu_normal_N (μ × normal) where the
+    finger pushes, 0 elsewhere; in session.rrd, each finger's contact plot has the series
+    "limit 0.4·μ·normal (planner)" at 0.4·μ × the planned normal force."""
     from graspgait.models.task import Task
-    from graspgait.planner.grasp import plan_grasp_gait
+    from graspgait.planner.grasp import PlannerOptions, plan_grasp_gait
     from graspgait.validate.replay import replay as run_replay
-    plan = plan_grasp_gait(Task())
+
+    from conftest import SMALL_ELEMENTS
+
+    plan = plan_grasp_gait(Task(), PlannerOptions(elements=SMALL_ELEMENTS, friction_margin=FRICTION_MARGIN))
+    assert plan.ok, plan.message
+    assert plan.planner.friction_margin == FRICTION_MARGIN
+    paths = write_logs(compute_report(plan, run_replay(plan)), tmp_path, figure=False)
+    mu = plan.task.friction_coefficient
+    msgs, _ = _read(paths["mcap"])
+    for topic in ("/plan/contact", "/sim/contact"):
+        rows = [m[4] for m in msgs if m[0] == topic]
+        for i in (1, 2):
+            normal, mu_normal, limit = (np.array([getattr(r, f"finger{i}_{q}") for r in rows])
+                                        for q in ("normal_N", "mu_normal_N", "friction_limit_N"))
+            np.testing.assert_allclose(mu_normal, mu * normal, rtol=1e-12, atol=1e-12)
+            np.testing.assert_allclose(limit, FRICTION_MARGIN * np.maximum(mu_normal, 0.0), rtol=1e-12, atol=1e-12)
+            assert np.count_nonzero(normal > 0.1) > 100, (topic, i)  # the limit is drawn where it matters
+    recording = read_rrd_content(paths["rrd"]).stores["recording"]
+    for i in (1, 2):
+        entity = f"/plots/contact/finger{i}"
+        names = dict(recording[(entity, "SeriesLines:names", True)].values)["[]"].tolist()
+        assert names[0] == "normal plan" and names[-1] == f"limit {FRICTION_MARGIN:g}·μ·normal (planner)", names
+        assert not [n for n in names if "0.6" in n], names
+        scalars = dict(recording[(entity, "Scalars:scalars", False)].values)
+        assert set(scalars["#len"].tolist()) == {len(names)}
+        table = scalars["[]"].reshape(-1, len(names))
+        assert table.shape[0] > 100 and np.count_nonzero(table[:, 0] > 0.1) > 100
+        np.testing.assert_allclose(table[:, -1], FRICTION_MARGIN * mu * np.maximum(table[:, 0], 0.0),
+                                   rtol=1e-12, atol=1e-12)
+
+
+def test_real_pipeline_logs(default_plan, tmp_path):
+    """The default task planned, replayed in MuJoCo and logged: the files pass the rerun checks."""
+    from graspgait.validate.replay import replay as run_replay
+
+    plan = default_plan
     rep = run_replay(plan)
     report = compute_report(plan, rep)
     json.dumps(report.to_dict())

@@ -1,4 +1,5 @@
-"""The generated MuJoCo model: compiles cleanly, named, matches the Task, and agrees with the planner's dynamics."""
+"""The generated MuJoCo model: compiles cleanly, named, matches the Task and the simulator settings,
+its servos apply the PD force through their names, and it agrees with the planner's dynamics."""
 
 from __future__ import annotations
 
@@ -9,6 +10,7 @@ import numpy as np
 import pytest
 
 from graspgait.models import mjcf
+from graspgait.models.sim_settings import SimSettings
 from graspgait.models.state import CONE_AXIS_RAD, FINGER, FINGERS, INPUT_NAMES, PHI, PHI_DOT, STATE_NAMES
 from graspgait.models.task import Task
 from graspgait.models.dynamics import finger_disk_rhs
@@ -97,6 +99,45 @@ def test_physical_constants_come_from_the_task(task):
 def test_tip_radius_zero_is_refused():
     with pytest.raises(ValueError, match="sphere"):
         mjcf.compile_model(Task(tip_radius_m=0.0))
+
+
+def test_sim_settings_build_the_model_and_refuse_nonsense():
+    st = SimSettings(timestep_s=0.001, contact_timeconst_s=0.002, contact_dampratio=1.0)
+    model = mjcf.compile_model(Task(), st)
+    assert model.opt.timestep == 0.001
+    assert list(model.pair_solref[0]) == [0.002, 1.0]
+    assert SimSettings(contact_timeconst_s=1e-4).effective_contact_timeconst_s == 2e-4  # MuJoCo's floor
+    assert SimSettings.from_dict(st.to_dict()) == st
+    for bad in ({"timestep_s": 0.0}, {"contact_dampratio": -1.0}, {"cone": "round"}):
+        with pytest.raises(ValueError, match=list(bad)[0]):
+            SimSettings(**bad)
+
+
+def test_servo_actuators_apply_pd_force_through_names():
+    """MuJoCo's servos, with the gains set through their names, apply Kp·(ref − q) + Kd·(vref − v):
+    the finger's acceleration (free, far from the disk) matches Newton's law."""
+    task = Task(finger_mass_kg=(1.5, 0.7))
+    model = mjcf.compile_model(task)
+    mjcf.set_servo_gains(model, (300.0, 120.0), (11.0, 7.0))
+    data = mujoco.MjData(model)
+    rng = np.random.default_rng(4)
+    for _ in range(5):
+        q = rng.uniform(1.5, 2.0, 4) * np.array([1, 1, -1, 1])  # well clear of the disk
+        v = rng.normal(size=4)
+        for k, name in enumerate(mjcf.SLIDE_NAMES):
+            data.qpos[model.joint(name).qposadr[0]] = q[k]
+            data.qvel[model.joint(name).dofadr[0]] = v[k]
+        u, qr, vr = rng.normal(size=(1, 4)), q + rng.normal(0, 0.01, 4), v + rng.normal(0, 0.1, 4)
+        data.ctrl[:] = mjcf.control_matrix(model, u, qr[None], vr[None])[0]
+        mujoco.mj_forward(model, data)
+        assert data.ncon == 0
+        for k, name in enumerate(mjcf.SLIDE_NAMES):
+            i = 1 if k < 2 else 2
+            kp, kd, m = (300.0, 120.0)[i - 1], (11.0, 7.0)[i - 1], task.finger_mass_kg[i - 1]
+            force = u[0, k] + kp * (qr[k] - q[k]) + kd * (vr[k] - v[k])
+            # MuJoCo's implicitfast integrates the velocity servo implicitly, but qacc of mj_forward is the
+            # explicit acceleration: Newton's law to round-off
+            assert data.qacc[model.joint(name).dofadr[0]] * m == pytest.approx(force, abs=1e-9)
 
 
 # --- dynamics agreement -------------------------------------------------------------------------------

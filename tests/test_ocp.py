@@ -1,5 +1,6 @@
-"""The general multi-phase planner against analytic optima: constraints by value, a free switch time,
-a reset map, parameter sensitivities, exact switch knots, and the kernel assembly against the flat one."""
+"""The general multi-phase planner against analytic optima: both transcriptions on the double
+integrator, constraints by value, a free switch time, reset maps, graded grids, parameter sensitivities,
+exact switch knots, failure diagnostics, and the kernel assembly against the flat one."""
 
 from __future__ import annotations
 
@@ -18,6 +19,8 @@ TRANSCRIPTIONS = ("hermite-simpson", "trapezoid")
 SOLVE_TOL = 1e-6
 # Constraint rows and bounds hold to IPOPT's constraint tolerance (1e-10) and the bound push-off.
 ROW_TOL = 1e-8
+# A converged plan meets its constraints at every knot to this (SI units), as plan.json promises.
+KNOT_TOL = 1e-6
 
 # Two phases on [0, T]: ẋ = u; phase A costs ½u² + c_A per second, phase B ½·w·u²; x(0) = 0, x(T) = 1.
 T_S, W, C_A = 2.0, 4.0, 0.375
@@ -89,7 +92,7 @@ CASES = {
 @pytest.mark.parametrize("tr", TRANSCRIPTIONS)
 @pytest.mark.parametrize("case", list(CASES))
 def test_phase_b_constraint_holds_at_every_point(tr, case):
-    """Issue reproductions: phase B asks x >= 0.9; the unconstrained optimum has x(t1) = 2/3, so the
+    """Phase B asks x >= 0.9; the unconstrained optimum has x(t1) = 2/3, so the
     constraint is active at B's first point, whatever phase A imposes there under whatever name."""
     ocp, a, b, _ = two_phase()
     CASES[case](a, b)
@@ -264,3 +267,90 @@ def test_failed_solve_names_phase_constraint_time_and_size():
     assert 0.0 <= r.worst["time_s"] <= T_S
     assert "violated by" in r.message and "phase 1" in r.message and "t =" in r.message
     assert r.x.shape[0] == r.t.shape[0]  # the last iterate is kept
+
+
+# --- the double integrator: both transcriptions against the analytic optimum ---------------------------
+def test_double_integrator_matches_analytic_solution():
+    """min ½∫u², (0,0) → (1,0) in 1 s has u = 6 − 12t and J = 6; Hermite–Simpson is exact here."""
+    for tr in ("hermite-simpson", "trapezoid"):
+        ocp = Problem(["p", "v"], ["u"], [], 0.0, 1.0)
+        ocp.add_phase("only", lambda x, u, z: ca.vertcat(x[1], u[0]), lambda x, u, z: 0.5 * u[0] ** 2, elements=10)
+        ocp.subject_to_initial(lambda pt: pt.x - np.array([0.0, 0.0]))
+        ocp.subject_to_final(lambda pt: pt.x - np.array([1.0, 0.0]))
+        r = solve(ocp, tr)
+        assert r.status is Status.SOLVED
+        # the trapezoid's piecewise-linear u is off by O(h·|u̇|) ≈ 0.1 s × 12 N/s/3 at the ends
+        tol = 1e-6 if tr == "hermite-simpson" else 0.5
+        np.testing.assert_allclose(r.u[:, 0], 6 - 12 * r.t, atol=tol)
+        assert abs(r.cost - 6.0) < (1e-6 if tr == "hermite-simpson" else 0.05 * 6.0)  # trapezoid: O(h²) ≈ 4%
+
+
+# --- reset maps and graded grids ----------------------------------------------------------------------
+def _impact_problem(grid=None, reset=True):
+    """A point mass x'' = u in two phases with a fixed switch window: it must reach x = 1 at the switch
+    and stop there with a plastic impact (v -> 0 by the reset), then reach x = 2 at rest at t = 2."""
+    ocp = Problem(["x", "v"], ["u"], [], 0.0, 2.0, min_phase_duration=0.5)
+    f = lambda x, u, z: ca.vertcat(x[1], u[0])  # noqa: E731
+    L = lambda x, u, z: 0.5 * u[0] ** 2  # noqa: E731
+    p0 = ocp.add_phase("a", f, L, elements=8, grid=grid)
+    p1 = ocp.add_phase("b", f, L, elements=8, grid=grid)
+    p0.subject_to_end("arrive", lambda p: p["x"] - 1.0)
+    p0.subject_to_end("impact_speed", lambda p: p["v"] - 0.5)  # it hits at 0.5 m/s
+    ocp.link_phases((lambda j, x: ca.vertcat(x[0], 0)) if reset else None)
+    ocp.subject_to_initial(lambda pt: pt.x - np.array([0.0, 0.0]))
+    ocp.subject_to_final(lambda pt: pt.x - np.array([2.0, 0.0]))
+    ocp.set_switch_guess([1.0])
+    return ocp, p1
+
+
+def test_reset_map_jumps_only_its_component_and_meets_the_optimum():
+    ocp, _ = _impact_problem()
+    r = solve(ocp, "hermite-simpson")
+    assert r.status is Status.SOLVED
+    k = np.flatnonzero(np.diff(r.phase) == 1)[0]
+    assert r.t[k] == r.t[k + 1] == r.switch_times[0]
+    assert r.x[k, 1] == pytest.approx(0.5, abs=KNOT_TOL) and r.x[k + 1, 1] == pytest.approx(0.0, abs=KNOT_TOL)
+    assert r.x[k, 0] == pytest.approx(r.x[k + 1, 0], abs=KNOT_TOL) == pytest.approx(1.0, abs=KNOT_TOL)
+    # The analytic optimum: with fixed end states each phase's energy-optimal path is a cubic (which
+    # Hermite-Simpson represents exactly), so only the switch time is left to choose.
+    def cost_a(T):  # from rest at 0 to x = 1 moving at 0.5 m/s: x = a t² + b t³
+        A = np.array([[T**2, T**3], [2 * T, 3 * T**2]])
+        a, b = np.linalg.solve(A, [1.0, 0.5])
+        ts = np.linspace(0, T, 20001)
+        return 0.5 * np.trapezoid((2 * a + 6 * b * ts) ** 2, ts)
+
+    def cost_b(T):
+        return 6.0 * 1.0**2 / T**3  # ½∫u² of the rest-to-rest cubic over distance 1
+    Ts = np.linspace(0.5, 1.5, 2001)
+    best = min(Ts, key=lambda T: cost_a(T) + cost_b(2.0 - T))
+    assert r.switch_times[0] == pytest.approx(best, abs=2e-3)  # the grid of candidate switch times is 5e-4 s
+    assert r.cost == pytest.approx(cost_a(best) + cost_b(2.0 - best), rel=1e-4)
+
+
+def test_continuity_without_reset_map():
+    ocp, _ = _impact_problem(reset=False)
+    r = solve(ocp, "hermite-simpson")
+    assert r.status is Status.SOLVED  # x = 1 at 0.5 m/s at the switch, continuing through it
+    k = np.flatnonzero(np.diff(r.phase) == 1)[0]
+    np.testing.assert_allclose(r.x[k], r.x[k + 1], atol=KNOT_TOL)
+
+
+def test_graded_grid_keeps_hermite_simpson_exact_on_the_double_integrator():
+    """min ½∫u², (0,0) -> (1,0) in 1 s has u = 6 - 12t, J = 6: exact for Hermite-Simpson on any grid."""
+    grid = np.array([0.0, 0.01, 0.03, 0.07, 0.2, 0.5, 0.8, 0.95, 1.0])
+    ocp = Problem(["p", "v"], ["u"], [], 0.0, 1.0)
+    ocp.add_phase("only", lambda x, u, z: ca.vertcat(x[1], u[0]), lambda x, u, z: 0.5 * u[0] ** 2, grid=grid)
+    ocp.subject_to_initial(lambda pt: pt.x - np.array([0.0, 0.0]))
+    ocp.subject_to_final(lambda pt: pt.x - np.array([1.0, 0.0]))
+    r = solve(ocp, "hermite-simpson")
+    assert r.status is Status.SOLVED and abs(r.cost - 6.0) < 1e-6
+    np.testing.assert_allclose(r.u[:, 0], 6 - 12 * r.t, atol=1e-6)
+    assert set(np.round(grid, 12)) <= set(np.round(r.t, 12))  # the knots are the grid
+
+
+def test_bad_grid_is_refused():
+    from graspgait.planner.ocp import ProblemError
+
+    ocp = Problem(["p"], ["u"], [], 0.0, 1.0)
+    with pytest.raises(ProblemError, match="grid"):
+        ocp.add_phase("x", lambda x, u, z: u, grid=[0.0, 0.6, 0.5, 1.0])

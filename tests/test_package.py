@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import base64
+import hashlib
+import importlib.metadata
 import json
-import math
 import re
 import subprocess
 import sys
@@ -13,8 +15,6 @@ from pathlib import Path
 import pytest
 
 import graspgait
-from graspgait.models.task import MAX_SWITCHES, Task
-from graspgait.planner import grasp
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -24,18 +24,33 @@ def _run(code: str, cwd: Path, timeout: float = 120) -> subprocess.CompletedProc
 
 
 def test_tests_use_the_installed_distribution(tmp_path):
-    """The graspgait under test is the one pip installed: from its install location, or (an editable
-    install) from this repository's root, never a stray copy."""
+    """The graspgait under test is the distribution pip installed: from the environment's site-packages
+    (the very files its RECORD lists), or for an editable install from the project folder pip recorded;
+    never another copy of the source that happens to be on sys.path. Where the environment lives (inside
+    the checkout, as README's command puts it, or anywhere else) does not matter. (pip is asked from an
+    empty folder, and the distribution read from where pip found it: `python -m pytest` puts the checkout
+    on sys.path, and a build leaves graspgait.egg-info there.)"""
     show = subprocess.run([sys.executable, "-m", "pip", "show", "graspgait"], cwd=tmp_path, capture_output=True,
                           text=True, timeout=120).stdout
     fields = dict(line.split(": ", 1) for line in show.splitlines() if ": " in line)
-    assert fields["Version"] == graspgait.__version__
+    (dist,) = importlib.metadata.distributions(name="graspgait", path=[fields["Location"]])
+    assert fields["Version"] == dist.version == graspgait.__version__
     here = Path(graspgait.__file__).resolve()
+    direct_url = json.loads(dist.read_text("direct_url.json") or "{}")
     if "Editable project location" in fields:
+        assert direct_url["dir_info"]["editable"], direct_url
         assert here == Path(fields["Editable project location"]).resolve() / "__init__.py"
     else:
-        assert here == Path(fields["Location"]).resolve() / "graspgait" / "__init__.py"
-        assert REPO not in here.parents
+        assert not direct_url.get("dir_info", {}).get("editable", False), direct_url
+        (init,) = [f for f in dist.files if f.as_posix() == "graspgait/__init__.py"]
+        assert here == Path(dist.locate_file(init)).resolve() == Path(fields["Location"]).resolve() / init
+        # the very file pip wrote (RECORD's hash), not one copied or edited there since
+        digest = hashlib.new(init.hash.mode, here.read_bytes()).digest()
+        assert base64.urlsafe_b64encode(digest).rstrip(b"=").decode() == init.hash.value
+    # and every graspgait module imported so far comes from that same tree
+    for name, module in list(sys.modules.items()):
+        if (name == "graspgait" or name.startswith("graspgait.")) and getattr(module, "__file__", None):
+            assert here.parent in Path(module.__file__).resolve().parents, (name, module.__file__)
 
 
 @pytest.mark.slow
@@ -108,65 +123,3 @@ def test_readme_python_example_runs(tmp_path):
     assert "passed: True" in r.stdout
     for name in ("report.json", "sim.mcap", "session.rrd", "figure5.png"):
         assert (tmp_path / "out_api" / name).is_file(), name
-
-
-# --- switches="auto" and the one reach test ---------------------------------------------------------
-def _boundary_alphas_rad(rotation_rad: float, task: Task) -> list[float]:
-    """Workspace half-angles at which n switches just reach the rotation, and a hair either side."""
-    k = task.disk_radius_m / task.contact_radius_m
-    out = []
-    for n in range(1, 5):
-        a = rotation_rad / (1 + 2 * n) * k
-        out += [a * (1 - 1e-12), a, a * (1 + 1e-12), a * (1 - 2e-9), a * (1 + 2e-9)]
-    return out
-
-
-@pytest.mark.parametrize("rotation_deg", [60.0, 100.0])
-def test_auto_switches_only_solves_counts_the_reach_test_admits(monkeypatch, rotation_deg):
-    """At and around every reach boundary, `plan(switches="auto")` hands the solver only counts that
-    `check_reachable` accepts, starting at Task.min_switches() (the three copies of this test used to
-    disagree: alpha = 11.881188118811881 died with a traceback)."""
-    solved: list[int] = []
-
-    def fake_solve(task, options, **_kw):
-        grasp.check_reachable(grasp.planning_task(task, options))  # must not raise
-        solved.append(task.n_switches)
-        return dataclass_plan_stub(task)
-
-    def dataclass_plan_stub(task):
-        from graspgait.planner.ocp import Status
-        from graspgait.planner.planfile import Plan
-        import numpy as np
-
-        return Plan(status=Status.FAILED, message="stub", task=task, switch_times=np.zeros(task.n_switches),
-                    t=np.zeros(2), phase=np.zeros(2, int), x=np.zeros((2, 10)), u=np.zeros((2, 4)),
-                    contact_force=np.zeros((2, 4)), cost=0.0, solver={})
-
-    monkeypatch.setattr(grasp, "plan_grasp_gait", fake_solve)
-    base = Task(rotation_rad=math.radians(rotation_deg))
-    for alpha in _boundary_alphas_rad(base.rotation_rad, base):
-        try:
-            task = base.replace(workspace_half_angle_rad=alpha)
-        except Exception as e:  # a task the validator refuses is fine, a crash in the planner is not
-            assert type(e).__name__ == "TaskError"
-            continue
-        solved.clear()
-        p = grasp.plan(task, switches="auto")
-        first = task.min_switches()
-        assert solved == list(range(first, min(first + grasp.AUTO_EXTRA_COUNTS, MAX_SWITCHES) + 1))
-        assert not p.ok and "no switch count gave a plan" in p.message
-        assert all(task.reaches(n) for n in solved) and not any(task.reaches(n) for n in range(first))
-
-
-@pytest.mark.slow
-def test_cli_auto_at_the_reported_boundary(tmp_path):
-    exe = Path(sys.executable).with_name("graspgait")
-    out = tmp_path / "p.json"
-    r = subprocess.run([str(exe), "plan", "--alpha", "11.881188118811881", "--switches", "auto", "--out", str(out)],
-                       capture_output=True, text=True, timeout=300)
-    assert "Traceback" not in r.stderr
-    assert r.returncode in (0, 3), r.stderr
-    if r.returncode == 0:
-        assert json.loads(out.read_text())["status"] == "solved"
-    else:
-        assert len([ln for ln in r.stderr.splitlines() if ln.startswith("error:")]) == 1

@@ -1,4 +1,5 @@
-"""Open-loop MuJoCo replay: control sampling, determinism, finite outputs, thresholds, bad plan files."""
+"""MuJoCo replay: control sampling and the lift-off step, a toy plan, bad plan files, tracking control,
+the default plan's replay (determinism, the report, every threshold, common user settings)."""
 
 from __future__ import annotations
 
@@ -9,11 +10,13 @@ import math
 import numpy as np
 import pytest
 
+from graspgait.models.sim_settings import SimSettings
 from graspgait.models.state import FINGER, PHI, R_COLS
 from graspgait.models.task import Task
 from graspgait.planner.ocp import Status
 from graspgait.planner.planfile import Plan, PlanFileError, save_plan, to_json_dict
 from graspgait.validate import metrics
+from graspgait.validate.control import Control, ControlError, resolve_control
 from graspgait.validate.replay import ReplayInputError, control_averages, liftoff_step_correction, replay
 from graspgait.validate.logs import write_logs
 from graspgait.validate.simulate import simulate
@@ -82,6 +85,9 @@ def test_liftoff_step_gives_the_lifting_finger_its_planned_net_force():
     assert not np.any(liftoff_step_correction(on_boundary, np.arange(0, T + 0.25, 0.5), 0.5))
 
 
+USER_SETTINGS = SimSettings(timestep_s=0.001, contact_timeconst_s=0.002, contact_dampratio=1.0)
+"""MuJoCo the way many users leave it: 1 ms step, 2 ms contact time constant, critical damping."""
+
 LIFTOFF_VELOCITY_LOSS_PER_STEP_GAIN = 0.1
 """A lift-off may change the lifting finger's radial-velocity error by at most this fraction of the
 outward speed the plan gives it in one step (a·dt): a tenth of a step's impulse. Without the lift-off
@@ -90,10 +96,7 @@ finger through the step), which a 2.8 s flight turns into a landing 16 ms early.
 
 
 def test_liftoff_keeps_the_lifting_finger_on_its_planned_velocity_at_a_1ms_step(default_plan):
-    from graspgait.models.sim_settings import SimSettings
-
-    s = SimSettings(timestep_s=0.001, contact_timeconst_s=0.002, contact_dampratio=1.0)
-    r = replay(default_plan, settings=s)
+    r = replay(default_plan, settings=USER_SETTINGS)
     dt = r.timestep_s
     for j, ts in enumerate(default_plan.switch_times, start=1):
         f = FINGER[3 - default_plan.task.contact_finger(j)]
@@ -159,15 +162,33 @@ def test_tip_radius_zero_raises_replay_input_error(tmp_path):
         replay(plan)
 
 
-# --- the default plan, end to end --------------------------------------------------------------------
-@pytest.fixture(scope="module")
-def default_plan_path(tmp_path_factory):
-    from graspgait.planner.grasp import plan_grasp_gait
+# --- tracking control -------------------------------------------------------------------------------
+def test_tracking_gains_derived_from_mass_bandwidth_damping():
+    task = Task(finger_mass_kg=(0.5, 2.0))
+    c = Control.for_task(task, bandwidth_rad_s=50.0, damping_ratio=0.8)
+    assert c.kp_N_per_m == pytest.approx((0.5 * 2500, 2.0 * 2500))
+    assert c.kd_N_s_per_m == pytest.approx((2 * 0.8 * 0.5 * 50, 2 * 0.8 * 2.0 * 50))
+    assert resolve_control("tracking", task).kp_N_per_m == pytest.approx((0.5e4, 2e4))
+    assert resolve_control(None, task).to_dict() == {"mode": "feedforward"}
+    with pytest.raises(ControlError):
+        resolve_control("pid", task)
 
-    plan = plan_grasp_gait(Task())
-    assert plan.ok, plan.message
+
+def test_zero_gain_tracking_is_the_feedforward_replay(default_plan):
+    """Servos with zero gain apply nothing: the same replay, to the bit, as feedforward."""
+    short = dataclasses.replace(default_plan)
+    ff = replay(short)
+    zero = replay(short, control=Control("tracking", 1.0, 1.0, (0.0, 0.0), (0.0, 0.0)))
+    np.testing.assert_array_equal(ff.x_sim, zero.x_sim)
+    assert ff.u_feedback is None and np.all(zero.u_feedback == 0)
+    assert ff.contact_events == zero.contact_events
+
+
+# --- the default plan's replay -----------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def default_plan_path(default_plan, tmp_path_factory):
     path = tmp_path_factory.mktemp("plan") / "plan.json"
-    save_plan(plan, path)
+    save_plan(default_plan, path)
     return path
 
 
@@ -179,7 +200,6 @@ def default_report(default_plan_path, tmp_path_factory):
     return report, report.replay, report.plan, out
 
 
-@pytest.mark.slow
 def test_replay_is_deterministic(default_plan_path, default_report, tmp_path):
     report, _, _, out = default_report
     report2 = simulate(default_plan_path)
@@ -188,7 +208,6 @@ def test_replay_is_deterministic(default_plan_path, default_report, tmp_path):
     assert metrics.report_text(report) == metrics.report_text(report2)
 
 
-@pytest.mark.slow
 def test_report_format_and_finite(default_report):
     report, rep, plan, out = default_report
     assert json.loads((out / "report.json").read_text()) == json.loads(metrics.report_text(report))
@@ -206,9 +225,22 @@ def test_report_format_and_finite(default_report):
             assert np.all(np.isfinite(v.astype(float))), f.name
 
 
-@pytest.mark.slow
 @pytest.mark.parametrize("name", list(metrics.THRESHOLDS))
 def test_default_plan_meets_threshold(default_report, name):
     report = default_report[0]
     value, limit = report.metrics[name], metrics.THRESHOLDS[name]
     assert value is not None and value <= limit, f"{name} = {value} > {limit}"
+
+
+def test_default_plan_with_common_user_settings(default_plan):
+    """Under the user's settings the default plan makes and breaks contact exactly as planned and ends
+    within 0.1°: the lift-off step gives the lifting finger its planned impulse (without it the 1 ms step
+    sends finger 1 off 17 µm/s short, 45 µm inside the plan after its 2.8 s flight, and it touches 16 ms
+    early), and the approach push holds a touch that comes early."""
+    r = simulate(default_plan, settings=USER_SETTINGS)
+    assert r.to_dict()["simulator"]["timestep_s"] == 0.001
+    assert r.metrics["n_missing_contact_events"] == 0
+    assert r.metrics["n_spurious_contact_events"] == 0
+    planned = [(e["finger"], e["kind"]) for e in sorted(r.switch_events, key=lambda e: e["planned_time_s"])]
+    assert [(e.finger, e.kind) for e in r.contact_events] == planned
+    assert r.metrics["final_angle_error_deg"] <= 0.1

@@ -155,8 +155,8 @@ def test_palette_is_the_one_in_the_model():
 def test_video_duration_and_rate(tmp_path):
     import imageio_ffmpeg
 
-    task = Task(duration_s=2.0)
-    plan = synthetic_plan(task, knots_per_phase=11, switch_times=(0.64, 1.4))
+    task = Task(duration_s=1.0)  # 30 frames: rendering each one in software is most of the test's time
+    plan = synthetic_plan(task, knots_per_phase=11, switch_times=(0.32, 0.7))
     rep = synthetic_replay(plan)
     report = compute_report(plan, rep)
     calls = []

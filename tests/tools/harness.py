@@ -8,7 +8,7 @@ figures the landing and lift-off margins are derived from).
     python -m tools.harness grid   [--control tracking] [--workers K] [--json out.json]
     python -m tools.harness family --n 50 --seed 1 [...]
 
-`GRID` is the issue's 20 option sets; `random_family(n, seed)` draws valid tasks over the ranges below
+`GRID` is 20 option sets across the task space; `random_family(n, seed)` draws valid tasks over the ranges below
 (every draw is reachable with `--switches auto`, so a case that fails is the pipeline's failure).
 """
 
@@ -32,7 +32,7 @@ GRID = (
     "--alpha 28 --rotation 50 --duration 8 --friction 0.6 --switches auto",
     "--alpha 16 --rotation 110 --duration 18 --inertia 1.5 --switches auto", "--alpha 24 --duration 12",
 )
-"""The 20 `graspgait run` option sets of issue 8's acceptance."""
+"""20 `graspgait run` option sets: the paper's task, single options varied, and a few combinations."""
 
 FAMILY_RANGES = {
     "alpha": (12.0, 40.0),  # deg
@@ -147,8 +147,7 @@ def run_case(case: dict[str, Any]) -> dict[str, Any]:
         with open(log, "a") as f:
             f.write(f"start {args}\n")
     a = cli.build_parser().parse_args(["run", *shlex.split(args)])
-    task = cli._task_from_args(a)
-    options = cli._options_from_args(a, task)
+    task, options = cli._task_and_options(a)
     if case.get("max_solve_s"):  # a measurement budget: a solve that needs more counts as "no plan"
         options = dataclasses.replace(options, solver_options=(("ipopt.max_cpu_time", float(case["max_solve_s"])),))
     row: dict[str, Any] = {"args": args, "control": case.get("control", "feedforward")}

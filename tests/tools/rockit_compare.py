@@ -197,7 +197,7 @@ def compare(runs: int = 3, elements: int = 60, progress=None) -> dict:
                      "switch_times_s": r_rows[-1]["switch_times_s"], "iterations": r_rows[-1]["iterations"],
                      "status": r_rows[-1]["status"]}
     out["graspgait_to_rockit_ratio"] = out["graspgait"]["wall_s_median"] / out["rockit"]["wall_s_median"]
-    # each round's two timings are seconds apart: their ratio shows how much of the spread is the host's drift
+    # each run's two timings are seconds apart: their ratio shows how much of the spread is the host's drift
     paired = [g / r for g, r in zip(g_walls, r_walls)]
     out["paired_ratios"] = {"median": med(paired), "min": min(paired), "max": max(paired), "runs": paired}
     out["graspgait"]["wall_s_runs"], out["rockit"]["wall_s_runs"] = g_walls, r_walls

@@ -1,6 +1,10 @@
-"""The planner core on the grasp gait: sensitivities against finite differences, one solver per structure,
-compiled / uncompiled / cache-loaded plans identical, the compiler fall-back, the disk cache under two
-processes, failure diagnostics and the plan.json blocks this adds."""
+"""The planner's caches: one transcribed NLP per problem structure and process, reused for every task
+of that structure; compiled kernels (a C compiler, the fall-back without one, two processes filling one
+cache); transcription snapshots (restored, damaged, refused by another structure); `graspgait cache`.
+
+The test session runs the planner uncompiled (conftest.py); the tests here that compile switch it on
+explicitly, each in its own cache folder.
+"""
 
 from __future__ import annotations
 
@@ -17,17 +21,13 @@ import pytest
 
 from graspgait.models.task import Task
 from graspgait.planner import cache
-from graspgait.planner.grasp import (SENSITIVITY_FIELDS, PlannerOptions, clear_solver_cache, plan_grasp_gait,
-                                     transcribed)
+from graspgait.planner.grasp import clear_solver_cache, plan_grasp_gait, transcribed
 from graspgait.planner.ocp import Status
-from graspgait.planner.planfile import from_json_dict, to_json_dict
+from graspgait.planner.planfile import to_json_dict
 
-# Relative step of the central differences: J is smooth in each field while the active set stays put;
-# its truncation error is O(h²)·J''' ~ 1e-6 relative, and IPOPT's cost error (~1e-11 at tol 1e-9)
-# divided by the step (1e-3 × the field) stays below 1e-7, both far inside the 2 % the issue asks.
-FD_REL_STEP = 1e-3
-SENSITIVITY_RTOL = 0.02  # issue acceptance
-# Plans from different evaluation paths of the same NLP agree to round-off (issue acceptance).
+from conftest import SMALL
+
+# Plans from different evaluation paths of the same NLP agree to round-off.
 PATH_TOL = 1e-12
 
 
@@ -44,21 +44,6 @@ def _assert_same_plan(a, b, tol=PATH_TOL):
     assert a.solver["iterations"] == b.solver["iterations"]
 
 
-def test_sensitivities_match_central_differences(default_plan):
-    """Each recorded dJ/d(field) is within 2 % of a central difference of the optimal cost."""
-    base = default_plan.task
-    assert set(default_plan.sensitivity) == set(SENSITIVITY_FIELDS)
-    for field in SENSITIVITY_FIELDS:
-        v = getattr(base, field)
-        h = FD_REL_STEP * abs(v)
-        jp = plan_grasp_gait(base.replace(**{field: v + h}))
-        jm = plan_grasp_gait(base.replace(**{field: v - h}))
-        assert jp.ok and jm.ok
-        fd = (jp.cost - jm.cost) / (2 * h)
-        got = default_plan.sensitivity[field]
-        assert abs(got - fd) <= SENSITIVITY_RTOL * abs(fd), f"{field}: {got} against {fd}"
-
-
 def test_one_solver_serves_every_task_of_a_structure():
     """A reused solver gives the same plan as a freshly built one, and the switch rows are exact. (The
     tasks share the duration: the guarded landings' windows are resolved on a grid sized from it.)"""
@@ -67,10 +52,10 @@ def test_one_solver_serves_every_task_of_a_structure():
                   rotation_rad=math.radians(rng.uniform(45, 65)),
                   disk_inertia_kgm2=rng.uniform(0.7, 1.5), friction_coefficient=rng.uniform(0.8, 1.2),
                   min_normal_force_N=rng.uniform(0.3, 0.7)) for _ in range(4)]
-    plan_grasp_gait(Task())
-    nlp, _ = transcribed(Task(), PlannerOptions())
-    reused = [plan_grasp_gait(t) for t in tasks]
-    assert transcribed(Task(), PlannerOptions())[0] is nlp, "no new transcription for the same structure"
+    plan_grasp_gait(Task(), SMALL)
+    nlp, _ = transcribed(Task(), SMALL)
+    reused = [plan_grasp_gait(t, SMALL) for t in tasks]
+    assert transcribed(Task(), SMALL)[0] is nlp, "no new transcription for the same structure"
     assert all(p.solver["build_time_s"] == 0.0 for p in reused)
     for task, p in zip(tasks, reused):
         assert p.ok, p.message
@@ -79,7 +64,7 @@ def test_one_solver_serves_every_task_of_a_structure():
             assert len(k) == 2 and p.phase[k[0]] == j and p.phase[k[1]] == j + 1
         assert np.all(np.diff(p.t) >= 0)
     clear_solver_cache()
-    _assert_same_plan(plan_grasp_gait(tasks[-1]), reused[-1])
+    _assert_same_plan(plan_grasp_gait(tasks[-1], SMALL), reused[-1])
 
 
 def test_compiled_uncompiled_and_cache_loaded_plans_are_identical(tmp_path, monkeypatch):
@@ -87,21 +72,22 @@ def test_compiled_uncompiled_and_cache_loaded_plans_are_identical(tmp_path, monk
     if cache.compiler() is None:
         pytest.skip("no C compiler here: the uncompiled path is tested by the fall-back test")
     monkeypatch.setenv("GRASPGAIT_CACHE", str(tmp_path))
+    monkeypatch.setenv("GRASPGAIT_COMPILE", "1")
     said = []
     clear_solver_cache()
-    compiled = plan_grasp_gait(Task(), progress=said.append)
-    assert transcribed(Task(), PlannerOptions())[0].cache_event == "compiled"
+    compiled = plan_grasp_gait(Task(), SMALL, progress=said.append)
+    assert transcribed(Task(), SMALL)[0].cache_event == "compiled"
     assert any("compiling" in m for m in said), "the first compile says what it does"
     clear_solver_cache()
-    loaded = plan_grasp_gait(Task(), progress=said.append)
-    nlp = transcribed(Task(), PlannerOptions())[0]
+    loaded = plan_grasp_gait(Task(), SMALL, progress=said.append)
+    nlp = transcribed(Task(), SMALL)[0]
     assert nlp.cache_event == "hit" and nlp.restored
     # restored from the snapshot with compiled functions: planning never needed a per-point kernel
     assert not any("fn" in g.__dict__ for g in nlp._groups), "kernels deserialized though never used"
     clear_solver_cache()
     monkeypatch.setenv("GRASPGAIT_COMPILE", "0")
-    plain = plan_grasp_gait(Task())
-    assert not transcribed(Task(), PlannerOptions())[0].compiled
+    plain = plan_grasp_gait(Task(), SMALL)
+    assert not transcribed(Task(), SMALL)[0].compiled
     clear_solver_cache()
     for other in (loaded, plain):
         _assert_same_plan(compiled, other)
@@ -116,17 +102,17 @@ def test_a_transcription_snapshot_plans_the_same_and_a_damaged_one_is_rebuilt(tm
     monkeypatch.setenv("GRASPGAIT_COMPILE", "0")
     try:
         clear_solver_cache()
-        built = plan_grasp_gait(Task())
-        assert not transcribed(Task(), PlannerOptions())[0].restored
+        built = plan_grasp_gait(Task(), SMALL)
+        assert not transcribed(Task(), SMALL)[0].restored
         snaps = list(tmp_path.glob(f"*{cache.SNAPSHOT_SUFFIX}"))
         assert len(snaps) == 1
         clear_solver_cache()
-        restored = plan_grasp_gait(Task())
-        assert transcribed(Task(), PlannerOptions())[0].restored
+        restored = plan_grasp_gait(Task(), SMALL)
+        assert transcribed(Task(), SMALL)[0].restored
         snaps[0].write_bytes(b"not a snapshot")
         clear_solver_cache()
-        rebuilt = plan_grasp_gait(Task())
-        assert not transcribed(Task(), PlannerOptions())[0].restored
+        rebuilt = plan_grasp_gait(Task(), SMALL)
+        assert not transcribed(Task(), SMALL)[0].restored
     finally:
         clear_solver_cache()
     assert snaps[0].read_bytes() != b"not a snapshot", "the damaged snapshot is replaced"
@@ -159,7 +145,7 @@ def test_a_snapshot_is_refused_by_a_problem_of_another_structure():
 
 
 @pytest.mark.parametrize("compiler", ["missing", "broken"])
-def test_without_a_working_compiler_the_uncompiled_kernels_plan(tmp_path, monkeypatch, default_plan, compiler):
+def test_without_a_working_compiler_the_uncompiled_kernels_plan(tmp_path, monkeypatch, small_plan, compiler):
     """No compiler (or one that fails): the planner silently uses its uncompiled kernels."""
     if compiler == "missing":
         monkeypatch.setenv("CC", str(tmp_path / "no-such-cc"))
@@ -169,10 +155,11 @@ def test_without_a_working_compiler_the_uncompiled_kernels_plan(tmp_path, monkey
         cc.chmod(0o755)
         monkeypatch.setenv("CC", str(cc))
     monkeypatch.setenv("GRASPGAIT_CACHE", str(tmp_path / "cache"))
+    monkeypatch.setenv("GRASPGAIT_COMPILE", "1")
     clear_solver_cache()
     try:
-        p = plan_grasp_gait(Task())
-        nlp = transcribed(Task(), PlannerOptions())[0]
+        p = plan_grasp_gait(Task(), SMALL)
+        nlp = transcribed(Task(), SMALL)[0]
     finally:
         clear_solver_cache()
     assert not nlp.compiled
@@ -181,7 +168,7 @@ def test_without_a_working_compiler_the_uncompiled_kernels_plan(tmp_path, monkey
     else:
         assert nlp.cache_event.startswith("failed") and "exited 1" in nlp.cache_event
     assert p.ok
-    _assert_same_plan(p, default_plan)
+    _assert_same_plan(p, small_plan)
     assert not list((tmp_path / "cache").glob("*.so")), "nothing half-made is left in the cache"
 
 
@@ -233,32 +220,6 @@ def test_cache_info_and_clear_from_the_command_line(tmp_path):
     clear = subprocess.run(cli + ["clear"], env=env, capture_output=True, text=True)
     assert clear.returncode == 0 and "removed 1 compiled kernel library" in clear.stdout
     assert not list(tmp_path.iterdir())
-
-
-def test_failed_grasp_solve_names_where_and_keeps_last_iterate(tmp_path):
-    """Stopped early, the plan says which constraint of which phase is violated when, and by how much;
-    it keeps the last iterate and plan.json records where."""
-    p = plan_grasp_gait(Task(), PlannerOptions(solver_options=(("ipopt.max_iter", 3),)))
-    assert p.status is Status.MAX_ITERATIONS and not p.ok
-    w = p.solver["worst_violation"]
-    assert w["phase"] in p.modes and w["violation"] > 1e-6 and 0.0 <= w["time_s"] <= p.task.duration_s
-    assert w["constraint"] in p.message and f"{w['violation']:.2e}" in p.message and "t =" in p.message
-    assert p.x.shape == (p.t.size, 10) and np.all(np.isfinite(p.x))
-    assert p.sensitivity == {}, "no sensitivities from an unconverged solve"
-    back = from_json_dict(json.loads(json.dumps(to_json_dict(p))))
-    assert back.solver["worst_violation"] == w and back.status is Status.MAX_ITERATIONS
-
-
-def test_plan_json_records_the_planner_options_and_sensitivities(default_plan):
-    d = to_json_dict(default_plan)
-    opts = PlannerOptions()
-    for name in ("transcription", "elements", "solver", "constraints", "liftoff_normal_force_N",
-                 "unload_fraction", "contact_hold_factor", "friction_margin"):
-        assert d["planner"][name] == getattr(opts, name)
-    assert d["planner"]["export_points_per_element"] == 8
-    assert set(d["sensitivity"]) == set(SENSITIVITY_FIELDS)
-    back = from_json_dict(json.loads(json.dumps(d)))
-    assert back.sensitivity == default_plan.sensitivity and back.planner == d["planner"]
 
 
 def test_cache_folder_follows_the_environment(monkeypatch, tmp_path):

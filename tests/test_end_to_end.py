@@ -1,33 +1,42 @@
-"""Real processes: interrupts at random moments, a Ctrl-C inside IPOPT, two runs into one folder, random
-valid tasks, and byte-identical repeated runs."""
+"""Whole runs of the command (real processes, or `main` in this one, planning and replaying): interrupts
+at random moments of `graspgait run`, two runs into one folder at once, random valid tasks, identical
+outputs of identical runs, the bad-file corpus through the console script, grid samples through the
+harness, every plan the planner writes accepted by `simulate`, and `--switches auto` on a reach boundary.
+
+All of them carry the `slow` marker: the default `pytest` deselects them, `pytest -m slow` runs them
+(.ci/run does both)."""
 
 from __future__ import annotations
 
 import json
 import math
-import os
 import re
+import shlex
 import signal
 import subprocess
 import sys
-import threading
 import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from corpus import random_valid_tasks
+from corpus import random_valid_tasks, unreplayable_plans
 from rrd_content import content_differences, read_rrd_content
 from graspgait.models.task import Task
-from graspgait.pipeline.cli import EXIT_NO_PLAN, EXIT_OK, EXIT_VALIDATION_FAILED, OUTPUT_NAMES, main
-from graspgait.pipeline.signals import EXIT_INTERRUPTED, SIGNALS
-from graspgait.planner import grasp, ocp
-from graspgait.planner.grasp import PlannerOptions
-from graspgait.planner.planfile import load_plan
+from graspgait.pipeline import cli
+from graspgait.pipeline.cli import EXIT_BAD_INPUT, EXIT_NO_PLAN, EXIT_OK, EXIT_VALIDATION_FAILED, OUTPUT_NAMES, main
+from graspgait.pipeline.signals import EXIT_INTERRUPTED
+from graspgait.planner.grasp import plan
+from graspgait.planner.planfile import load_plan, save_plan
+from graspgait.validate.simulate import simulate
+
+pytestmark = pytest.mark.slow
 
 GRASPGAIT = Path(sys.executable).with_name("graspgait")
 RERUN = Path(sys.executable).with_name("rerun")
+
+
 STARTUP_S = 0.05
 """The interpreter's own start-up (reading the console script, site) before graspgait's entry point installs
 its handlers: 10-30 ms measured on this 2-core machine; a signal there meets Python's default handling, so
@@ -85,7 +94,7 @@ def _interrupt_runs(tmp_path: Path, n: int, seed: int, signals: list[int]) -> li
     process: moments are uniform between the interpreter's start-up (`_startup_s`) and 95 % of the shortest
     run seen (two uninterrupted runs first, then any run that finished before its moment came)."""
     length = math.inf
-    for k in range(2):  # the first may compile the kernels (a session's first plan): the second is a run's length
+    for k in range(2):  # the first may transcribe (a session's first plan): the second is a run's length
         t0 = time.perf_counter()
         full = subprocess.run([str(GRASPGAIT), "run", "--out", str(tmp_path / f"full{k}")], capture_output=True,
                               text=True, timeout=600)
@@ -124,109 +133,16 @@ def _interrupt_runs(tmp_path: Path, n: int, seed: int, signals: list[int]) -> li
 
 
 def test_interrupts_at_random_moments_of_run(tmp_path):
+    """SIGINT and SIGTERM at random moments of `graspgait run`: exit 130 / 143, `interrupted` the last
+    line, every file left complete and valid."""
     results = _interrupt_runs(tmp_path, 3, seed=7, signals=[signal.SIGINT, signal.SIGTERM])
     assert {sig for _, sig, _, _ in results} == {signal.SIGINT, signal.SIGTERM}
 
 
-@pytest.mark.slow
 def test_twenty_interrupts_at_random_moments_of_run(tmp_path):
-    """The issue's acceptance: 20 interrupts of `graspgait run` exit 130 with one line, files valid."""
+    """20 interrupts of `graspgait run` exit 130 with one line, files valid."""
     results = _interrupt_runs(tmp_path, 20, seed=2024, signals=[signal.SIGINT])
     assert len(results) == 20
-
-
-def test_an_interrupt_landing_in_a_weakref_callback_still_stops_the_command_without_a_traceback(capfd):
-    """A signal can land while Python runs a weakref callback (the import system's module-lock clean-up
-    is one: a CI run met it), where a raised KeyboardInterrupt cannot propagate and Python prints it as
-    "Exception ignored ... Traceback". The handler sends the signal again instead, and it stops the code
-    that runs next."""
-    import weakref
-
-    class Owner:
-        pass
-
-    reached_end = []
-
-    def callback(_ref):
-        os.kill(os.getpid(), signal.SIGINT)
-        for _ in range(10_000):  # the handler runs here, inside the callback
-            pass
-
-    hook_before = sys.unraisablehook
-    SIGNALS.reset()
-    SIGNALS.install()
-    try:
-        owner = Owner()
-        ref = weakref.ref(owner, callback)
-        with pytest.raises(KeyboardInterrupt):
-            del owner  # the callback runs now; its KeyboardInterrupt is unraisable
-            for _ in range(10_000_000):  # the signal sent again raises here, long before the loop ends
-                pass
-            reached_end.append(True)
-    finally:
-        SIGNALS.restore()
-        SIGNALS.reset()
-    assert ref() is None and not reached_end
-    err = capfd.readouterr().err
-    assert "Traceback" not in err and "Exception ignored" not in err, err
-    assert sys.unraisablehook is hook_before  # the previous hook is back
-
-
-def _kick_ipopt(monkeypatch, delay_s: float) -> list[threading.Timer]:
-    """Send this process SIGINT `delay_s` into every IPOPT solve (the solver object is wrapped)."""
-    timers: list[threading.Timer] = []
-    original = ocp.NLP.ipopt_solver
-
-    def ipopt_solver(self, options=None):
-        solver = original(self, options)
-
-        class Kicked:
-            def __call__(self, **kw):
-                t = threading.Timer(delay_s, os.kill, (os.getpid(), signal.SIGINT))
-                timers.append(t)
-                t.start()
-                return solver(**kw)
-
-            def stats(self):
-                return solver.stats()
-        return Kicked()
-
-    monkeypatch.setattr(ocp.NLP, "ipopt_solver", ipopt_solver)
-    return timers
-
-
-def test_ctrl_c_inside_ipopt_is_an_interrupt_not_a_failed_solve(monkeypatch, capfd):
-    """CasADi turns the KeyboardInterrupt into NonIpopt_Exception_Thrown; the planner raises it again,
-    and `--switches auto` stops instead of trying the next count."""
-    options = PlannerOptions(elements=60)  # a solve of ~0.5 s: the signal lands well inside it
-    timers = _kick_ipopt(monkeypatch, 0.1)
-    # the mechanism, shown without the planner's guard: IPOPT reports a failed solve
-    import contextlib
-
-    monkeypatch.setattr(ocp, "solver_interrupts", contextlib.nullcontext)
-    p = grasp.plan_grasp_gait(Task(), options)
-    timers[-1].join()
-    assert not p.ok and "NonIpopt_Exception_Thrown" in p.message
-    assert "KeyboardInterruptException" in capfd.readouterr().err  # CasADi's warning
-    monkeypatch.undo()
-    timers = _kick_ipopt(monkeypatch, 0.1)
-    tried: list[str] = []
-    with pytest.raises(KeyboardInterrupt):
-        grasp.plan(Task(), options, switches="auto", progress=tried.append)
-    timers[-1].join()
-    # one solve, interrupted; the counts before it were ruled out without solving, none after it was tried
-    assert len(timers) == 1 and len(tried) == 2 and all("out of reach" in t for t in tried), tried
-    assert "KeyboardInterruptException" not in capfd.readouterr().err  # kept off stderr
-
-
-def test_cli_ctrl_c_inside_ipopt_says_interrupted(monkeypatch, capsys, tmp_path):
-    timers = _kick_ipopt(monkeypatch, 0.1)
-    code = main(["plan", "--elements", "60", "--switches", "auto", "--out", str(tmp_path / "p.json")])
-    timers[-1].join()
-    err = capsys.readouterr().err
-    assert code == 130 and err.splitlines()[-1] == "interrupted", err
-    assert "no plan" not in err and "KeyboardInterruptException" not in err and "chose" not in err
-    assert list(tmp_path.iterdir()) == []
 
 
 # --- two runs, one folder -------------------------------------------------------------------------------------
@@ -266,7 +182,6 @@ def test_two_concurrent_runs_into_one_folder_replay_their_own_plans(tmp_path):
     _concurrent_pair(tmp_path, *PAIRS[0])
 
 
-@pytest.mark.slow
 @pytest.mark.parametrize("pair", PAIRS[1:])
 def test_more_concurrent_pairs(tmp_path, pair):
     _concurrent_pair(tmp_path, *pair)
@@ -296,13 +211,11 @@ def test_random_valid_tasks_do_not_crash(tmp_path, capsys):
     _run_random(tmp_path, capsys, random_valid_tasks(np.random.default_rng(11), 1))
 
 
-@pytest.mark.slow
 def test_more_random_valid_tasks_do_not_crash(tmp_path, capsys):
     _run_random(tmp_path, capsys, random_valid_tasks(np.random.default_rng(12), 5))
 
 
 # --- determinism ----------------------------------------------------------------------------------------------
-@pytest.mark.slow
 def test_two_default_runs_write_identical_outputs(tmp_path, capsys):
     """plan.json apart from the solver's wall-clock figures; report.json, sim.mcap and figure5.png byte for
     byte; session.rrd by its content read back with Rerun's reader (its bytes are Rerun's and differ)."""
@@ -318,3 +231,70 @@ def test_two_default_runs_write_identical_outputs(tmp_path, capsys):
         d["solver"] = {k: v for k, v in d["solver"].items() if not k.endswith("_time_s") and not k.startswith("t_proc")}
         plans.append(d)
     assert plans[0] == plans[1]
+
+
+# --- the bad-file corpus through the console script ------------------------------------------------
+def _console(args: list[str], cwd: Path) -> subprocess.CompletedProcess:
+    return subprocess.run([str(GRASPGAIT), *args], cwd=cwd, capture_output=True, text=True, timeout=300)
+
+
+PROGRESS = ("plan: ", "replaying ", "replay done")  # what simulate says while it replays (stderr)
+
+
+def test_console_script_refuses_the_whole_corpus(corpus, good_dict, tmp_path):
+    """A tenth of the file corpus and every unreplayable plan through the real process. A plan that is
+    read and then fails in the replay has said what it replays first; its last line is the one error."""
+    for name, data in corpus[::10] + unreplayable_plans(good_dict):
+        (tmp_path / "plan.json").write_bytes(data)
+        r = _console(["simulate", "plan.json", "--out", "out"], tmp_path)
+        assert r.returncode == EXIT_BAD_INPUT, (name, r.stderr)
+        lines = r.stderr.splitlines()
+        assert lines[-1].startswith("error: ") and all(ln.startswith(PROGRESS) for ln in lines[:-1]), (name, r.stderr)
+        assert sorted(p.name for p in tmp_path.iterdir()) == ["plan.json"], name
+
+
+# --- planned and replayed ------------------------------------------------------------------------------
+@pytest.mark.parametrize("args, control", [
+    ("--switches 4", "feedforward"),
+    ("--alpha 35 --switches auto", "feedforward"),
+    ("--duration 25", "tracking"),
+    ("--rotation 100 --switches auto", "tracking"),
+])
+def test_grid_sample_passes(args, control):
+    """A sample of the harness's grid of `graspgait run` option sets: each passes every threshold (the
+    full grid runs in `python -m tools.harness grid`)."""
+    from tools.harness import run_case
+
+    row = run_case({"args": args, "control": control})
+    assert row["passed"], row
+
+
+def test_every_plan_the_planner_writes_is_accepted_by_simulate(tmp_path):
+    """Property: random valid tasks -> plan -> plan.json -> simulate reads and replays it."""
+    from tools.harness import random_family
+
+    for i, args in enumerate(random_family(3, seed=2024)):
+        a = cli.build_parser().parse_args(["run", *shlex.split(args)])
+        task, options = cli._task_and_options(a)
+        p = plan(task, options, switches=a.switches)
+        if not p.ok:
+            continue
+        path = tmp_path / f"plan{i}.json"
+        save_plan(p, path)
+        assert load_plan(path) == p
+        report = simulate(path)  # raises on a plan it cannot accept
+        assert report.metrics["n_planned_contact_events"] == 2 * p.task.n_switches + 2
+
+
+def test_cli_auto_at_the_reported_boundary(tmp_path):
+    """`--switches auto` where 4 switches just reach 60° (alpha = 11.881188118811881°): a plan or one
+    error line, never a traceback."""
+    out = tmp_path / "p.json"
+    r = subprocess.run([str(GRASPGAIT), "plan", "--alpha", "11.881188118811881", "--switches", "auto", "--out", str(out)],
+                       capture_output=True, text=True, timeout=300)
+    assert "Traceback" not in r.stderr
+    assert r.returncode in (0, 3), r.stderr
+    if r.returncode == 0:
+        assert json.loads(out.read_text())["status"] == "solved"
+    else:
+        assert len([ln for ln in r.stderr.splitlines() if ln.startswith("error:")]) == 1

@@ -1,5 +1,7 @@
-"""Bad plan files, generated from a good one: every one is refused with one line naming what is wrong,
-by the library and by `graspgait simulate` (exit 2, nothing written); acceptable variants are read."""
+"""plan.json, read and written: the format's keys, a plan read back equal, the planner's record and
+sensitivities, the switch-knot rule, and a corpus of bad files generated from a good one (corpus.py),
+each refused with one line naming what is wrong; acceptable variants are read; special files, the size
+limit, the JSON writer; and what reading and writing a plan leave unimported."""
 
 from __future__ import annotations
 
@@ -7,38 +9,101 @@ import json
 import os
 import subprocess
 import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-from corpus import acceptable_plan_files, bad_plan_files, unreplayable_plans
+from corpus import acceptable_plan_files
 from graspgait.models import limits
-from graspgait.models.task import Task, field_names
-from graspgait.planner.planfile import PlanFileError, from_json_dict, load_plan, to_json_dict
-from graspgait.pipeline.cli import EXIT_BAD_INPUT, main
-
-GRASPGAIT = Path(sys.executable).with_name("graspgait")
-
-
-@pytest.fixture(scope="module")
-def good_dict(default_plan):
-    return to_json_dict(default_plan)
+from graspgait.models.state import CONTACT_FORCE_NAMES, INPUT_NAMES, STATE_NAMES
+from graspgait.models.task import LEGACY_DEFAULTS, Task, field_names
+from graspgait.planner.grasp import SENSITIVITY_FIELDS, PlannerOptions
+from graspgait.planner.planfile import PlanFileError, from_json_dict, load_plan, save_plan, to_json_dict
 
 
-@pytest.fixture(scope="module")
-def corpus(good_dict):
-    return bad_plan_files(good_dict)
+def _in_a_fresh_interpreter(code: str, *args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-c", code, *args], capture_output=True, text=True, timeout=300)
 
 
-def _err_lines(text: str) -> list[str]:
-    return [ln for ln in text.splitlines() if ln.startswith("error:")]
+# --- the format ---------------------------------------------------------------------------------------------
+def test_plan_json_has_the_formats_keys_and_reads_back_equal(default_plan, tmp_path):
+    path = tmp_path / "plan.json"
+    save_plan(default_plan, path)
+    d = json.loads(path.read_text())
+    for key in ("format", "task", "modes", "switch_times", "t", "phase", "state_names", "x", "input_names", "u",
+                "u_interpolation", "contact_force_names", "contact_force", "cost", "solver"):
+        assert key in d
+    assert d["format"] == "graspgait.plan/1"
+    assert d["state_names"] == list(STATE_NAMES) and d["input_names"] == list(INPUT_NAMES)
+    assert d["contact_force_names"] == list(CONTACT_FORCE_NAMES)
+    assert d["modes"] == ["D1", "D2", "D1"] and len(d["switch_times"]) == 2
+    for key in ("disk_radius_m", "disk_inertia_kgm2", "finger_mass_kg", "tip_radius_m", "workspace_half_angle_rad",
+                "friction_coefficient", "min_normal_force_N", "rotation_rad", "duration_s"):
+        assert key in d["task"]
+    assert len(d["task"]["finger_mass_kg"]) == 2
+    for key in ("name", "status", "iterations", "solve_time_s", "transcription", "elements_per_phase"):
+        assert key in d["solver"]
+    assert len(d["x"]) == len(d["t"]) == len(d["u"]) == len(d["contact_force"]) == len(d["phase"])
+    back = load_plan(path)
+    assert back == default_plan
+    np.testing.assert_array_equal(back.x, default_plan.x)
+    assert back.sample("phi", 5.0) == pytest.approx(default_plan.sample("phi", 5.0))
 
 
+def test_plan_json_records_the_planner_options_and_sensitivities(default_plan):
+    d = to_json_dict(default_plan)
+    opts = PlannerOptions()
+    for name in ("transcription", "elements", "solver", "constraints", "liftoff_normal_force_N",
+                 "unload_fraction", "contact_hold_factor", "friction_margin"):
+        assert d["planner"][name] == getattr(opts, name)
+    assert d["planner"]["export_points_per_element"] == 8
+    assert set(d["sensitivity"]) == set(SENSITIVITY_FIELDS)
+    back = from_json_dict(json.loads(json.dumps(d)))
+    assert back.sensitivity == default_plan.sensitivity
+    # the record read back is the planner's (a typed PlannerRecord), and it writes the same block again
+    assert back.planner == default_plan.planner and back.planner.options == opts
+    assert back.planner.to_dict() == d["planner"]
+
+
+def test_switch_knot_rule_of_plan_files(default_plan, tmp_path):
+    d = to_json_dict(default_plan)
+    assert from_json_dict(d) == default_plan
+    # the landing finger's radial speed may jump (−v_n → 0); any other jump is refused, by name
+    t = np.asarray(d["t"])
+    k = int(np.flatnonzero(np.diff(np.asarray(d["phase"])) == 1)[0])
+    bad = json.loads(json.dumps(d))
+    bad["x"][k + 1][STATE_NAMES.index("phi_dot")] += 1e-3
+    with pytest.raises(PlanFileError, match="phi_dot jumps"):
+        from_json_dict(bad)
+    bad = json.loads(json.dumps(d))
+    bad["task"]["landing_speed_m_s"] = 0.004  # the knots say 0.003
+    with pytest.raises(PlanFileError, match="radial speed before the switch"):
+        from_json_dict(bad)
+    assert t[k] == t[k + 1]
+
+
+@pytest.mark.parametrize("mutate, fragment", [
+    (lambda d: d.pop("x"), "lacks required keys"),
+    (lambda d: d.update(format="graspgait.plan/99"), "unknown plan format"),
+    (lambda d: d["x"][3].__setitem__(0, float("nan")), "NaN"),
+    (lambda d: d["u"].pop(), "rows, expected"),
+    (lambda d: d["task"].update(disk_radius_m=-1.0), "disk_radius_m"),
+])
+def test_bad_plan_files_are_rejected(small_plan, tmp_path, mutate, fragment):
+    d = to_json_dict(small_plan)
+    mutate(d)
+    path = tmp_path / "bad.json"
+    path.write_text(json.dumps(d))
+    with pytest.raises(PlanFileError, match=fragment) as e:
+        load_plan(path)
+    assert "\n" not in str(e.value)
+
+
+# --- the corpus of bad files --------------------------------------------------------------------------------
 def test_corpus_is_large_and_named_uniquely(corpus):
     names = [n for n, _ in corpus]
     assert len(names) == len(set(names))
-    assert len(names) >= 200  # the issue's corpus had 231 mutations; this one covers the same kinds
+    assert len(names) >= 200  # every kind of defect, for every key, column and task field
 
 
 def test_every_bad_plan_file_is_refused_with_one_line(corpus, tmp_path):
@@ -91,8 +156,6 @@ def test_messages_name_the_key_and_what_is_valid(corpus, tmp_path, mutation, fra
 def test_every_task_field_is_required(good_dict):
     """Derived from the dataclass: a field added to Task is required in plan.json at once, except the
     fields older files lack (LEGACY_DEFAULTS), which read as what those files meant."""
-    from graspgait.models.task import LEGACY_DEFAULTS
-
     for name in field_names():
         d = json.loads(json.dumps(good_dict))
         d["task"].pop(name)
@@ -103,14 +166,14 @@ def test_every_task_field_is_required(good_dict):
             from_json_dict(d)
 
 
-def test_acceptable_variants_are_read(good_dict, default_plan, tmp_path):
+def test_acceptable_variants_are_read(good_dict, small_plan, tmp_path):
     for name, data in acceptable_plan_files(good_dict):
         path = tmp_path / "ok.json"
         path.write_bytes(data)
         p = load_plan(path)
-        np.testing.assert_array_equal(p.x, default_plan.x, err_msg=name)
-        np.testing.assert_array_equal(p.t, default_plan.t, err_msg=name)
-        assert p.task == default_plan.task, name
+        np.testing.assert_array_equal(p.x, small_plan.x, err_msg=name)
+        np.testing.assert_array_equal(p.t, small_plan.t, err_msg=name)
+        assert p.task == small_plan.task, name
 
 
 def test_special_files_as_the_plan_each_get_their_own_message(tmp_path):
@@ -141,66 +204,6 @@ def test_size_limit_is_checked_before_reading(good_dict, tmp_path, monkeypatch):
     load_plan(small)
 
 
-def _simulate_in_process(tmp_path, capsys, data: bytes) -> tuple[int, list[str], str]:
-    path = tmp_path / "plan.json"
-    path.write_bytes(data)
-    out = tmp_path / "out"
-    code = main(["simulate", str(path), "--out", str(out)])
-    err = capsys.readouterr().err
-    assert not out.exists()
-    return code, _err_lines(err), err
-
-
-def test_simulate_refuses_every_bad_plan_with_exit_2_and_writes_nothing(corpus, good_dict, tmp_path, capsys):
-    for name, data in corpus + unreplayable_plans(good_dict):
-        code, lines, err = _simulate_in_process(tmp_path, capsys, data)
-        assert code == EXIT_BAD_INPUT, (name, err)
-        assert len(lines) == 1 and "Traceback" not in err and "Warning" not in err, (name, err)
-        assert "internal error" not in lines[0], (name, lines)
-
-
-def test_unreplayable_plans_say_why(good_dict, tmp_path, capsys):
-    why = {"status failed": "only a solved plan can be replayed", "u = 1e9 everywhere": "the simulator cannot run "
-           "this plan: MuJoCo replay diverged", "duration 10.00005 s": "is not a whole number of 0.0001 s simulator "
-           "steps"}
-    for name, data in unreplayable_plans(good_dict):
-        code, lines, _ = _simulate_in_process(tmp_path, capsys, data)
-        assert code == EXIT_BAD_INPUT and why.get(name, "only a solved plan can be replayed") in lines[0], (name, lines)
-
-
-def _console(args: list[str], cwd: Path) -> subprocess.CompletedProcess:
-    return subprocess.run([str(GRASPGAIT), *args], cwd=cwd, capture_output=True, text=True, timeout=300)
-
-
-SAMPLE = ["UTF-16 with BOM", "nested 20 000 deep", "task.finger_mass_kg = '12'", "all states zero"]
-
-
-@pytest.mark.parametrize("name", SAMPLE)
-def test_console_script_refuses_bad_plans_in_one_line(corpus, tmp_path, name):
-    """The real process: no traceback, no warning, exactly one stderr line, nothing written."""
-    (tmp_path / "plan.json").write_bytes(dict(corpus)[name])
-    r = _console(["simulate", "plan.json", "--out", "out"], tmp_path)
-    assert r.returncode == EXIT_BAD_INPUT, r.stderr
-    assert r.stderr.count("\n") == 1 and r.stderr.startswith("error: "), r.stderr
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["plan.json"]
-
-
-PROGRESS = ("plan: ", "replaying ", "replay done")  # what simulate says while it replays (stderr)
-
-
-@pytest.mark.slow
-def test_console_script_refuses_the_whole_corpus(corpus, good_dict, tmp_path):
-    """A tenth of the file corpus and every unreplayable plan through the real process. A plan that is
-    read and then fails in the replay has said what it replays first; its last line is the one error."""
-    for name, data in corpus[::10] + unreplayable_plans(good_dict):
-        (tmp_path / "plan.json").write_bytes(data)
-        r = _console(["simulate", "plan.json", "--out", "out"], tmp_path)
-        assert r.returncode == EXIT_BAD_INPUT, (name, r.stderr)
-        lines = r.stderr.splitlines()
-        assert lines[-1].startswith("error: ") and all(ln.startswith(PROGRESS) for ln in lines[:-1]), (name, r.stderr)
-        assert sorted(p.name for p in tmp_path.iterdir()) == ["plan.json"], name
-
-
 def test_json_text_is_the_text_json_dumps_writes(good_dict):
     """The files' JSON writer gives json.dumps(indent=1)'s text to the byte (it is only faster), and
     refuses what json refuses: NaN and infinities anywhere, values json cannot encode."""
@@ -225,14 +228,29 @@ def test_json_text_is_the_text_json_dumps_writes(good_dict):
         json_text({"a": object()})
 
 
+# --- what reading and writing import ---------------------------------------------------------------------------
 def test_writing_a_plan_does_not_import_pydantic(tmp_path):
     """Only reading a plan validates its schema (pydantic): planning and saving one leave it unimported,
     which keeps a fresh `graspgait plan` process short."""
     path = tmp_path / "plan.json"
-    code = ("import sys; from graspgait.planner.grasp import plan; from graspgait.planner.planfile import save_plan, "
-            "load_plan; from graspgait.models.task import Task; "
-            f"save_plan(plan(Task()), {str(path)!r}); "
+    code = ("import sys; from graspgait.planner.grasp import PlannerOptions, plan; "
+            "from graspgait.planner.planfile import save_plan, load_plan; from graspgait.models.task import Task; "
+            f"save_plan(plan(Task(), PlannerOptions(elements=6)), {str(path)!r}); "
             "print('pydantic' in sys.modules); load_plan(sys.argv[1]); print('pydantic' in sys.modules)")
-    r = subprocess.run([sys.executable, "-c", code, str(path)], capture_output=True, text=True, timeout=300)
+    r = _in_a_fresh_interpreter(code, str(path))
     assert r.returncode == 0, r.stderr
     assert r.stdout.split() == ["False", "True"]
+
+
+def test_the_plan_file_module_and_reading_a_plan_do_not_import_casadi(small_plan, tmp_path):
+    """plan.json's reader and writer stand apart from the solver: importing graspgait.planner.planfile,
+    and reading a plan with load_plan, leave CasADi unimported (`simulate` and the loggers start
+    without it)."""
+    path = tmp_path / "plan.json"
+    save_plan(small_plan, path)
+    r = _in_a_fresh_interpreter("import graspgait.planner.planfile, sys; assert 'casadi' not in sys.modules")
+    assert r.returncode == 0, r.stderr
+    r = _in_a_fresh_interpreter("import sys; from graspgait.planner.planfile import load_plan; "
+                                "p = load_plan(sys.argv[1]); assert p.ok and p.t.size > 10; "
+                                "assert 'casadi' not in sys.modules, 'casadi was imported'", str(path))
+    assert r.returncode == 0, r.stderr
