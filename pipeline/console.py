@@ -31,10 +31,10 @@ def console() -> int:
     Rerun) is skipped, and with it the moment when a signal would meet Python's default handlers.
     """
     SIGNALS.install()
-    from graspgait.models.limits import thread_caps
+    try:  # from here on a signal is the command's: every import below is inside the try
+        from graspgait.models.limits import thread_caps
 
-    os.environ.update(thread_caps())
-    try:
+        os.environ.update(thread_caps())
         from graspgait.pipeline.cli import run
 
         code = run(None)
