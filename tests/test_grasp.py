@@ -345,8 +345,9 @@ def test_landing_speed_field_validated_and_defaults_for_old_files():
 
 # --- the paper's solver -------------------------------------------------------------------------------
 AUGLAG_ELEMENTS = 8
-"""The paper's solver on a grid coarser than the default: the same NLP structure (guarded landings and
-their graded windows included) at a quarter of the size; of the coarse grids, the one it solves fastest."""
+"""Main elements per phase for the paper's solver: the default task's formulation (guarded landings and
+their graded windows included) on a grid coarser than the default 30; of the grids tried (6 to 15), the
+one it solves fastest."""
 
 
 def test_augmented_lagrangian_reaches_ipopt_solution():

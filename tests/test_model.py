@@ -11,7 +11,7 @@ import pytest
 
 from graspgait.models import mjcf
 from graspgait.models.sim_settings import SimSettings
-from graspgait.models.state import CONE_AXIS_RAD, FINGER, FINGERS, INPUT_NAMES, PHI, PHI_DOT, STATE_NAMES
+from graspgait.models.state import CONE_AXIS_RAD, FINGER, FINGERS, PHI, PHI_DOT, STATE_NAMES
 from graspgait.models.task import Task
 from graspgait.models.dynamics import finger_disk_rhs
 
