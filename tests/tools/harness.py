@@ -8,7 +8,7 @@ figures the landing and lift-off margins are derived from).
     python -m tools.harness grid   [--control tracking] [--workers K] [--json out.json]
     python -m tools.harness family --n 50 --seed 1 [...]
 
-`GRID` is a grid of 20 option sets (the default task and one or a few options changed at a time); `random_family(n, seed)` draws valid tasks over the ranges below
+`GRID` is 20 option sets across the task space; `random_family(n, seed)` draws valid tasks over the ranges below
 (every draw is reachable with `--switches auto`, so a case that fails is the pipeline's failure).
 """
 
@@ -32,7 +32,7 @@ GRID = (
     "--alpha 28 --rotation 50 --duration 8 --friction 0.6 --switches auto",
     "--alpha 16 --rotation 110 --duration 18 --inertia 1.5 --switches auto", "--alpha 24 --duration 12",
 )
-"""20 `graspgait run` option sets: each option alone, and a few combinations."""
+"""20 `graspgait run` option sets: the paper's task, single options varied, and a few combinations."""
 
 FAMILY_RANGES = {
     "alpha": (12.0, 40.0),  # deg
