@@ -78,10 +78,12 @@ class Signals:
     def _unraisable(self, unraisable) -> None:
         """Python could not raise our KeyboardInterrupt where the signal landed (a weakref callback such
         as the import system's module-lock clean-up, a __del__): instead of a traceback on stderr, the
-        signal is sent again, from a thread, until it raises in the code that runs next. Anything else
-        goes to the previous hook."""
-        if isinstance(unraisable.exc_value, KeyboardInterrupt) and self.signum is not None and not self.done:
-            if not self.redeliver:
+        signal is sent again, from a thread, until it raises in the code that runs next. While an
+        interrupt unwinds, the finalizers of objects it cut short (a library object interrupted in its
+        constructor, say) may fail in turn: that is the interrupt's doing, and the one line it prints
+        says so. Anything else goes to the previous hook."""
+        if self.signum is not None and not self.done:
+            if isinstance(unraisable.exc_value, KeyboardInterrupt) and not self.redeliver:
                 self.redeliver = True
                 import threading
 
