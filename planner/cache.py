@@ -1,4 +1,4 @@
-"""Compiled planner kernels, cached on disk: one shared library per NLP structure.
+"""Compiled planner kernels and transcription snapshots, cached on disk; only what this user wrote is used.
 
 The NLP's assembled functions (objective and constraints, gradient, Jacobian, Hessian of the
 Lagrangian, and its reverse derivative) are generated as C by CasADi, compiled once with the system's C
@@ -6,16 +6,30 @@ compiler and kept under a key of everything that defines them: the NLP's content
 rows; see `NLP.key`), the planner's code, CasADi's version and the compiler flags. A later process with
 the same structure loads the library in milliseconds.
 
-Beside the libraries, the cache keeps transcription snapshots (`graspgait.planner.snapshot`, files
-``*.nlp``): the NLP's layout, kernels and index tables, keyed by the caller's structure key, the code that builds
-problems and the Python, CasADi and numpy versions. A fresh process restores its NLP from one instead of
-transcribing the problem again (`graspgait.planner.reuse`).
+Beside the libraries, the cache keeps transcription snapshots (`graspgait.planner.snapshot`): the NLP's
+index tables and the rows its de-duplication kept, as numpy arrays and JSON (no pickle, no code), keyed
+by the caller's structure key, the code that builds problems and the Python, CasADi and numpy versions.
+A fresh process restores its NLP from one instead of transcribing the problem again
+(`graspgait.planner.reuse`).
 
-Where: ``$GRASPGAIT_CACHE`` if set, else the platform's cache folder (``$XDG_CACHE_HOME/graspgait`` or
-``~/.cache/graspgait`` on Linux, ``~/Library/Caches/graspgait`` on macOS, ``%LOCALAPPDATA%\\graspgait\\Cache``
-on Windows). Writes are atomic (a temporary file, then a rename), so two processes that fill the cache
-at once both end with a complete library. ``GRASPGAIT_COMPILE=0`` turns compilation off; without a
-C compiler (``$CC``, else gcc, cc or clang on PATH) the planner silently uses its uncompiled kernels.
+Trust (docs/formats.md, "The compiled-kernel cache"):
+- The folder is created with mode 0700. A folder that is not owned by this user, or that group or others
+  may write (or whose parents others may write, unless sticky like /tmp), is not used at all: the planner
+  runs without the cache (uncompiled kernels, no snapshots) and says why in one line.
+- Every entry is a regular file owned by this user and not writable by group or others, and its record
+  (``<key>.json``, ``t<key>.json``) gives its SHA-256: the bytes are hashed before they are used, a
+  library before it is loaded (dlopen runs code). A damaged, truncated, foreign or unrecorded entry is
+  rebuilt, never used, with one warning line.
+- `clear` removes only names the cache makes and refuses a folder that holds anything else.
+- A compile builds in ``.build-<host>-<pid>-<random>``; one killed on the way (kill -9) is removed by the
+  next process that uses the cache (its process is gone, or it is older than a compile may take).
+
+Where: ``$GRASPGAIT_CACHE`` if set (an empty value is an error), else the platform's cache folder
+(``$XDG_CACHE_HOME/graspgait`` or ``~/.cache/graspgait`` on Linux, ``~/Library/Caches/graspgait`` on
+macOS, ``%LOCALAPPDATA%\\graspgait\\Cache`` on Windows). Writes are atomic (a temporary file, then a
+rename), so two processes that fill the cache at once both end with a complete entry.
+``GRASPGAIT_COMPILE=0`` turns compilation off; without a C compiler (``$CC``, else gcc, cc or clang on
+PATH) the planner silently uses its uncompiled kernels.
 """
 
 from __future__ import annotations
@@ -26,7 +40,10 @@ import hashlib
 import json
 import logging
 import os
+import re
 import shutil
+import socket
+import stat
 import sys
 import time
 from pathlib import Path
@@ -43,11 +60,35 @@ CFLAGS = ("-O2", "-fPIC", "-shared")
 FUNCTIONS = ("gg_nlp", "gg_grad_f", "gg_jac_g", "gg_hess_l", "adj1_gg_nlp")
 """The functions a library holds (`NLP._assemble`)."""
 COMPILE_TIMEOUT_S = 600
+STALE_AFTER_S = 2 * COMPILE_TIMEOUT_S
+"""A build folder or temporary file older than this is left over from a process that died (a compile
+is stopped after COMPILE_TIMEOUT_S), whatever its process id says."""
 _SUFFIX = ".dll" if sys.platform == "win32" else ".so"
-SNAPSHOT_SUFFIX = ".nlp"
-"""Transcription snapshots (`graspgait.planner.snapshot`): a fresh process loads one instead of building
-the NLP."""
+SNAPSHOT_SUFFIX = ".npz"
+"""Transcription snapshots (`graspgait.planner.snapshot`): numpy arrays, read with allow_pickle=False."""
+LEGACY_SNAPSHOT_SUFFIX = ".nlp"
+"""Snapshots of earlier versions (pickles): never read; `clear` removes them."""
+LIBRARY_RECORD = "graspgait.kernel-library/2"
+SNAPSHOT_RECORD = "graspgait.snapshot-record/1"
+RECORD_MAX_BYTES = 1 << 20
+"""A record (``*.json``) larger than this is not one of ours."""
 _OFF = ("0", "no", "false", "off")
+_SAFE_MODE_BITS = stat.S_IWGRP | stat.S_IWOTH
+
+# Every name the cache makes (`clear` removes these and nothing else)
+_LIB_RE = re.compile(r"^[0-9a-f]{32}" + re.escape(_SUFFIX) + "$")
+_LIB_RECORD_RE = re.compile(r"^[0-9a-f]{32}\.json$")
+_SNAP_RE = re.compile(r"^t[0-9a-f]{31}\.npz$")
+_SNAP_RECORD_RE = re.compile(r"^t[0-9a-f]{31}\.json$")
+_LEGACY_SNAP_RE = re.compile(r"^t[0-9a-f]{31}\.nlp$")
+_ENTRY_RES = (_LIB_RE, _LIB_RECORD_RE, _SNAP_RE, _SNAP_RECORD_RE, _LEGACY_SNAP_RE)
+_TEMP_RE = re.compile(r"^\.(?P<name>[^/]+)\.[0-9a-f]{12}\.tmp$")  # models.files.atomic_path
+_LIB_TEMP_RE = re.compile(r"^\.[0-9a-f]{32}\.[0-9a-f]{12}" + re.escape(_SUFFIX) + "$")  # a compile's last step
+_BUILD_RE = re.compile(r"^\.build-(?:(?P<host>[0-9a-f]{8})-(?P<pid>[0-9]{1,10})-)?[a-z0-9_]{8}$")
+
+
+class CacheError(ValueError):
+    """The cache cannot be used as configured (an empty GRASPGAIT_CACHE), or `clear` refuses a folder."""
 
 
 def _source_hash(files) -> str:
@@ -72,36 +113,23 @@ def problem_code_version() -> str:
 
 def snapshot_key(structure: str) -> str:
     """The cache key of a transcription snapshot: the caller's structure key (its repr), the code that
-    builds problems, and the versions of Python, CasADi and numpy (the snapshot is a pickle)."""
+    builds problems, and the versions of Python, CasADi and numpy."""
     import numpy as np
 
     parts = (structure, problem_code_version(), "%d.%d" % sys.version_info[:2], ca.__version__, np.__version__)
     return "t" + hashlib.sha256("|".join(parts).encode()).hexdigest()[:31]
 
 
-def load_snapshot(key: str) -> bytes | None:
-    """The snapshot bytes stored under `key`, or None (also when the file cannot be read)."""
-    try:
-        return (cache_dir() / f"{key}{SNAPSHOT_SUFFIX}").read_bytes()
-    except OSError:
-        return None
-
-
-def store_snapshot(key: str, data: bytes) -> None:
-    """Store snapshot bytes under `key` atomically; a cache that cannot be written is skipped (logged)."""
-    try:
-        folder = cache_dir()
-        folder.mkdir(parents=True, exist_ok=True)
-        atomic_write_bytes(folder / f"{key}{SNAPSHOT_SUFFIX}", data)
-    except OSError as e:
-        log.info("the transcription cache in %s cannot be written (%s)", cache_dir(), e)
-
-
-def cache_dir() -> Path:
-    """The folder of compiled kernels: $GRASPGAIT_CACHE, else the platform's cache folder."""
+# --- where, and whether it can be trusted ------------------------------------------------------------------
+def check_env() -> None:
+    """Raise CacheError if GRASPGAIT_CACHE is set but empty (the command line checks it first)."""
     env = os.environ.get("GRASPGAIT_CACHE")
-    if env:
-        return Path(env).expanduser()
+    if env is not None and not env.strip():
+        raise CacheError("GRASPGAIT_CACHE is set but empty: give the cache a folder, or unset it for the default "
+                         f"({_default_dir()})")
+
+
+def _default_dir() -> Path:
     if sys.platform == "win32":
         return Path(os.environ.get("LOCALAPPDATA", Path.home() / "AppData" / "Local")) / "graspgait" / "Cache"
     if sys.platform == "darwin":
@@ -110,6 +138,195 @@ def cache_dir() -> Path:
     return (Path(xdg) if xdg and Path(xdg).is_absolute() else Path.home() / ".cache") / "graspgait"
 
 
+def cache_dir() -> Path:
+    """The folder of the cache: $GRASPGAIT_CACHE, else the platform's cache folder.
+
+    Raises:
+        CacheError: GRASPGAIT_CACHE is set but empty (it is not taken for the current folder).
+    """
+    check_env()
+    env = os.environ.get("GRASPGAIT_CACHE")
+    return Path(env).expanduser() if env else _default_dir()
+
+
+def _uid() -> int | None:
+    return os.geteuid() if hasattr(os, "geteuid") else None
+
+
+def _mode_problem(st: os.stat_result, what: str) -> str | None:
+    """Why an entry or folder with this stat is not ours to trust, or None."""
+    uid = _uid()
+    if uid is None:  # Windows: no owners or modes to check
+        return None
+    if st.st_uid != uid:
+        return f"{what} is owned by uid {st.st_uid}, not by this user (uid {uid})"
+    if st.st_mode & _SAFE_MODE_BITS:
+        return f"{what} is writable by {'others' if st.st_mode & stat.S_IWOTH else 'its group'} " \
+               f"(mode {stat.S_IMODE(st.st_mode):04o})"
+    return None
+
+
+def folder_problem(folder: Path) -> str | None:
+    """Why the cache folder cannot be trusted (it exists), or None: it must be a directory owned by this
+    user that group and others cannot write, under parents that only root or this user can change (a
+    sticky world-writable parent such as /tmp is fine)."""
+    uid = _uid()
+    try:
+        st = os.stat(folder)
+    except OSError as e:
+        return f"it cannot be read ({e.strerror})"
+    if not stat.S_ISDIR(st.st_mode):
+        return "it is not a directory"
+    if uid is None:
+        return None
+    why = _mode_problem(st, "it")
+    if why:
+        return why
+    real = Path(os.path.realpath(folder))
+    for parent in real.parents:
+        try:
+            pst = os.stat(parent)
+        except OSError as e:
+            return f"its parent {str(parent)!r} cannot be read ({e.strerror})"
+        if pst.st_uid not in (0, uid):
+            return f"its parent {str(parent)!r} is owned by uid {pst.st_uid} (only root or this user may own it)"
+        if pst.st_mode & _SAFE_MODE_BITS and not pst.st_mode & stat.S_ISVTX:
+            return (f"its parent {str(parent)!r} is writable by group or others and not sticky (mode "
+                    f"{stat.S_IMODE(pst.st_mode):04o}): another user could replace the cache")
+    return None
+
+
+_SAID: set[str] = set()
+_CLEANED: set[str] = set()
+
+
+def _warn_once(text: str) -> None:
+    if text not in _SAID:
+        _SAID.add(text)
+        log.warning(text)
+
+
+def trusted_dir(create: bool = True) -> Path | None:
+    """The cache folder if this process may use it (created 0700 if missing and `create`), else None:
+    one warning line says why (once per process)."""
+    folder = cache_dir()
+    if not os.path.lexists(folder):
+        if not create:
+            return None
+        try:
+            folder.parent.mkdir(parents=True, exist_ok=True)
+            os.mkdir(folder, 0o700)
+            os.chmod(folder, 0o700)
+        except FileExistsError:
+            pass
+        except OSError as e:
+            _warn_once(f"the planner cache {str(folder)!r} cannot be created ({e.strerror}); planning without it")
+            return None
+    why = folder_problem(folder)
+    if why:
+        _warn_once(f"the planner cache {str(folder)!r} is not used: {why}; planning without it (uncompiled "
+                   f"kernels, no snapshots). Use a folder of your own: chmod 700 it, or set GRASPGAIT_CACHE")
+        return None
+    if str(folder) not in _CLEANED:
+        _CLEANED.add(str(folder))
+        clean_stale(folder)
+    return folder
+
+
+def _entry_problem(path: Path) -> str | None:
+    """Why an existing cache entry cannot be used (not a regular file, not ours, writable by others)."""
+    try:
+        st = os.lstat(path)
+    except OSError as e:
+        return f"cannot be read ({e.strerror})"
+    if not stat.S_ISREG(st.st_mode):
+        return "is not a regular file"
+    return _mode_problem(st, "it")
+
+
+def _read_entry(path: Path, limit: int | None = None) -> bytes:
+    """The bytes of a cache entry, after the ownership check (ValueError says why not)."""
+    why = _entry_problem(path)
+    if why:
+        raise ValueError(why)
+    with open(path, "rb") as f:
+        data = f.read() if limit is None else f.read(limit + 1)
+    if limit is not None and len(data) > limit:
+        raise ValueError(f"is larger than {limit} bytes")
+    return data
+
+
+def _record_text(doc: dict) -> str:
+    """A record as stored: its fields, then the SHA-256 of their canonical text (`record_sha256`)."""
+    body = {k: v for k, v in doc.items() if k != "record_sha256"}
+    digest = hashlib.sha256(json.dumps(body, sort_keys=True).encode()).hexdigest()
+    return json.dumps({**body, "record_sha256": digest}, indent=1, sort_keys=True) + "\n"
+
+
+def _read_record(path: Path, fmt: str) -> dict:
+    """A record (JSON) of this format whose own hash holds (ValueError says why not)."""
+    data = _read_entry(path, RECORD_MAX_BYTES)
+    try:
+        doc = json.loads(data.decode("utf-8"))
+    except (UnicodeDecodeError, ValueError):
+        raise ValueError("is not a JSON record") from None
+    if not isinstance(doc, dict) or doc.get("format") != fmt:
+        raise ValueError(f"is not a {fmt} record")
+    if _record_text(doc) != data.decode("utf-8"):
+        raise ValueError("does not match its own hash (damaged)")
+    return doc
+
+
+def _sha256(data: bytes) -> str:
+    return hashlib.sha256(data).hexdigest()
+
+
+def _build_prefix() -> str:
+    host = hashlib.sha256(socket.gethostname().encode()).hexdigest()[:8]
+    return f".build-{host}-{os.getpid()}-"
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except (PermissionError, OverflowError, ValueError):
+        return True
+    return True
+
+
+def clean_stale(folder: Path) -> int:
+    """Remove what processes that died left in the cache: build folders whose process (on this host) is
+    gone or that are older than STALE_AFTER_S, and temporary files older than that. Returns the count."""
+    host = _build_prefix().split("-")[1]
+    now = time.time()
+    n = 0
+    try:
+        names = os.listdir(folder)
+    except OSError:
+        return 0
+    for name in names:
+        path = folder / name
+        try:
+            st = os.lstat(path)
+        except OSError:
+            continue
+        old = now - st.st_mtime > STALE_AFTER_S
+        m = _BUILD_RE.match(name)
+        if m and stat.S_ISDIR(st.st_mode):
+            dead = m.group("host") == host and not _alive(int(m.group("pid")))
+            if old or dead:
+                shutil.rmtree(path, ignore_errors=True)
+                n += 1
+        elif (_TEMP_RE.match(name) or _LIB_TEMP_RE.match(name)) and stat.S_ISREG(st.st_mode) and old:
+            with contextlib.suppress(OSError):
+                os.unlink(path)
+                n += 1
+    return n
+
+
+# --- compile flags and keys ---------------------------------------------------------------------------------
 def compile_enabled(flag: bool | None = None) -> bool:
     """Whether to compile: an explicit flag wins, else GRASPGAIT_COMPILE (default on)."""
     if flag is not None:
@@ -135,8 +352,71 @@ def library_key(nlp_key: str) -> str:
     return h.hexdigest()[:32]
 
 
+# --- transcription snapshots -------------------------------------------------------------------------------
+def load_snapshot(key: str) -> bytes | None:
+    """The snapshot bytes stored under `key` (their hash checked against `t<key>.json`), or None: none
+    stored, or one that cannot be trusted (one warning line; the caller transcribes again and stores a
+    new one)."""
+    folder = trusted_dir()
+    if folder is None:
+        return None
+    data_path, record_path = folder / f"{key}{SNAPSHOT_SUFFIX}", folder / f"{key}.json"
+    if not os.path.lexists(data_path):
+        return None
+    try:
+        if not os.path.lexists(record_path):
+            raise ValueError("has no record (t<key>.json)")
+        record = _read_record(record_path, SNAPSHOT_RECORD)
+        if record.get("key") != key:
+            raise ValueError(f"its record names another entry ({str(record.get('key'))[:40]!r})")
+        data = _read_entry(data_path)
+        if len(data) != record.get("bytes") or _sha256(data) != record.get("sha256"):
+            raise ValueError("does not match the SHA-256 its record gives (damaged or replaced)")
+        return data
+    except (OSError, ValueError) as e:
+        _warn_once(f"transcription snapshot {str(data_path)!r} is not used: it {e}; transcribing again")
+        return None
+
+
+def store_snapshot(key: str, data: bytes, describe: dict | None = None) -> None:
+    """Store snapshot bytes under `key` with their record, atomically; a cache that cannot be written is
+    skipped (logged)."""
+    folder = trusted_dir()
+    if folder is None:
+        return
+    record = {"format": SNAPSHOT_RECORD, "key": key, "bytes": len(data), "sha256": _sha256(data),
+              "created_unix_s": int(time.time()), "structure": describe or {}}
+    try:
+        atomic_write_bytes(folder / f"{key}{SNAPSHOT_SUFFIX}", data)
+        atomic_write_text(folder / f"{key}.json", _record_text(record))
+    except OSError as e:
+        log.info("the transcription cache in %s cannot be written (%s)", folder, e)
+
+
+# --- compiled libraries ------------------------------------------------------------------------------------
 def _load(path: Path) -> dict:
     return {name: ca.external(name, str(path)) for name in FUNCTIONS}
+
+
+def _verified_library(key: str, folder: Path) -> Path | None:
+    """The library of `key` if its bytes match its record (checked before anything loads it), else None
+    (one warning line when one is there but cannot be trusted)."""
+    lib, record_path = folder / f"{key}{_SUFFIX}", folder / f"{key}.json"
+    if not os.path.lexists(lib):
+        return None
+    try:
+        if not os.path.lexists(record_path):
+            raise ValueError("has no record (<key>.json)")
+        record = _read_record(record_path, LIBRARY_RECORD)
+        if record.get("key") != key:
+            raise ValueError(f"its record names another library ({str(record.get('key'))[:40]!r})")
+        data = _read_entry(lib)
+        if len(data) != record.get("bytes") or _sha256(data) != record.get("sha256"):
+            raise ValueError("does not match the SHA-256 its record gives (damaged, truncated or replaced)")
+        return lib
+    except (OSError, ValueError) as e:
+        _warn_once(f"cached kernel library {str(lib)!r} is not loaded: it {e}; compiling it again")
+        return None
 
 
 def load_or_compile(nlp_key: str, assemble: Callable[[], dict], progress: Callable[[str], None] | None = None,
@@ -145,21 +425,27 @@ def load_or_compile(nlp_key: str, assemble: Callable[[], dict], progress: Callab
 
     Args:
         nlp_key: `NLP.key`.
-        assemble: builds the functions to compile (`NLP._assemble`), called only on a cache miss.
+        assemble: builds the functions to compile (`NLP._assemble`), called only on a cache miss; what it
+            raises propagates (it is not a compiler failure).
         progress: told, in one line, when a compile starts (it takes seconds).
         describe: a readable summary of the structure, stored beside the library.
 
     Returns:
-        (functions or None, event): event is "hit", "compiled", "no-compiler" or "failed: ...".
+        (functions or None, event): event is "hit", "compiled", "no-compiler", "no-cache" (the folder
+        cannot be trusted) or "failed: ...".
     """
+    folder = trusted_dir()
+    if folder is None:
+        return None, "no-cache"
     key = library_key(nlp_key)
-    folder = cache_dir()
-    lib = folder / f"{key}{_SUFFIX}"
-    if lib.is_file():
+    lib = _verified_library(key, folder)
+    if lib is not None:
         try:
             return _load(lib), "hit"
-        except Exception as e:  # a damaged file: compile it again
-            log.warning("cached kernel library %s cannot be loaded (%s); compiling it again", lib, e)
+        except Exception as e:  # verified yet not loadable (another CasADi build): compile it again
+            log.warning("cached kernel library %s cannot be loaded (%s); compiling it again", lib,
+                        str(e).splitlines()[0] if str(e) else type(e).__name__)
+    lib = folder / f"{key}{_SUFFIX}"
     cc = compiler()
     if cc is None:
         log.info("no C compiler found: using the uncompiled planner kernels")
@@ -168,14 +454,13 @@ def load_or_compile(nlp_key: str, assemble: Callable[[], dict], progress: Callab
     import subprocess
     import tempfile
 
+    fns = assemble()
     say = progress or (lambda _m: None)
     say(f"compiling the planner's kernels for this problem structure with {Path(cc).name} "
         f"(once, a few seconds; cached in {folder})")
     t0 = time.perf_counter()
     try:
-        folder.mkdir(parents=True, exist_ok=True)
-        fns = assemble()
-        with tempfile.TemporaryDirectory(dir=folder, prefix=".build-") as tmp:
+        with tempfile.TemporaryDirectory(dir=folder, prefix=_build_prefix()) as tmp:
             cg = ca.CodeGenerator(f"k{key}.c")
             for name in FUNCTIONS:
                 cg.add(fns[name])
@@ -186,55 +471,96 @@ def load_or_compile(nlp_key: str, assemble: Callable[[], dict], progress: Callab
                                timeout=COMPILE_TIMEOUT_S)
             if r.returncode != 0:
                 raise RuntimeError(f"{Path(cc).name} exited {r.returncode}: {r.stderr.strip()[-300:]}")
+            data = out.read_bytes()
+            os.chmod(out, 0o700)
             # a unique name beside the target, then one rename: readers see no half-written library
             final_tmp = folder / f".{key}.{secrets.token_hex(6)}{_SUFFIX}"
             shutil.move(str(out), final_tmp)
             os.replace(final_tmp, lib)
         compile_s = time.perf_counter() - t0
-        meta = {"key": key, "nlp_key": nlp_key, "code_version": CODE_VERSION, "casadi": ca.__version__,
-                "compiler": Path(cc).name, "cflags": list(CFLAGS), "compile_s": round(compile_s, 3),
-                "created_unix_s": int(time.time()), "structure": describe or {}}
-        atomic_write_text(folder / f"{key}.json", json.dumps(meta, indent=1) + "\n")
+        record = {"format": LIBRARY_RECORD, "key": key, "nlp_key": nlp_key, "code_version": CODE_VERSION,
+                  "casadi": ca.__version__, "compiler": Path(cc).name, "cflags": list(CFLAGS),
+                  "compile_s": round(compile_s, 3), "created_unix_s": int(time.time()), "bytes": len(data),
+                  "sha256": _sha256(data), "structure": describe or {}}
+        atomic_write_text(folder / f"{key}.json", _record_text(record))
         return _load(lib), "compiled"
     except Exception as e:  # no working compiler after all: the uncompiled kernels do the same work
-        log.warning("compiling the planner kernels failed (%s); using the uncompiled kernels", e)
+        log.warning("compiling the planner kernels failed (%s); using the uncompiled kernels",
+                    str(e).splitlines()[0] if str(e) else type(e).__name__)
         return None, f"failed: {str(e).splitlines()[0][:200] if str(e) else type(e).__name__}"
 
 
+# --- what it holds, and emptying it ------------------------------------------------------------------------
+def _classify(folder: Path) -> tuple[list[Path], list[str]]:
+    """(paths the cache made, names of everything else) in the folder."""
+    ours, foreign = [], []
+    for name in sorted(os.listdir(folder)):
+        path = folder / name
+        try:
+            st = os.lstat(path)
+        except OSError:
+            continue
+        regular, directory = stat.S_ISREG(st.st_mode), stat.S_ISDIR(st.st_mode)
+        temp = _TEMP_RE.match(name)
+        if regular and (any(r.match(name) for r in _ENTRY_RES) or _LIB_TEMP_RE.match(name)
+                        or (temp and any(r.match(temp.group("name")) for r in _ENTRY_RES))):
+            ours.append(path)
+        elif directory and _BUILD_RE.match(name):
+            ours.append(path)
+        else:
+            foreign.append(name + ("/" if directory else ""))
+    return ours, foreign
+
+
 def info() -> dict:
-    """What the cache holds: its folder, and per library its key, size, age and structure."""
+    """What the cache holds: its folder, whether it is used (and why not), per library its key, size, age
+    and structure, the snapshots, and how many entries are not the cache's."""
     folder = cache_dir()
-    entries = []
-    if folder.is_dir():
-        for lib in sorted(folder.glob(f"*{_SUFFIX}")):
-            if lib.name.startswith("."):
-                continue
-            meta = {}
-            with contextlib.suppress(OSError, ValueError):
-                meta = json.loads((folder / f"{lib.stem}.json").read_text())
-            entries.append({"key": lib.stem, "bytes": lib.stat().st_size, "structure": meta.get("structure", {}),
-                            "compile_s": meta.get("compile_s"), "created_unix_s": meta.get("created_unix_s"),
-                            "casadi": meta.get("casadi"), "current": meta.get("code_version") == CODE_VERSION})
-    snaps = [f.stat().st_size for f in folder.glob(f"*{SNAPSHOT_SUFFIX}") if not f.name.startswith(".")] \
-        if folder.is_dir() else []
-    return {"folder": str(folder), "compiler": compiler(), "compile_enabled": compile_enabled(),
-            "libraries": entries, "transcriptions": len(snaps),
-            "bytes": sum(e["bytes"] for e in entries) + sum(snaps)}
+    entries, snaps, foreign, problem = [], [], [], None
+    if os.path.lexists(folder):
+        problem = folder_problem(folder)
+        if problem is None:
+            ours, foreign = _classify(folder)
+            for lib in (p for p in ours if _LIB_RE.match(p.name)):
+                record = {}
+                with contextlib.suppress(OSError, ValueError):
+                    record = _read_record(folder / f"{lib.name[:-len(_SUFFIX)]}.json", LIBRARY_RECORD)
+                entries.append({"key": lib.name[:-len(_SUFFIX)], "bytes": lib.stat().st_size,
+                                "structure": record.get("structure", {}), "compile_s": record.get("compile_s"),
+                                "created_unix_s": record.get("created_unix_s"), "casadi": record.get("casadi"),
+                                "current": record.get("code_version") == CODE_VERSION})
+            snaps = [p.stat().st_size for p in ours if _SNAP_RE.match(p.name) or _LEGACY_SNAP_RE.match(p.name)]
+    return {"folder": str(folder), "used": problem is None, "problem": problem, "compiler": compiler(),
+            "compile_enabled": compile_enabled(), "libraries": entries, "transcriptions": len(snaps),
+            "foreign": foreign, "bytes": sum(e["bytes"] for e in entries) + sum(snaps)}
 
 
-def clear() -> int:
-    """Remove every cached library (and its description) and transcription snapshot; returns how many
-    libraries were removed."""
+def clear() -> tuple[int, int]:
+    """Remove every entry the cache made (libraries and their records, snapshots, leftovers of
+    interrupted writes and compiles); returns (libraries, snapshots) removed.
+
+    Raises:
+        CacheError: the folder holds anything whose name the cache does not make (nothing is removed then),
+            or it cannot be trusted (not this user's, or writable by others).
+    """
     folder = cache_dir()
-    n = 0
-    if not folder.is_dir():
-        return 0
-    for f in folder.iterdir():
-        if f.suffix in (_SUFFIX, ".json", SNAPSHOT_SUFFIX) or f.name.startswith("."):
-            if f.is_dir():
-                shutil.rmtree(f, ignore_errors=True)
-                continue
-            n += f.suffix == _SUFFIX and not f.name.startswith(".")
-            with contextlib.suppress(FileNotFoundError):
-                f.unlink()
-    return n
+    if not os.path.lexists(folder):
+        return 0, 0
+    problem = folder_problem(folder)
+    if problem:
+        raise CacheError(f"cache clear: {str(folder)!r} is not this user's cache ({problem}); nothing removed")
+    ours, foreign = _classify(folder)
+    if foreign:
+        shown = ", ".join(repr(n) for n in foreign[:3]) + (f" and {len(foreign) - 3} more" if len(foreign) > 3 else "")
+        raise CacheError(f"cache clear: {str(folder)!r} holds {shown}, which the cache did not write; nothing "
+                         f"removed (is GRASPGAIT_CACHE the folder you meant?)")
+    libs = snaps = 0
+    for path in ours:
+        if path.is_dir() and not path.is_symlink():
+            shutil.rmtree(path, ignore_errors=True)
+            continue
+        with contextlib.suppress(FileNotFoundError):
+            path.unlink()
+        libs += bool(_LIB_RE.match(path.name))
+        snaps += bool(_SNAP_RE.match(path.name) or _LEGACY_SNAP_RE.match(path.name))
+    return libs, snaps

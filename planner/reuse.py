@@ -4,7 +4,8 @@ A problem family whose constants are all NLP parameters has one NLP per *structu
 NLP's variables and rows: for the grasp gait, the switch count, grid, transcription and constraint set).
 `transcribed` keeps the most recently used ones in this process, with their built solvers, and restores
 a structure's NLP from its snapshot in the disk cache (`graspgait.planner.cache`) instead of transcribing
-the problem again; the first build of a structure stores one.
+the problem again; the first build of a structure stores one. A snapshot is data (index tables and kept
+rows, `graspgait.planner.snapshot`) whose hash the cache checks before it is read.
 """
 
 from __future__ import annotations
@@ -62,7 +63,7 @@ def transcribed(structure: tuple, build: Callable[[], Problem], transcription: s
     if nlp is None:
         nlp = NLP(problem, Transcription(transcription), assembly=how, progress=progress)
         if stored:
-            cache.store_snapshot(snap_key, snapshot.snapshot(nlp))
+            cache.store_snapshot(snap_key, snapshot.snapshot(nlp), describe={"structure": repr(key)})
     with _LOCK:
         _NLPS[key] = nlp
         while len(_NLPS) > SOLVER_CACHE_SIZE:
@@ -73,13 +74,13 @@ def transcribed(structure: tuple, build: Callable[[], Problem], transcription: s
 def _restored(problem: Problem, snap_key: str, progress) -> NLP | None:
     """The NLP of `problem` from the disk cache's snapshot of its structure, or None (none stored, or one
     that cannot be used: it is then built again and the snapshot replaced)."""
-    blob = cache.load_snapshot(snap_key)
+    blob = cache.load_snapshot(snap_key)  # None also when it cannot be trusted (it says why, once)
     if blob is None:
         return None
     try:
         return snapshot.restore(problem, blob, progress=progress)
     except ValueError as e:
-        log.warning("transcription snapshot unusable (%s); transcribing again", e)
+        log.warning("transcription snapshot %s unusable (%s); transcribing again", snap_key, e)
         return None
 
 

@@ -54,7 +54,7 @@ class _Group:
 
     name: str  # e.g. "D1.collocation" (phase.constraint), "initial_state", "phase_duration"
     phase: int | None  # phase index (None: not tied to one phase)
-    fn: ca.Function
+    fn: ca.Function | None  # None in an NLP restored from a snapshot until a kernel is needed (`NLP._kernels`)
     widx: np.ndarray  # (n, nv) int, indices into w
     c: np.ndarray  # (n, nc) float
     keep: np.ndarray  # (n, nr) bool
@@ -67,27 +67,13 @@ class _Group:
     def n(self) -> int:
         return self.widx.shape[0]
 
-    # A snapshot keeps the kernel serialized, deserialized on first use: with compiled functions a
-    # restored NLP never calls it, so a restore pays no deserialization for it.
-    def __getstate__(self) -> dict:
-        state = dict(self.__dict__)
-        state["fn"] = state["fn"].serialize() if "fn" in state else state.pop("_fn_serialized")
-        return state
-
-    def __setstate__(self, state: dict) -> None:
-        state = dict(state)
-        state["_fn_serialized"] = state.pop("fn")
-        self.__dict__.update(state)
-
-    def __getattr__(self, name: str):
-        if name == "fn" and "_fn_serialized" in self.__dict__:
-            self.fn = ca.Function.deserialize(self.__dict__.pop("_fn_serialized"))
-            return self.fn
-        raise AttributeError(name)
-
     @property
     def nr(self) -> int:
         return self.eq.size
+
+
+class StaleTablesError(ValueError):
+    """Tables restored from a snapshot that the problem's own kernels do not reproduce."""
 
 
 def _sx(value) -> ca.SX:
@@ -134,6 +120,86 @@ class NLP:
         self.restored = False  # True: from a snapshot (`restore`), not built here
         self.build_time_s = time.perf_counter() - t0
         self.setup_time_s = 0.0
+
+    @classmethod
+    def from_tables(cls, problem: Problem, transcription: Transcription, key: str, groups: Sequence[dict],
+                    compile: bool | None = None, progress: Callable[[str], None] | None = None) -> "NLP":
+        """The NLP of `problem` from the tables a transcription of its structure derived (a snapshot,
+        `graspgait.planner.snapshot`): per group its name, phase, cost flag and arrays (widx, c, keep,
+        eq, tau, points), and the content key. The layout, the bounds and the export helpers are built
+        from the problem again (milliseconds); the kernels only when something needs them (`_kernels`:
+        with compiled functions, never), and then they must give the same tables and key.
+
+        Raises:
+            ValueError: the tables do not fit the problem (variables, rows, shapes).
+        """
+        t0 = time.perf_counter()
+        nlp = cls.__new__(cls)
+        nlp.problem, nlp.transcription, nlp.assembly = problem, transcription, "kernels"
+        nlp._progress, nlp._compile = progress, compile
+        nlp.p_sym = problem.p
+        nlp.np = nlp.p_sym.numel()
+        nlp._layout()
+        nlp.f_phase, nlp.z_phase = [], []
+        for j in range(len(problem.phases)):
+            nlp._phase_functions(j)
+        nlp._groups = []
+        for d in groups:
+            widx, c, keep, eq, tau = (d[k] for k in ("widx", "c", "keep", "eq", "tau"))
+            n = widx.shape[0]
+            points = None if d["points"] is None else [int(v) for v in d["points"]]
+            shapes_ok = (widx.ndim == 2 and c.ndim == 2 and keep.ndim == 2 and eq.ndim == 1 and tau.ndim == 1
+                         and c.shape[0] == n and keep.shape == (n, eq.size) and tau.size == n
+                         and (points is None or len(points) == n)
+                         and (d["phase"] is None or 0 <= d["phase"] < len(problem.phases)))
+            if not shapes_ok or (widx.size and not (0 <= widx.min() and widx.max() < nlp.nw)):
+                raise ValueError(f"the NLP snapshot's group {d['name']!r} does not fit the problem")
+            nlp._groups.append(_Group(d["name"], d["phase"], None, widx, c, keep, eq, tau, points, d["has_cost"]))
+        nlp._index_rows()
+        nlp._bounds_functions()
+        nlp.key = key
+        nlp._functions, nlp._solvers = None, {}
+        nlp.compiled, nlp.cache_event, nlp.restored = False, "none", True
+        nlp.build_time_s, nlp.setup_time_s = time.perf_counter() - t0, 0.0
+        return nlp
+
+    def _kernels(self) -> None:
+        """Give every group its kernel (an NLP restored from tables has none until one is needed): the
+        problem's kernels are built again, and must give the restored tables and content key.
+
+        Raises:
+            StaleTablesError: they do not (the NLP is then transcribed again by `functions`).
+        """
+        if all(g.fn is not None for g in self._groups):
+            return
+        scratch = NLP.__new__(NLP)
+        scratch.problem, scratch.transcription, scratch.assembly = self.problem, self.transcription, self.assembly
+        scratch.p_sym, scratch.np = self.p_sym, self.np
+        scratch._layout()
+        scratch._groups = []
+        scratch._build_groups()
+        if len(scratch._groups) != len(self._groups):
+            raise StaleTablesError(f"{len(self._groups)} groups restored, the problem gives {len(scratch._groups)}")
+        for g, s in zip(self._groups, scratch._groups):
+            same = (g.name == s.name and g.phase == s.phase and g.has_cost == s.has_cost and g.points == s.points
+                    and all(np.array_equal(getattr(g, a), getattr(s, a)) for a in ("widx", "c", "eq", "tau")))
+            if not same or g.keep.shape != s.keep.shape:
+                raise StaleTablesError(f"group {g.name!r} differs from the problem's")
+        fns = [s.fn for s in scratch._groups]
+        for g, fn in zip(self._groups, fns):
+            g.fn = fn
+        key = self._content_key()
+        if key != self.key:
+            for g in self._groups:
+                g.fn = None
+            raise StaleTablesError("its content key differs from the problem's")
+
+    def _transcribe_again(self, why: str) -> None:
+        """Replace restored tables that do not fit the problem by a transcription of it (one warning)."""
+        log.warning("transcription snapshot does not match its problem (%s); transcribing again", why)
+        fresh = NLP(self.problem, self.transcription, self.assembly, self._compile, self._progress)
+        keep = {"_solvers": {}, "_functions": None}
+        self.__dict__.update({**fresh.__dict__, **keep})
 
     # --- layout -------------------------------------------------------------------------------------
     def _layout(self):
@@ -250,6 +316,14 @@ class NLP:
             z, seg = ca.vec(_sx(ph.outputs(x, u))), [x, u]
         return seg, x, u, z
 
+    def _phase_functions(self, j: int) -> None:
+        """Numeric helpers of phase j for export: z and ẋ at points from (x, u, free z, p)."""
+        seg, x, u, z = self._point_block(j, "")
+        F = ca.vec(_sx(self.problem.phases[j].dynamics(x, u, z)))
+        free_z = seg[2] if len(seg) == 3 else ca.SX(0, 1)
+        self.f_phase.append(ca.Function(f"xdot_{j}", [x, u, free_z, self.p_sym], [F]))
+        self.z_phase.append(ca.Function(f"z_{j}", [x, u, free_z, self.p_sym], [z]))
+
     def _point_widx(self, j: int, k: np.ndarray) -> np.ndarray:
         """(len(k), n_point_vars) w indices of points k of phase j, in _point_block order."""
         parts = [self.xi[j][:, k].T, self.ui[j][:, k].T]
@@ -300,11 +374,7 @@ class NLP:
             dur = t_end - t_start
             dtds = P * dur  # paper §3.2: dt/ds = (N+1)(t_{j+1} - t_j)
             tcols = np.broadcast_to(self.time_idx[tv], (npts, len(tv))) if tv else np.zeros((npts, 0), int)
-            # numeric helpers for export: z and ẋ at points from (x, u, free z, p)
-            seg, x, u, z = self._point_block(j, "")
-            F = ca.vec(_sx(ph.dynamics(x, u, z)))
-            self.f_phase.append(ca.Function(f"xdot_{j}", [x, u, seg[2] if len(seg) == 3 else ca.SX(0, 1), p], [F]))
-            self.z_phase.append(ca.Function(f"z_{j}", [x, u, seg[2] if len(seg) == 3 else ca.SX(0, 1), p], [z]))
+            self._phase_functions(j)
 
             def point_terms(tag):
                 seg, x, u, z = self._point_block(j, tag)
@@ -515,8 +585,8 @@ class NLP:
             idx = np.array([i for i, v in enumerate(vals) if v is not None and not isinstance(v, (int, float))], int)
             return num, idx, (ca.vertcat(*[_sx(vals[i]) for i in idx]) if idx.size else ca.SX(0, 1))
 
-        # Most bounds are numbers: only the few that read the parameters are a function of them, so a
-        # snapshot deserializes a small function, not one of every bound
+        # Most bounds are numbers: only the few that read the parameters are a function of them (a small
+        # function, quick to build again when an NLP is restored from a snapshot)
         (self._lb_num, self._lb_idx, lbe), (self._ub_num, self._ub_idx, ube) = split(lb, -inf), split(ub, inf)
         p = self.p_sym
         self._bounds_fn = ca.Function("bounds", [p], [lbe, ube])
@@ -608,6 +678,7 @@ class NLP:
         Returns {"nlp": (x, p) -> (f, g), "grad_f", "jac_g", "hess_l" (IPOPT's signatures),
         "adj1_nlp": its reverse derivative (gives lam_p, hence the sensitivities)}.
         """
+        self._kernels()
         w, p = ca.MX.sym("x", self.nw), ca.MX.sym("p", self.np)
         lam_f, lam_g = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", self.ng)
         lam_ext = ca.vertcat(lam_g, ca.DM([0.0]))  # index ng reads a zero (rows left out)
@@ -725,6 +796,7 @@ class NLP:
 
     def flat_functions(self) -> tuple[ca.SX, ca.SX, ca.SX, ca.SX]:
         """(w, p, f, g) as one flat SX graph: every kernel instance inlined (the reference assembly)."""
+        self._kernels()
         w, p = ca.SX.sym("w", self.nw), self.p_sym
         fs, gs = [], []
         for g in self._groups:
@@ -747,15 +819,29 @@ class NLP:
         from graspgait.planner import cache
 
         t0 = time.perf_counter()
+        try:
+            fns = self._load_functions(cache)
+        except StaleTablesError as e:
+            self._transcribe_again(str(e))
+            fns = self._load_functions(cache)
+        self._functions = fns
+        self.setup_time_s += time.perf_counter() - t0
+        return fns
+
+    def _load_functions(self, cache) -> dict:
         fns = None
         if cache.compile_enabled(self._compile) and (self._compile or self.nw >= COMPILE_MIN_VARIABLES):
             fns, self.cache_event = cache.load_or_compile(self.key, self._assemble, self._progress,
                                                           describe=self.describe())
+            f = fns and fns["gg_nlp"]
+            if f is not None and (f.size1_in(0), f.size1_in(1), f.size1_out(1)) != (self.nw, self.np, self.ng):
+                log.warning("the cached kernel library of this NLP has %d variables, %d parameters and %d rows, "
+                            "not %d, %d and %d; using the uncompiled kernels", f.size1_in(0), f.size1_in(1),
+                            f.size1_out(1), self.nw, self.np, self.ng)
+                fns, self.cache_event = None, "mismatch"
             self.compiled = fns is not None
         if fns is None:
             fns = self._assemble()
-        self._functions = fns
-        self.setup_time_s += time.perf_counter() - t0
         return fns
 
     def describe(self) -> dict:

@@ -97,7 +97,7 @@ def test_compiled_uncompiled_and_cache_loaded_plans_are_identical(tmp_path, monk
     nlp = transcribed(Task(), PlannerOptions())[0]
     assert nlp.cache_event == "hit" and nlp.restored
     # restored from the snapshot with compiled functions: planning never needed a per-point kernel
-    assert not any("fn" in g.__dict__ for g in nlp._groups), "kernels deserialized though never used"
+    assert all(g.fn is None for g in nlp._groups), "kernels built though never used"
     clear_solver_cache()
     monkeypatch.setenv("GRASPGAIT_COMPILE", "0")
     plain = plan_grasp_gait(Task())
