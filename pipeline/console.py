@@ -28,6 +28,9 @@ def console() -> int:
     from graspgait.models.limits import thread_caps
 
     os.environ.update(thread_caps())
+    # Rerun's file writer reports a failure (a full disk) in log lines of its own: the command says it in
+    # one line instead (`validate.rerun_log`); a RUST_LOG the caller sets wins
+    os.environ.setdefault("RUST_LOG", "off")
     try:
         from graspgait.pipeline.cli import run
 

@@ -43,11 +43,12 @@ class Signals:
         self.signum: int | None = None
         self.done = False
         self.redeliver = False
+        self.deferring = 0  # > 0: inside `deferred()`, a signal is recorded and raised when it ends
         self.previous: dict[int, object] = {}
         self.previous_unraisable = None
 
     def reset(self) -> None:
-        self.signum, self.done, self.redeliver = None, False, False
+        self.signum, self.done, self.redeliver, self.deferring = None, False, False, 0
 
     def install(self) -> "Signals":
         for sig in EXIT_INTERRUPTED:
@@ -65,6 +66,10 @@ class Signals:
             sys.unraisablehook = self.previous_unraisable or sys.__unraisablehook__
 
     def _handle(self, signum, frame):
+        if self.deferring and not self.done:
+            if self.signum is None:
+                self.signum = signum
+            return  # raised by `deferred()` once the critical section is over
         if self.done:
             write_line(INTERRUPTED_LINE, raw=True)
             os._exit(EXIT_INTERRUPTED[signum])
@@ -96,6 +101,23 @@ class Signals:
             time.sleep(0.005)  # first, so that the hook has returned
             if self.redeliver and not self.done:
                 os.kill(os.getpid(), self.signum)
+
+    def deferred(self):
+        """A context in which SIGINT and SIGTERM wait: a signal that comes is recorded and raised as
+        KeyboardInterrupt when the block ends (for steps that must not stop half-way, such as moving a set
+        of output files into place: milliseconds)."""
+        import contextlib
+
+        @contextlib.contextmanager
+        def block():
+            self.deferring += 1
+            try:
+                yield
+            finally:
+                self.deferring -= 1
+            if not self.deferring:
+                self.check()
+        return block()
 
     def check(self) -> None:
         """Raise again an interrupt that some library swallowed (called between stages)."""

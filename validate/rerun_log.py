@@ -208,8 +208,40 @@ def write_rrd(plan: Plan, replay: Replay, report: Report | None, path: str | os.
         rec.send_recording_name(f"graspgait replay: modes {'-'.join(plan.modes)}, "
                                 f"α = {math.degrees(plan.task.workspace_half_angle_rad):g}°")
         _log_all(rec, plan, replay, report)
-        rec.flush()
+        _flush(rec, path, tmp)
         rec.disconnect()
+
+
+FLUSH_POLL_S = 0.5
+FLUSH_TIMEOUT_S = 300.0
+"""How long writing the recording may take once everything is logged (the default run's takes well under
+a second); Rerun's file writer is asked in FLUSH_POLL_S steps, so a writer that died is noticed at once."""
+
+
+def _flush(rec, path, tmp) -> None:
+    """Wait until Rerun has written everything to `tmp`; its writer failing (a full disk: it only logs
+    that, and a plain flush then waits for ever) is an OSError that names `path` and the cause."""
+    import errno
+    import time
+
+    deadline = time.monotonic() + FLUSH_TIMEOUT_S
+    while True:
+        try:
+            rec.flush(timeout_sec=FLUSH_POLL_S)
+            return
+        except RuntimeError as e:
+            text = str(e)
+            if "time" in text.lower() and "out" in text.lower() and time.monotonic() < deadline:
+                continue
+            try:
+                full = os.statvfs(os.path.dirname(os.path.abspath(tmp))).f_bavail == 0
+            except (OSError, AttributeError):
+                full = False
+            rec.disconnect()
+            if full:
+                raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(path)) from None
+            raise OSError(errno.EIO, f"Rerun could not write it ({text.splitlines()[0] if text else 'its writer stopped'})",
+                          str(path)) from None
 
 
 def _log_all(rec, plan: Plan, replay: Replay, report: Report | None, dry_run: bool = False):
