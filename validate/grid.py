@@ -25,6 +25,8 @@ import tomllib
 from pathlib import Path
 from typing import Any
 
+from graspgait.models.literals import parse_decimal
+
 MAX_POINTS = 100_000
 """A grid larger than this is refused before any work (a typo such as a step of 0.001 degrees)."""
 
@@ -54,12 +56,12 @@ AXES: dict[str, Axis] = _axes()
 
 
 def _number(text: str, axis: Axis) -> float | int:
+    """A value of a numeric axis: an ASCII decimal literal (`models.literals`)."""
+    text = text.strip()
     try:
-        v = float(text)
-    except ValueError:
-        raise GridError(f"--grid {axis.name}: {text!r} is not a number") from None
-    if not math.isfinite(v):
-        raise GridError(f"--grid {axis.name}: {text!r} is not a finite number")
+        v = parse_decimal(text)
+    except ValueError as e:
+        raise GridError(f"--grid {axis.name}: {e}") from None
     if axis.kind == "int":
         if v != int(v):
             raise GridError(f"--grid {axis.name}: {text!r} is not a whole number")
@@ -84,9 +86,11 @@ def _values(axis: Axis, spec: Any) -> tuple:
             start, stop, step = (_number(p, axis) for p in text.split(":"))
             if step <= 0 or stop < start:
                 raise GridError(f"--grid {axis.name}={text}: need START <= STOP and STEP > 0")
-            count = math.floor((stop - start) / step + 1e-9) + 1
-            if count > MAX_POINTS:
-                raise GridError(f"--grid {axis.name}={text} has {count} values; at most {MAX_POINTS}")
+            steps = (stop - start) / step  # inf when it overflows (a step of 1e-320)
+            if not math.isfinite(steps) or steps >= MAX_POINTS:
+                raise GridError(f"--grid {axis.name}={text} has more than {MAX_POINTS} values; at most {MAX_POINTS} "
+                                f"(a larger STEP)")
+            count = math.floor(steps + 1e-9) + 1
             # rounded to 12 significant digits so 10 + 3·0.1 reads 10.3, not 10.299999999999999
             vals = [float(f"{start + k * step:.12g}") for k in range(count)]
             return tuple(int(v) for v in vals) if axis.kind == "int" else tuple(vals)
@@ -169,6 +173,16 @@ class SweepSpec:
     figure_axes: tuple[str, str] | None = None
     task_timeout_s: float | None = None
 
+    def rows_record(self) -> dict[str, Any]:
+        """What decides a sweep's rows: the grid (axes in order, their values) and the replays."""
+        return {"grid": [[n, list(v)] for n, v in self.grid.axes], "simulate": list(self.simulate)}
+
+    @property
+    def rows_id(self) -> str:
+        """A stable hash of `rows_record`: every journal row and table carries it, and `--resume` keeps only
+        rows of the same one."""
+        return hashlib.sha256(json.dumps(self.rows_record(), sort_keys=True).encode()).hexdigest()[:16]
+
 
 def load_toml(path: str | Path) -> tuple[list[tuple[str, tuple]], dict[str, Any]]:
     """The axes and the [sweep] table of a sweep TOML file."""
@@ -196,4 +210,16 @@ def load_toml(path: str | Path) -> tuple[list[tuple[str, tuple]], dict[str, Any]
     if unknown:
         raise GridError(f"sweep file {str(path)!r}: unknown [sweep] keys {sorted(unknown)}; "
                         f"allowed: simulate, axes, task_timeout_s")
+    where = f"sweep file {str(path)!r}: [sweep]"
+    sim = extra.get("simulate")
+    if sim is not None and not (isinstance(sim, str) or (isinstance(sim, list) and all(isinstance(v, str) for v in sim))):
+        raise GridError(f"{where} simulate must be a list of control modes (strings) such as [\"feedforward\"], "
+                        f"got {sim!r}")
+    fig = extra.get("axes")
+    if fig is not None and not (isinstance(fig, list) and len(fig) == 2 and all(isinstance(v, str) for v in fig)):
+        raise GridError(f"{where} axes must be a list of two axis names such as [\"alpha\", \"rotation\"], got {fig!r}")
+    timeout = extra.get("task_timeout_s")
+    if timeout is not None and not (isinstance(timeout, (int, float)) and not isinstance(timeout, bool)
+                                    and math.isfinite(timeout) and timeout > 0):
+        raise GridError(f"{where} task_timeout_s must be a number of seconds > 0, got {timeout!r}")
     return axes, extra

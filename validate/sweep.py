@@ -6,24 +6,28 @@ Writes into the out folder:
 - `sweep.png` — heatmaps over two axes: the switch count chosen (feasibility), the cost, and whether each
   replay passed, with the geometric reach bound drawn where the axes are alpha and rotation;
 - `sweep.journal.jsonl` while it runs — every finished row as soon as it finishes, so an interrupted
-  sweep loses nothing: `--resume` keeps those rows and runs only the missing points.
+  sweep loses nothing: `--resume` keeps those rows and runs only the missing points. Every row carries
+  the hash of its grid and replays (`SweepSpec.rows_id`), as the table's metadata does, and `--resume`
+  keeps only rows it can prove are of this sweep (`resumable_rows`): anything else is an error.
 
 The same grid gives the same rows (timing columns aside) whatever the executor or worker count.
 """
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import io
 import json
 import math
 import os
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, ContextManager
 
 import numpy as np
 
-from graspgait.models.files import atomic_write_bytes
+from graspgait.models.files import OutputSet, atomic_write_bytes
+from graspgait.planner.status import STATUSES
 from graspgait.validate.executor import TaskResult
 from graspgait.validate.grid import AXES, SweepSpec, point_key
 
@@ -140,6 +144,8 @@ def table_bytes(rows: list[dict[str, Any]], spec: SweepSpec) -> bytes:
             vals = [None if v is None else str(v) for v in vals]
         arrays.append(pa.array(vals, type=_arrow_type(kind)))
     table = pa.Table.from_arrays(arrays, names=[n for n, _ in cols])
+    table = table.replace_schema_metadata({TABLE_METADATA_KEY: json.dumps(
+        {"format": TABLE_FORMAT, "rows_id": spec.rows_id, **spec.rows_record()}, sort_keys=True)})
     buf = io.BytesIO()
     pq.write_table(table, buf, compression="zstd")
     return buf.getvalue()
@@ -152,15 +158,149 @@ def read_rows(path: str | os.PathLike) -> list[dict[str, Any]]:
     return pq.read_table(path).to_pylist()
 
 
-def _read_journal(path: Path) -> list[dict[str, Any]]:
-    rows = []
-    if path.exists():
-        for line in path.read_text(encoding="utf-8").splitlines():
-            try:
-                rows.append(json.loads(line))
-            except json.JSONDecodeError:  # the last line of a sweep killed while writing it
-                continue
-    return rows
+# --- what --resume may keep ---------------------------------------------------------------------------
+TABLE_FORMAT = "graspgait.sweep/1"
+TABLE_METADATA_KEY = "graspgait.sweep"
+"""sweep.parquet's schema metadata key: {"format", "rows_id", "grid", "simulate"} (the spec its rows are of)."""
+ROW_STATUSES = STATUSES + ("invalid", "error")
+"""A row's status: how its solve ended, "infeasible" (no switch count can), "invalid" (its task is not one)
+or "error" (its worker failed)."""
+_FIX = "resume with the same --grid/--config and --simulate, or remove it (its points run again), or choose another --out"
+
+
+def _kind_ok(v: Any, kind: str) -> bool:
+    if v is None:
+        return True
+    if kind == "int64":
+        return isinstance(v, int) and not isinstance(v, bool)
+    if kind == "float64":
+        return isinstance(v, (int, float)) and not isinstance(v, bool)
+    if kind == "string":
+        return isinstance(v, str)
+    if kind == "bool":
+        return isinstance(v, bool)
+    return isinstance(v, list) and all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in v)
+
+
+def _check_row(row: Any, where: str, spec: SweepSpec, index_of: dict[str, int], points: list, cols: dict) -> dict:
+    """A row `--resume` may keep: an object of this spec's columns, each of its type, for a point of this
+    grid (its key, the grid values of that key, the index the grid gives it). SweepError otherwise."""
+    if not isinstance(row, dict):
+        raise SweepError(f"{where} is not a sweep row (a JSON object) but {type(row).__name__}; {_FIX}")
+    key = row.get("key")
+    if key not in index_of:
+        raise SweepError(f"{where} is the row of a point not on this grid (key {str(key)[:20]!r}); {_FIX}")
+    i = index_of[key]
+    if row.get("index") != i or isinstance(row.get("index"), bool):
+        raise SweepError(f"{where} gives point {key} the index {row.get('index')!r}; the grid gives it {i} (the row "
+                         f"was altered); {_FIX}")
+    for name in spec.grid.names:
+        want = points[i][name]
+        want = str(want) if cols.get(f"grid_{name}") == "string" else want
+        if row.get(f"grid_{name}") != want:
+            raise SweepError(f"{where}: grid_{name} = {row.get(f'grid_{name}')!r} is not point {i}'s value "
+                             f"{points[i][name]!r} (the row was altered); {_FIX}")
+    unknown = sorted(set(row) - set(cols) - {"spec"})
+    if unknown:
+        raise SweepError(f"{where} has columns this sweep does not make ({', '.join(unknown[:3])}); {_FIX}")
+    bad = next((c for c, kind in cols.items() if not _kind_ok(row.get(c), kind)), None)
+    if bad is not None:
+        raise SweepError(f"{where}: {bad} = {str(row.get(bad))[:40]!r} is not of type {cols[bad]}; {_FIX}")
+    if row.get("status") not in ROW_STATUSES:
+        raise SweepError(f"{where}: status {str(row.get('status'))[:40]!r} is not one of {', '.join(ROW_STATUSES)}; "
+                         f"{_FIX}")
+    return {c: row.get(c) for c in cols}
+
+
+def _table_form(row: Any, cols: dict) -> Any:
+    """A journal row as the table holds it (`table_bytes`: strings for the string columns, None for NaN)."""
+    if not isinstance(row, dict):
+        return row
+    out = dict(row)
+    for c, kind in cols.items():
+        v = out.get(c)
+        if kind == "string" and isinstance(v, (int, float)) and not isinstance(v, bool):
+            out[c] = str(v)
+        elif kind == "float64" and isinstance(v, float) and math.isnan(v):
+            out[c] = None
+    return out
+
+
+def _journal_lines(path: Path) -> list[tuple[int, str]]:
+    """(line number, text) of every complete line; a last line without its newline (a sweep killed while
+    writing it) is cut off the file, so rows appended from now on start on a line of their own."""
+    try:
+        data = path.read_bytes()
+    except FileNotFoundError:
+        return []
+    except OSError as e:
+        raise SweepError(f"--out's {path.name} cannot be read ({e.strerror}); choose another --out") from None
+    end = data.rfind(b"\n") + 1
+    if end < len(data):
+        with open(path, "r+b") as f:
+            f.truncate(end)
+    try:
+        text = data[:end].decode("utf-8")
+    except UnicodeDecodeError as e:
+        raise SweepError(f"{path.name} is not UTF-8 text (byte {e.start}); {_FIX}") from None
+    return [(n, line) for n, line in enumerate(text.splitlines(), start=1) if line.strip()]
+
+
+def resumable_rows(spec: SweepSpec, out_dir: str | os.PathLike) -> dict[str, dict[str, Any]]:
+    """The rows of an earlier run of this sweep that `--resume` keeps, by point key: from sweep.parquet
+    (whose metadata must name this grid and these replays) and the journal (each row must carry this
+    spec's `rows_id`), every row checked (`_check_row`); a journal row replaces the table's row of its
+    point. Keys are unique in each file.
+
+    Raises:
+        SweepError: a file that cannot be read, of another spec, or with a row that is not one of this sweep
+            (one line: the file, what is wrong, what to do).
+    """
+    out = Path(out_dir)
+    points = spec.grid.points()
+    index_of = {point_key(p): i for i, p in enumerate(points)}
+    cols = dict(_columns(spec))
+    done: dict[str, dict[str, Any]] = {}
+    table = out / TABLE_NAME
+    if table.exists():
+        import pyarrow.parquet as pq
+
+        try:
+            t = pq.read_table(table)
+            meta = json.loads((t.schema.metadata or {}).get(TABLE_METADATA_KEY.encode(), b"null"))
+        except Exception as e:  # pyarrow's errors for a truncated or damaged file: no common base class
+            first = str(e).splitlines()[0] if str(e) else type(e).__name__
+            raise SweepError(f"--out's {TABLE_NAME} cannot be read ({first[:160]}); remove it (its points run "
+                             f"again) or choose another --out") from None
+        if not isinstance(meta, dict) or meta.get("format") != TABLE_FORMAT:
+            raise SweepError(f"--out's {TABLE_NAME} does not say which sweep it is of (no {TABLE_METADATA_KEY} "
+                             f"metadata: another program or graspgait version wrote it); {_FIX}")
+        if meta.get("rows_id") != spec.rows_id:
+            raise SweepError(f"--out's {TABLE_NAME} is of another sweep (grid {meta.get('grid')!r:.80}, simulate "
+                             f"{meta.get('simulate')!r}); {_FIX}")
+        if [f.name for f in t.schema] != list(cols):
+            raise SweepError(f"--out's {TABLE_NAME} has other columns than this sweep makes; {_FIX}")
+        for n, row in enumerate(t.to_pylist()):
+            r = _check_row(row, f"{TABLE_NAME} row {n}", spec, index_of, points, cols)
+            if r["key"] in done:
+                raise SweepError(f"{TABLE_NAME} row {n} repeats point {r['index']}; {_FIX}")
+            done[r["key"]] = r
+    seen: set[str] = set()
+    for n, line in _journal_lines(out / JOURNAL_NAME):
+        where = f"{JOURNAL_NAME} line {n}"
+        try:
+            row = json.loads(line)
+        except ValueError:
+            raise SweepError(f"{where} is not JSON; {_FIX}") from None
+        if isinstance(row, dict) and row.get("spec") != spec.rows_id:
+            raise SweepError(f"{where} is a row of another sweep (another grid or --simulate, or another "
+                             f"graspgait version); {_FIX}")
+        r = _check_row(_table_form(row, cols), where, spec, index_of, points, cols)
+        if r["key"] in seen:
+            raise SweepError(f"{where} repeats point {r['index']}; {_FIX}")
+        seen.add(r["key"])
+        done[r["key"]] = r
+    return done
 
 
 def _append_journal(path: Path, row: dict[str, Any]) -> None:
@@ -191,7 +331,8 @@ def check_out_dir(out: Path, resume: bool) -> None:
 
 
 def run_sweep(spec: SweepSpec, out_dir: str | os.PathLike, executor, *, planner: Callable, resume: bool = False,
-              progress: Callable[[int, int], None] | None = None) -> SweepResult:
+              progress: Callable[[int, int], None] | None = None,
+              critical: Callable[[], ContextManager] = contextlib.nullcontext) -> SweepResult:
     """Run every grid point not already done, write sweep.parquet and sweep.png into `out_dir`.
 
     Args:
@@ -200,8 +341,11 @@ def run_sweep(spec: SweepSpec, out_dir: str | os.PathLike, executor, *, planner:
         executor: an engine of `graspgait.validate.executor` (local or ray).
         planner: `plan(task, options, switches=...) -> Plan`, picklable (a module-level function: the
             workers call it), e.g. `graspgait.planner.grasp.plan`.
-        resume: keep the rows of an earlier, interrupted run of this sweep in `out_dir`.
+        resume: keep the rows of an earlier, interrupted run of this sweep in `out_dir` (only rows it can
+            prove are of this grid and these replays: `resumable_rows`).
         progress: called with (done, total) over the points run now.
+        critical: holds off interrupts while the table and the figure move into place (the command line
+            passes its signal handling's `deferred`).
     """
     out = Path(out_dir)
     check_out_dir(out, resume)
@@ -209,20 +353,14 @@ def run_sweep(spec: SweepSpec, out_dir: str | os.PathLike, executor, *, planner:
     journal = out / JOURNAL_NAME
     points = spec.grid.points()
     keys = [point_key(p) for p in points]
-    index_of = {k: i for i, k in enumerate(keys)}
-    done: dict[str, dict[str, Any]] = {}
-    if resume:
-        old = read_rows(out / TABLE_NAME) if (out / TABLE_NAME).exists() else []
-        for r in old + _read_journal(journal):
-            if r.get("key") in index_of:
-                done[r["key"]] = r
+    done: dict[str, dict[str, Any]] = resumable_rows(spec, out) if resume else {}
     todo = [i for i, k in enumerate(keys) if k not in done]
 
     def on_result(res: TaskResult) -> None:
         i = todo[res.index]
         p = points[i]
         row = dict(res.value) if res.ok else {"status": "error", "error": res.error}
-        row.update(index=i, key=keys[i], retried=res.retried,
+        row.update(index=i, key=keys[i], retried=res.retried, spec=spec.rows_id,
                    **{f"grid_{n}": p[n] for n in spec.grid.names})
         row.setdefault("wall_s", res.seconds)
         _append_journal(journal, row)
@@ -232,8 +370,12 @@ def run_sweep(spec: SweepSpec, out_dir: str | os.PathLike, executor, *, planner:
     if items:
         executor.map(run_point, items, on_result=on_result, progress=progress, task_timeout_s=spec.task_timeout_s)
     rows = sorted(done.values(), key=lambda r: r["index"])
-    atomic_write_bytes(out / TABLE_NAME, table_bytes(rows, spec))
-    write_figure(rows, spec, out / FIGURE_NAME)
+    if [r["index"] for r in rows] != list(range(len(points))):  # every point once: a bug otherwise
+        raise RuntimeError(f"the sweep's rows are not one per grid point ({len(rows)} rows, {len(points)} points)")
+    # the table and the figure as one set (`models.files.OutputSet`); the journal goes once both are in place
+    with OutputSet(out, (TABLE_NAME, FIGURE_NAME), critical=critical) as stage:
+        atomic_write_bytes(stage / TABLE_NAME, table_bytes(rows, spec))
+        write_figure(rows, spec, stage / FIGURE_NAME)
     journal.unlink(missing_ok=True)
     return SweepResult(rows=tuple(rows), table=out / TABLE_NAME, figure=out / FIGURE_NAME, n_run=len(items))
 
