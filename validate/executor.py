@@ -25,6 +25,7 @@ The contract:
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import multiprocessing as mp
 import os
@@ -44,6 +45,13 @@ OnResult = Callable[["TaskResult"], None] | None
 EXECUTORS = ("local", "ray")
 POLL_S = 0.5
 """How often the local engine wakes to check timeouts when no worker reports (s)."""
+CONNECT_TIMEOUT_S = 10.0
+"""How long joining a Ray cluster at an address may take (`--connect-timeout`): a head on the same network
+answers in well under a second, and Ray itself would retry for minutes."""
+LOCAL_START_TIMEOUT_S = 180.0
+"""How long starting a private local Ray instance may take (15 s measured on a loaded 2-core machine)."""
+
+
 WORKER_THREAD_CAPS = THREAD_CAPS
 """Thread-pool sizes every worker starts with (`models.limits.THREAD_CAPS`; a value the caller's environment
 sets wins), set in the worker's environment before it starts: the libraries read them when they load."""
@@ -289,7 +297,11 @@ class RayExecutor:
 
     name = "ray"
 
-    def __init__(self, address: str | None = None, workers: int | None = None, runtime_env: dict | None = None):
+    def __init__(self, address: str | None = None, workers: int | None = None, runtime_env: dict | None = None,
+                 connect_timeout_s: float = CONNECT_TIMEOUT_S):
+        if not (isinstance(connect_timeout_s, (int, float)) and connect_timeout_s > 0):
+            raise ExecutorError(f"--connect-timeout must be > 0 s, got {connect_timeout_s!r}")
+        where = ray_endpoint(address)  # a malformed address is refused before Ray is imported
         try:
             import ray
         except ImportError:
@@ -297,6 +309,8 @@ class RayExecutor:
         self._ray = ray
         self.address = address
         if not ray.is_initialized():
+            if where is not None:
+                _probe(address, *where, connect_timeout_s)
             env = dict(runtime_env or {})
             env["env_vars"] = {**worker_environment(), **(env.get("env_vars") or {})}
             kwargs: dict[str, Any] = dict(include_dashboard=False, log_to_driver=False, ignore_reinit_error=True,
@@ -305,11 +319,7 @@ class RayExecutor:
                 kwargs["num_cpus"] = default_workers() if workers is None else int(workers)
             else:
                 kwargs["address"] = address
-            try:
-                ray.init(**kwargs)
-            except Exception as e:
-                raise ExecutorError(f"cannot start or reach Ray at {address or 'a local instance'}: "
-                                    f"{_error_line(e)}") from None
+            _init_ray(ray, kwargs, address, LOCAL_START_TIMEOUT_S if address is None else connect_timeout_s)
         self.workers = max(1, int(ray.cluster_resources().get("CPU", 1)))
         from ray.util.client import ray as client
 
@@ -390,12 +400,105 @@ class RayExecutor:
             self._ray.shutdown()
 
 
-def make_executor(kind: str = "local", *, workers: int | None = None, address: str | None = None):
-    """The engine called `kind` ("local" or "ray")."""
+def ray_endpoint(address: str | None) -> tuple[str, int] | None:
+    """(host, port) of a Ray address to probe, None for none to probe (a private local instance, "auto").
+
+    Raises:
+        ExecutorError: an address that is not "auto", HOST:PORT or ray://HOST:PORT with a port 1..65535.
+    """
+    if address is None or address == "auto":
+        return None
+    rest = address[len("ray://"):] if address.startswith("ray://") else address
+    host, sep, port = rest.rpartition(":")
+    host = host[1:-1] if host.startswith("[") and host.endswith("]") else host  # [::1]:6379
+    if not sep or not host or not port.isascii() or not port.isdigit() or not 1 <= int(port) <= 65535:
+        raise ExecutorError(f"--address {address!r}: give auto, HOST:PORT or ray://HOST:PORT with a port 1..65535 "
+                            f"(e.g. ray://head:10001)")
+    return host, int(port)
+
+
+def _probe(address: str, host: str, port: int, timeout_s: float) -> None:
+    """A TCP connection to the address (Ray itself would retry a refused one for minutes)."""
+    import socket
+
+    try:
+        socket.create_connection((host, port), timeout=timeout_s).close()
+    except socket.timeout:
+        raise ExecutorError(f"cannot reach Ray at {address}: no answer within {timeout_s:g} s (--connect-timeout); "
+                            f"is a Ray head running there?") from None
+    except OSError as e:
+        raise ExecutorError(f"cannot reach Ray at {address}: {e.strerror or e} (is a Ray head running there? "
+                            f"`ray start --head`)") from None
+
+
+class _DropMessage:
+    """A logging filter that drops records whose message starts with `prefix`."""
+
+    def __init__(self, prefix: str):
+        self.prefix = prefix
+
+    def filter(self, record) -> bool:
+        return not str(record.msg).startswith(self.prefix)
+
+
+def _init_ray(ray, kwargs: dict, address: str | None, timeout_s: float) -> None:
+    """ray.init in a thread of its own, waited for in short steps: Ray's own waits (minutes for an address
+    that is not a Ray head) neither end nor let SIGINT/SIGTERM through; this one ends after `timeout_s`,
+    and an interrupt stops the wait at once (the thread is left to the process's end)."""
+    import logging
+
+    done = threading.Event()
+    outcome: dict[str, BaseException] = {}
+
+    def init() -> None:
+        try:
+            ray.init(**kwargs)
+        except BaseException as e:  # handed to the waiting thread
+            outcome["error"] = e
+        finally:
+            done.set()
+
+    # In the main thread ray.init would replace the command's SIGTERM handler with its own; in this thread
+    # it says that it does not, in a warning that is no news here
+    worker_log = logging.getLogger("ray._private.worker")
+    quiet = _DropMessage("SIGTERM handler is not set")
+    worker_log.addFilter(quiet)
+    # Ray's core writes every failed attempt to reach an address to the process's stderr (not through
+    # Python): while joining an address it goes to /dev/null, so that a failure is the one line said here
+    saved_fd = None
+    if address is not None:
+        with contextlib.suppress(OSError):
+            saved_fd = os.dup(2)
+            null = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(null, 2)
+            os.close(null)
+    try:
+        threading.Thread(target=init, name="graspgait-ray-init", daemon=True).start()
+        deadline = time.monotonic() + timeout_s
+        while not done.wait(0.1):
+            if time.monotonic() > deadline:
+                what = "start a local Ray instance" if address is None else f"join Ray at {address}"
+                raise ExecutorError(f"could not {what} within {timeout_s:g} s"
+                                    + (" (--connect-timeout)" if address is not None else ""))
+    finally:
+        worker_log.removeFilter(quiet)
+        if saved_fd is not None:
+            os.dup2(saved_fd, 2)
+            os.close(saved_fd)
+    if "error" in outcome:
+        e = outcome["error"]
+        if isinstance(e, KeyboardInterrupt):
+            raise e
+        raise ExecutorError(f"cannot start or reach Ray at {address or 'a local instance'}: {_error_line(e)}") from None
+
+
+def make_executor(kind: str = "local", *, workers: int | None = None, address: str | None = None,
+                  connect_timeout_s: float = CONNECT_TIMEOUT_S):
+    """The engine called `kind` ("local" or "ray"); `connect_timeout_s` bounds joining a Ray cluster."""
     if kind == "local":
         if address is not None:
             raise ExecutorError("--address is for --executor ray")
         return LocalExecutor(workers)
     if kind == "ray":
-        return RayExecutor(address, workers)
+        return RayExecutor(address, workers, connect_timeout_s=connect_timeout_s)
     raise ExecutorError(f"unknown executor {kind!r}; use one of {EXECUTORS}")

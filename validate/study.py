@@ -98,6 +98,7 @@ def run_trial(job: dict[str, Any]) -> dict[str, Any]:
 
 def run_study(plan: Plan, *, trials: int, seed: int, control: str = "feedforward",
               workers: int | None = None, executor: str = "local", address: str | None = None,
+              connect_timeout_s: float | None = None,
               task_timeout_s: float | None = None, distribution: Distribution = DEFAULT_DISTRIBUTION,
               settings: SimSettings | None = None, plan_name: str = "plan.json",
               progress: Callable[[int, int], None] | None = None) -> Study:
@@ -110,7 +111,8 @@ def run_study(plan: Plan, *, trials: int, seed: int, control: str = "feedforward
         workers: worker processes (local) or concurrent tasks (ray); default the core count (local) or
             the cluster's CPUs (ray).
         executor: "local" or "ray" (`graspgait.validate.executor.make_executor`); address: the Ray
-            cluster ("auto", "ray://HOST:PORT"; None starts a local one).
+            cluster ("auto", "ray://HOST:PORT"; None starts a local one); connect_timeout_s: how long joining
+            it may take (default `executor.CONNECT_TIMEOUT_S`).
         task_timeout_s: a trial that runs longer is recorded as failed (timed out).
         distribution: the perturbation distribution (default `DEFAULT_DISTRIBUTION`).
         settings: nominal simulator settings (default `SimSettings()`); the perturbation scales them.
@@ -133,7 +135,8 @@ def run_study(plan: Plan, *, trials: int, seed: int, control: str = "feedforward
     perts = [distribution.sample(seed, i, settings.timestep_s) for i in range(trials)]
     jobs = [{"plan": plan, "control": ctl, "settings": settings, "perturbation": p} for p in perts]
     t0 = time.perf_counter()
-    engine = make_executor(executor, workers=workers, address=address)
+    engine = make_executor(executor, workers=workers, address=address,
+                           **({} if connect_timeout_s is None else {"connect_timeout_s": connect_timeout_s}))
     try:
         outcomes = engine.map(run_trial, jobs, progress=progress, task_timeout_s=task_timeout_s)
     finally:
