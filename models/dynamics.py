@@ -1,8 +1,11 @@
 """The physics the planner and the replay share: the two-finger / disk dynamics (paper eqs. 17–19), the
 sticking contact force, and the push of a finger that has just landed.
 
-The dynamics are CasADi expressions (the planner differentiates them; the replay evaluates them at a
-plan's knots); CasADi is imported when they are built, so reading a task or a plan does not load it.
+One home for the formulas, two kinds of operand: CasADi symbols (the planner differentiates the
+expressions; the replay evaluates their Function at a plan's knots) and numpy arrays (the plan reader
+checks a plan's x against its u, `graspgait.planner.plancheck`). The arithmetic is the same for both;
+only the result is packed as the operands are (`_column`), and CasADi is imported only for symbols, so
+reading a task or a plan does not load it.
 The state, input and contact-force layouts are those of `graspgait.models.state`. Contact forces act
 at the disk's rim, R·(cos θi, sin θi).
 """
@@ -23,10 +26,11 @@ def finger_disk_rhs(task: Task, x, u, F):
 
     Args:
         task: physical parameters (R, I, m1, m2).
-        x: (10,) state, u: (4,) N, F: (4,) N; CasADi SX/MX or numbers.
+        x: (10, ...) state, u: (4, ...) N, F: (4, ...) N; CasADi SX/MX, or numpy arrays (one column per
+            point: rows are the components).
 
     Returns:
-        (10,) ẋ as a CasADi expression.
+        (10, ...) ẋ: a CasADi expression for symbols, else a numpy array.
     """
     R = task.disk_radius_m
     out = [None] * NX
@@ -42,9 +46,23 @@ def finger_disk_rhs(task: Task, x, u, F):
         out[f.r_dot], out[f.theta_dot] = a_r + r * thd**2, (a_t - 2 * rd * thd) / r
         torque = torque + R * frame.to_polar(F[f.fx], F[f.fy])[1]
     out[PHI_DOT] = torque / task.disk_inertia_kgm2
-    import casadi as ca
+    return _column(out)
 
-    return ca.vertcat(*out)
+
+def _symbolic(v) -> bool:
+    return type(v).__module__.split(".")[0] == "casadi"
+
+
+def _column(parts: list):
+    """The components as one column: CasADi's vertcat when any is a symbol (the planner's expressions,
+    unchanged), else a numpy array with the components as rows (numbers broadcast)."""
+    if any(_symbolic(p) for p in parts):
+        import casadi as ca
+
+        return ca.vertcat(*parts)
+    import numpy as np
+
+    return np.stack(np.broadcast_arrays(*[np.asarray(p, dtype=float) for p in parts]))
 
 
 @functools.lru_cache(maxsize=64)
@@ -64,7 +82,8 @@ def sticking_contact_force(task: Task, x, u, finger: int):
     F_t = (ρ_c·u_t/(m·r) − 2ρ_c·ṙ·θ̇/r) / (ρ_c/(m·r) + R²/I), ρ_c = R + ρ (eqs. 17–18 solved for F).
 
     Args:
-        x: (10,) state, u: (4,) N (CasADi SX or numbers); finger: 1 or 2.
+        x: (10, ...) state, u: (4, ...) N (CasADi SX, or numpy arrays with the components as rows);
+            finger: 1 or 2.
     """
     f = FINGER[finger]
     R, Rc, inertia = task.disk_radius_m, task.contact_radius_m, task.disk_inertia_kgm2
@@ -77,9 +96,7 @@ def sticking_contact_force(task: Task, x, u, finger: int):
     Fx, Fy = frame.to_world(F_r, F_t)
     out = [0] * NF
     out[f.fx], out[f.fy] = Fx, Fy
-    import casadi as ca
-
-    return ca.vertcat(*out)
+    return _column(out)
 
 
 def landing_push_N(push_s_inv, finger_mass_kg, landing_speed_m_s):

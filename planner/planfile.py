@@ -22,6 +22,7 @@ from graspgait.models.state import CONE_AXIS_RAD, CONTACT_FORCE_NAMES, FINGER, F
 from graspgait.models.task import SIM_MAX_VALUE, Task, TaskError
 from graspgait.planner.interp import sample_knots
 from graspgait.planner.options import PlannerRecord
+from graspgait.planner.plancheck import check_plan
 from graspgait.planner.status import STATUSES, Status
 
 PLAN_FORMAT = "graspgait.plan/1"
@@ -355,13 +356,21 @@ def from_json_dict(d: Any) -> Plan:
             k = int(inside[0])
             raise PlanFileError(f"plan key 'x' knot {k}: r{i} = {r[k]:.6g} m puts finger {i}'s tip inside the disk; "
                                 f"r{i} >= disk_radius_m + tip_radius_m = {task.contact_radius_m:.6g} m")
-    if m.status == Status.SOLVED.value:  # a failed solve keeps its last iterate, which need not be consistent
-        _check_switch_knots(task, starts, x)
     try:
         planner = PlannerRecord.from_dict(m.planner)
     except ValueError as e:
         raise PlanFileError(f"plan key {e}") from None
     mv = m.max_constraint_violation
+    if m.status == Status.SOLVED.value:  # a failed solve keeps its last iterate, which need not be consistent
+        _check_switch_knots(task, starts, x)
+        if m.u_interpolation != "linear":
+            raise PlanFileError(f"plan key 'u_interpolation' is {m.u_interpolation!r} in a solved plan; graspgait's "
+                                f"transcriptions define u between knots as 'linear' (trapezoid) or by the exported "
+                                f"sub-points of each element (Hermite–Simpson)")
+        disagreement = check_plan(task, planner.transcription, planner.export_points_per_element, t, phase, x, u, f,
+                                  float(m.cost), None if mv is None else float(mv))
+        if disagreement:
+            raise PlanFileError(f"plan.json contradicts itself: {disagreement}")
     return Plan(status=Status(m.status), message=m.message, task=task, switch_times=sw, t=t, phase=phase.astype(int),
                 x=x, u=u, contact_force=f, cost=float(m.cost), solver=dict(m.solver),
                 u_interpolation=m.u_interpolation, max_violation=float("nan") if mv is None else float(mv),

@@ -14,15 +14,14 @@ from typing import Sequence
 import casadi as ca
 import numpy as np
 
+from graspgait.models.limits import SOLVER_CONSTRAINT_TOL
 from graspgait.planner.interrupts import solver_interrupts
 from graspgait.planner.problem import OCPResult, ProblemError
-from graspgait.planner.status import Status
+from graspgait.planner.status import SOLVED_VIOLATION_TOL, Status
 
-SOLVED_VIOLATION_TOL = 1e-6
-"""A converged solve whose constraints are violated by more than this (SI units) is reported FAILED."""
 
 IPOPT_DEFAULTS = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
-                  "ipopt.tol": 1e-9, "ipopt.constr_viol_tol": 1e-10, "ipopt.max_iter": 500,
+                  "ipopt.tol": 1e-9, "ipopt.constr_viol_tol": SOLVER_CONSTRAINT_TOL, "ipopt.max_iter": 500,
                   "ipopt.mu_strategy": "adaptive"}
 """IPOPT settings of every solve (tolerances tight enough for sensitivities from the multipliers)."""
 

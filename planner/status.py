@@ -21,6 +21,11 @@ class Status(enum.Enum):
 STATUSES = tuple(s.value for s in Status)
 """The status names plan.json may carry."""
 
+SOLVED_VIOLATION_TOL = 1e-6
+"""A converged solve whose constraints are violated by more than this (SI units) is reported FAILED
+(`graspgait.planner.solvers`): every constraint row of a SOLVED plan, its collocation defects included,
+holds within it, which is what a plan file's reader checks again (`graspgait.planner.plancheck`)."""
+
 
 class InfeasibleTaskError(ValueError):
     """The task cannot be done as asked (e.g. too few switches); the message says what would work."""

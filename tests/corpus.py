@@ -209,12 +209,12 @@ def unreplayable_plans(d: dict) -> list[tuple[str, bytes]]:
     simulator runs (a duration that is not whole steps)."""
     out = [(f"status {s}", _dump(dict(d, status=s, solver=dict(d["solver"], status=s))))
            for s in ("failed", "infeasible", "max_iterations")]
-    # forces within the file format's bounds that drive a finger off at ~1e9 m/s: MuJoCo diverges
+    # forces within the file format's bounds that drive a finger off at ~1e9 m/s: x no longer follows from u
     out.append(("u = 1e9 everywhere", _dump(dict(d, u=[[1e9] * len(row) for row in d["u"]]))))
     # a consistent plan whose duration is not a whole number of 0.1 ms steps
     k = 10.00005 / d["task"]["duration_s"]
     stretched = dict(d, t=[v * k for v in d["t"]], switch_times=[v * k for v in d["switch_times"]],
-                     task=dict(d["task"], duration_s=d["task"]["duration_s"] * k))
+                     task=dict(d["task"], duration_s=d["task"]["duration_s"] * k), cost=d["cost"] * k)
     out.append(("duration 10.00005 s", _dump(stretched)))
     return out
 

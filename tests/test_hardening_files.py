@@ -160,9 +160,8 @@ def test_simulate_refuses_every_bad_plan_with_exit_2_and_writes_nothing(corpus, 
 
 
 def test_unreplayable_plans_say_why(good_dict, tmp_path, capsys):
-    why = {"status failed": "only a solved plan can be replayed", "u = 1e9 everywhere": "the simulator cannot run "
-           "this plan: MuJoCo replay diverged", "duration 10.00005 s": "is not a whole number of 0.0001 s simulator "
-           "steps"}
+    why = {"status failed": "only a solved plan can be replayed", "u = 1e9 everywhere": "plan.json contradicts itself",
+           "duration 10.00005 s": "is not a whole number of 0.0001 s simulator steps"}
     for name, data in unreplayable_plans(good_dict):
         code, lines, _ = _simulate_in_process(tmp_path, capsys, data)
         assert code == EXIT_BAD_INPUT and why.get(name, "only a solved plan can be replayed") in lines[0], (name, lines)
