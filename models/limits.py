@@ -138,6 +138,53 @@ def replay_steps(duration_s: float, timestep_s: float) -> int:
     return steps
 
 
+SOLVER_CONSTRAINT_TOL = 1e-10
+"""The absolute constraint tolerance every solve must meet (IPOPT's constr_viol_tol,
+`graspgait.planner.solvers.IPOPT_DEFAULTS`), in the rows' own SI units."""
+FORCE_ROW_OPERATIONS = 40
+"""Floating-point operations between a contact force and the constraint rows it enters, counted in the
+grasp gait's rows: the sticking contact force from x and u (`models.dynamics.sticking_contact_force`:
+the polar frame 6, the tangential force 14, the radial force 7, back to the world frame 6), then its
+normal and tangential parts and the cone's bound (7)."""
+MAX_FORCE_N = SOLVER_CONSTRAINT_TOL / (FORCE_ROW_OPERATIONS * 2.220446049250313e-16)
+"""The largest contact force a solve can resolve, N (1.1e4): a row of force F carries round-off of about
+FORCE_ROW_OPERATIONS · eps · F, and IPOPT cannot bring it below SOLVER_CONSTRAINT_TOL once that is larger
+(measured on the default task: f_min = 1e4 N solves in 400 iterations, 3e4 N exhausts the 500; 1e5 N ends
+with a finger 1e-5 m inside the disk between the points the solver checked)."""
+
+
+def least_peak_force_N(duration_s: float, inertia_kgm2: float, rotation_rad: float, radius_m: float,
+                       friction_limit: float | None) -> tuple[float, float]:
+    """(tangential, normal) force, N, that turning the disk at all needs at some moment: a rest-to-rest
+    rotation by `rotation_rad` in `duration_s` reaches |φ̈| >= 4·rotation/duration² (half the time
+    speeding up, half slowing down, is the least peak), so some finger pushes tangentially with
+    F_t >= inertia·4·rotation/(duration²·radius), and inside the friction cone F_n >= F_t/friction_limit
+    (None: no friction limit, the paper's set)."""
+    ft = 4.0 * inertia_kgm2 * abs(rotation_rad) / (duration_s**2 * radius_m)
+    return ft, (ft / friction_limit if friction_limit else ft)
+
+
+def check_force_scale(min_normal_force_N: float, duration_s: float, inertia_kgm2: float, rotation_rad: float,
+                      radius_m: float, friction_limit: float | None) -> None:
+    """Raise LimitError if a plan would need contact forces beyond MAX_FORCE_N (before any solve): the
+    normal-force floor itself, or the force that turning the disk needs (`least_peak_force_N`)."""
+    if min_normal_force_N > MAX_FORCE_N:
+        raise LimitError("min_normal_force_N", min_normal_force_N, MAX_FORCE_N,
+                         f"is beyond the {MAX_FORCE_N:.3g} N of contact force the solver can resolve (its constraint "
+                         f"tolerance {SOLVER_CONSTRAINT_TOL:g} over {FORCE_ROW_OPERATIONS} operations' round-off, "
+                         f"{FORCE_ROW_OPERATIONS}·eps·F): at most {MAX_FORCE_N:.3g} N")
+    ft, fn = least_peak_force_N(duration_s, inertia_kgm2, rotation_rad, radius_m, friction_limit)
+    need = max(ft, fn)
+    if need > MAX_FORCE_N:
+        shortest = math.sqrt(duration_s**2 * need / MAX_FORCE_N)
+        raise LimitError("duration_s", duration_s, shortest,
+                         f"is too short: turning the disk ({inertia_kgm2:.3g} kg·m²) by {math.degrees(rotation_rad):.4g}° "
+                         f"in it needs a tangential force of at least {ft:.3g} N"
+                         + (f" and, inside the friction cone, a normal force of {fn:.3g} N" if fn > ft else "")
+                         + f", beyond the {MAX_FORCE_N:.3g} N the solver can resolve: at least {shortest:.4g} s "
+                           f"(or a smaller inertia or rotation)")
+
+
 def max_plan_file_bytes() -> int:
     """The largest plan.json the memory budget lets a command read, bytes."""
     return max(0, int((memory_budget_bytes() - BASE_BYTES) / PLAN_FILE_BYTES_PER_BYTE))

@@ -16,6 +16,7 @@ import argparse
 import os
 import sys
 
+from graspgait.models.literals import parse_decimal, parse_integer
 from graspgait.pipeline.signals import INTERRUPTED_LINE, SIGNALS, write_line
 
 EXIT_OK, EXIT_VALIDATION_FAILED, EXIT_BAD_INPUT, EXIT_NO_PLAN = 0, 1, 2, 3
@@ -41,8 +42,37 @@ def _version() -> str:
     return __version__
 
 
+def _given_once(action: argparse.Action, namespace) -> None:
+    """Refuse a second value of an option given once already (`--alpha 15 --alpha 20`: which one was meant?)."""
+    given = namespace.__dict__.setdefault("_given", set())
+    if action.dest in given:
+        flag = "/".join(action.option_strings) or action.dest
+        raise argparse.ArgumentError(action, f"{flag} is given twice; give it once")
+    given.add(action.dest)
+
+
+class _StoreOnce(argparse._StoreAction):
+    def __call__(self, parser, namespace, values, option_string=None):
+        _given_once(self, namespace)
+        super().__call__(parser, namespace, values, option_string)
+
+
+class _StoreTrueOnce(argparse._StoreTrueAction):
+    def __call__(self, parser, namespace, values, option_string=None):
+        _given_once(self, namespace)
+        super().__call__(parser, namespace, values, option_string)
+
+
 class _Parser(argparse.ArgumentParser):
-    """argparse with one-line errors (what is wrong, where help is) and exit status 2."""
+    """argparse with one-line errors (what is wrong, where help is) and exit status 2; options are spelled
+    out in full (no abbreviations: `--alp` is not `--alpha`) and given at most once (`--grid` repeats)."""
+
+    def __init__(self, *args, **kwargs):
+        kwargs["allow_abbrev"] = False
+        super().__init__(*args, **kwargs)
+        self.register("action", None, _StoreOnce)
+        self.register("action", "store", _StoreOnce)
+        self.register("action", "store_true", _StoreTrueOnce)
 
     def error(self, message: str):  # noqa: D102
         raise CliError(f"{self.prog}: {message} (see {self.prog} --help)", EXIT_BAD_INPUT)
@@ -54,7 +84,7 @@ def _switches(v: str):
     if v == "auto":
         return v
     try:
-        n = int(v)
+        n = parse_integer(v)
     except ValueError:
         raise argparse.ArgumentTypeError(f"must be an integer 0..{MAX_SWITCHES} or 'auto', got {v!r}")
     if not 0 <= n <= MAX_SWITCHES:
@@ -63,17 +93,14 @@ def _switches(v: str):
 
 
 def _number(unit: str):
-    """argparse type: a finite number (nan, inf and overflowing literals such as 1e999 are refused)."""
-    import math
+    """argparse type: a finite ASCII decimal number (`models.literals`: nan, inf, overflowing literals such
+    as 1e999, digit separators, non-ASCII digits and a negative zero are refused)."""
 
     def parse(v: str) -> float:
         try:
-            x = float(v)
-        except ValueError:
-            x = math.nan
-        if not math.isfinite(x):
-            raise argparse.ArgumentTypeError(f"must be a finite number{unit}, got {v!r}")
-        return x
+            return parse_decimal(v)
+        except ValueError as e:
+            raise argparse.ArgumentTypeError(f"must be a finite decimal number{unit}: {e}") from None
     return parse
 
 
@@ -83,9 +110,9 @@ def _count(least: int | None = None):
 
     def parse(v: str) -> int:
         try:
-            n = int(v)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"must be an integer, got {v!r}")
+            n = parse_integer(v)
+        except ValueError as e:
+            raise argparse.ArgumentTypeError(f"must be an integer: {e}") from None
         if least is not None and n < least:
             raise argparse.ArgumentTypeError(f"must be an integer >= {least}, got {v!r}")
         return n
@@ -158,6 +185,14 @@ def _settings_from_args(a):
         raise CliError(text, EXIT_BAD_INPUT) from None
 
 
+def _add_connect_timeout(p) -> None:
+    from graspgait.validate.executor import CONNECT_TIMEOUT_S
+
+    p.add_argument("--connect-timeout", type=_number(" of seconds"), default=CONNECT_TIMEOUT_S, metavar="S",
+                   help=f"with --executor ray --address: give up joining the cluster after S seconds "
+                        f"(default {CONNECT_TIMEOUT_S:g})")
+
+
 def build_parser():
     from pathlib import Path
 
@@ -197,6 +232,7 @@ def build_parser():
                    help="with --executor ray: join a running cluster (default: start a private local one)")
     m.add_argument("--workers", type=_count(1), default=None, metavar="K",
                    help="worker processes (default: the core count); the results do not depend on it")
+    _add_connect_timeout(m)
     m.add_argument("--task-timeout", type=_number(" of seconds"), metavar="S",
                    help="record a trial that runs longer as failed (timed out)")
     _add_sim_options(m)
@@ -217,6 +253,7 @@ def build_parser():
     w.add_argument("--address", metavar="auto|ray://HOST:PORT",
                    help="with --executor ray: join a running cluster (default: start a private local one)")
     w.add_argument("--workers", type=_count(1), metavar="K", help="worker processes (default: the core count)")
+    _add_connect_timeout(w)
     w.add_argument("--task-timeout", type=_number(" of seconds"), metavar="S", help="record a task that runs longer as timed out")
     w.add_argument("--resume", action="store_true", help="keep the finished rows in --out and run only the rest")
     b = sub.add_parser("bench", help="benchmark planning and replay; --json for machine-readable output")
@@ -235,7 +272,8 @@ def build_parser():
     c = sub.add_parser("cache", help="the planner's compiled kernels and transcriptions on disk: info (default) or clear")
     c.add_argument("action", nargs="?", choices=("info", "clear"), default="info",
                    help="info: where the cache is and what it holds; clear: remove every compiled library and "
-                        "transcription snapshot")
+                        "transcription snapshot (only names the cache makes: a folder holding anything else is "
+                        "refused)")
     return top
 
 
@@ -282,6 +320,17 @@ def _task_and_options(a):
         check_planner_size(options.elements, most + 1, options.transcription, options.solver)
     except LimitError as e:
         raise CliError(f"--elements {options.elements} {e.reason}", EXIT_BAD_INPUT) from None
+    from graspgait.planner.grasp import check_force_scale
+    from graspgait.planner.options import OPTION_OF_FIELD
+
+    try:
+        check_force_scale(planning_task(task, options), options)  # forces the solver cannot resolve
+    except LimitError as e:
+        o = OPTION_OF_FIELD.get(e.field)
+        given = getattr(a, o.dest, None) if o is not None else None
+        what = (f"{o.flag} {given!r}" if given is not None else
+                f"{o.flag} {o.from_field(e.value):g} (the default)" if o is not None else f"{e.field} = {e.value!r}")
+        raise CliError(f"{what} {e.reason}", EXIT_BAD_INPUT) from None
     return task, options
 
 
@@ -467,6 +516,12 @@ def do_plan(a, out_path):
     if out_path is not None:
         _check_out_file(out_path)
     task, options = _task_and_options(a)
+    # a plan `simulate` would refuse is not written either: its duration must be whole simulator steps of the
+    # default timestep, within the replay's memory budget
+    from graspgait.models.sim_settings import SimSettings
+
+    _replay_steps(task.duration_s, f"--duration {task.duration_s!r}" if a.duration is None else
+                  f"--duration {a.duration!r}", SimSettings().timestep_s)
     p = _plan(a, task, options)
     if out_path is not None:
         save_plan(p, out_path)
@@ -533,24 +588,35 @@ def _video_progress(done: int, total: int) -> None:
 
 
 def _write_outputs(report, out_dir, spawn: bool, plan_line: str | None = None, video: bool = False) -> int:
+    """Write the command's files into out_dir as one set (`models.files.OutputSet`): staged, then moved
+    into place together once every one is written; on an error or an interrupt nothing of them remains and
+    out_dir holds what it held before. A replay.mp4 of an earlier run that this one does not make goes with
+    the set it belonged to."""
+    import stat
     from pathlib import Path
 
+    from graspgait.models.files import OutputSet
     from graspgait.planner.planfile import save_plan
     from graspgait.validate.logs import open_instructions, write_logs
     from graspgait.validate.metrics import summary_table
 
-    _say("writing " + ("plan.json, " if plan_line is not None else "") + "report.json, sim.mcap, session.rrd, "
-         "figure5.png, foxglove_layout.json, model.xml, scene.xml ...")
-    if plan_line is not None:
-        save_plan(report.plan, Path(out_dir) / "plan.json")
-    paths = write_logs(report, out_dir)
-    if video:
-        from graspgait.validate.video import VideoError, write_video
+    names = (OUTPUT_NAMES if plan_line is not None else OUTPUT_NAMES[1:]) + ((VIDEO_NAME,) if video else ())
+    old_video = _lstat(Path(out_dir) / VIDEO_NAME)
+    remove = (VIDEO_NAME,) if not video and old_video is not None and stat.S_ISREG(old_video.st_mode) else ()
+    _say("writing " + ", ".join(names) + " ...")
+    with OutputSet(out_dir, names, remove=remove, critical=SIGNALS.deferred) as stage:
+        if plan_line is not None:
+            save_plan(report.plan, stage / "plan.json")
+        staged = write_logs(report, stage)
+        if video:
+            from graspgait.validate.video import VideoError, write_video
 
-        try:
-            paths["video"] = write_video(report, Path(out_dir) / VIDEO_NAME, progress=_video_progress)
-        except VideoError as e:
-            raise CliError(str(e), EXIT_BAD_INPUT) from None
+            try:
+                staged["video"] = write_video(report, stage / VIDEO_NAME, progress=_video_progress)
+            except VideoError as e:
+                raise CliError(str(e), EXIT_BAD_INPUT) from None
+        SIGNALS.check()
+    paths = {k: Path(out_dir) / v.name for k, v in staged.items()}
     if plan_line is not None:
         print(plan_line)
     print(summary_table(report))
@@ -639,18 +705,26 @@ def do_cache(a) -> int:
     """`graspgait cache info|clear`: the planner's compiled kernels and transcription snapshots on disk."""
     from graspgait.planner import cache
 
-    if a.action == "clear":
-        snaps = cache.info()["transcriptions"]
-        n = cache.clear()
-        also = f" and {snaps} transcription snapshot{'' if snaps == 1 else 's'}" if snaps else ""
-        print(f"removed {n} compiled kernel librar{'y' if n == 1 else 'ies'}{also} from {cache.cache_dir()}")
-        return EXIT_OK
-    d = cache.info()
+    try:
+        if a.action == "clear":
+            n, snaps = cache.clear()
+            also = f" and {snaps} transcription snapshot{'' if snaps == 1 else 's'}" if snaps else ""
+            print(f"removed {n} compiled kernel librar{'y' if n == 1 else 'ies'}{also} from {cache.cache_dir()}")
+            return EXIT_OK
+        d = cache.info()
+    except cache.CacheError as e:
+        raise CliError(str(e), EXIT_BAD_INPUT) from None
     print(f"folder: {d['folder']}  (set GRASPGAIT_CACHE to move it)")
+    if not d["used"]:
+        print(f"not used: {d['problem']} (the planner plans without it)")
     print(f"compiler: {d['compiler'] or 'none found (the planner uses its uncompiled kernels)'}; "
           f"compiling {'on' if d['compile_enabled'] else 'off (GRASPGAIT_COMPILE)'}")
     print(f"{len(d['libraries'])} librar{'y' if len(d['libraries']) == 1 else 'ies'}, {d['transcriptions']} "
           f"transcription snapshot{'' if d['transcriptions'] == 1 else 's'}, {d['bytes'] / 1e6:.1f} MB")
+    if d["foreign"]:
+        print(f"{len(d['foreign'])} other entr{'y' if len(d['foreign']) == 1 else 'ies'} the cache did not write "
+              f"(never read; `cache clear` refuses this folder): {', '.join(d['foreign'][:5])}"
+              f"{' ...' if len(d['foreign']) > 5 else ''}")
     for e in d["libraries"]:
         st = e["structure"]
         what = (f"{'-'.join(st.get('phases', []))} {st.get('transcription', '?')} x "
@@ -693,17 +767,19 @@ def do_sweep(a) -> int:
     """`graspgait sweep`: parse the grid, run it on the chosen executor, print where the files are."""
     from graspgait.validate.executor import ExecutorError, make_executor
     from graspgait.validate.grid import Grid, GridError, SweepSpec, load_toml, parse_axis
-    from graspgait.validate.sweep import CONTROLS, SWEEP_NAMES, SweepError, check_out_dir, run_sweep
+    from graspgait.validate.sweep import CONTROLS, SWEEP_NAMES, SweepError, check_out_dir, resumable_rows, run_sweep
 
     try:
         axes, extra = (load_toml(a.config) if a.config else ([], {}))
         axes = [*axes, *(parse_axis(g) for g in a.grid)]
         grid = Grid(tuple(axes))
         simulate = a.simulate if a.simulate is not None else extra.get("simulate", [])
-        simulate = [s for s in (simulate.split(",") if isinstance(simulate, str) else simulate) if s]
+        simulate = [s.strip() for s in (simulate.split(",") if isinstance(simulate, str) else simulate) if s.strip()]
         bad = [s for s in simulate if s not in CONTROLS]
         if bad:
             raise GridError(f"--simulate {','.join(bad)}: use a comma-separated list of {', '.join(CONTROLS)}")
+        if len(set(simulate)) != len(simulate):
+            raise GridError(f"--simulate {','.join(simulate)}: a control mode is repeated")
         fig_axes = a.axes.split(",") if a.axes else extra.get("axes")
         if fig_axes is not None and (len(fig_axes) != 2 or any(n not in grid.names for n in fig_axes)):
             raise GridError(f"--axes {fig_axes}: give two of the grid's axes ({', '.join(grid.names)}), e.g. "
@@ -711,10 +787,14 @@ def do_sweep(a) -> int:
         timeout = a.task_timeout if a.task_timeout is not None else extra.get("task_timeout_s")
         if timeout is not None and not timeout > 0:
             raise GridError(f"--task-timeout must be > 0 s, got {timeout}")
+        if not a.connect_timeout > 0:
+            raise GridError(f"--connect-timeout must be > 0 s, got {a.connect_timeout}")
         spec = SweepSpec(grid, tuple(simulate), tuple(fig_axes) if fig_axes else None, timeout)
         _check_out_dir(a.out, SWEEP_NAMES)
         check_out_dir(a.out, a.resume)
-        executor = make_executor(a.executor, workers=a.workers, address=a.address)
+        if a.resume:
+            resumable_rows(spec, a.out)  # what it would keep, checked before any worker starts
+        executor = make_executor(a.executor, workers=a.workers, address=a.address, connect_timeout_s=a.connect_timeout)
     except (GridError, SweepError, ExecutorError) as e:
         raise CliError(str(e), EXIT_BAD_INPUT) from None
     _say(f"sweep: {grid.size} tasks ({' × '.join(f'{n} {len(v)}' for n, v in grid.axes)}), "
@@ -722,7 +802,10 @@ def do_sweep(a) -> int:
     try:
         from graspgait.planner.grasp import plan
 
-        res = run_sweep(spec, a.out, executor, planner=plan, resume=a.resume, progress=progress_bar("sweep"))
+        res = run_sweep(spec, a.out, executor, planner=plan, resume=a.resume, progress=progress_bar("sweep"),
+                        critical=SIGNALS.deferred)
+    except SweepError as e:  # the folder changed since it was checked
+        raise CliError(str(e), EXIT_BAD_INPUT) from None
     finally:
         executor.close()
     solved = sum(r.get("status") == "solved" for r in res.rows)
@@ -746,6 +829,8 @@ def do_robustness(a) -> int:
         raise CliError(f"--seed must be an integer >= 0, got {a.seed}", EXIT_BAD_INPUT)
     if a.task_timeout is not None and not a.task_timeout > 0:
         raise CliError(f"--task-timeout must be > 0 s, got {a.task_timeout}", EXIT_BAD_INPUT)
+    if not a.connect_timeout > 0:
+        raise CliError(f"--connect-timeout must be > 0 s, got {a.connect_timeout}", EXIT_BAD_INPUT)
     _check_out_dir(a.out, (JSON_NAME, FIGURE_NAME))
     settings = _settings_from_args(a)
     try:
@@ -754,7 +839,8 @@ def do_robustness(a) -> int:
         raise CliError(str(e), EXIT_BAD_INPUT) from None
     _replayable(plan, settings)
     try:
-        engine = make_executor(a.executor, workers=a.workers, address=a.address)  # checks Ray before any work
+        engine = make_executor(a.executor, workers=a.workers, address=a.address,  # checks Ray before any work
+                               connect_timeout_s=a.connect_timeout)
         what = engine.describe()
         engine.close()
     except ExecutorError as e:
@@ -762,12 +848,19 @@ def do_robustness(a) -> int:
     _say(f"robustness: {a.trials} trials of {a.plan.name} ({a.control}), seed {a.seed}; executor {what}")
     try:
         study = run_study(plan, trials=a.trials, seed=a.seed, control=a.control, workers=a.workers,
-                          executor=a.executor, address=a.address, task_timeout_s=a.task_timeout,
+                          executor=a.executor, address=a.address, connect_timeout_s=a.connect_timeout,
+                          task_timeout_s=a.task_timeout,
                           settings=settings, plan_name=a.plan.name, progress=progress_bar("trials"))
     except ExecutorError as e:
         raise CliError(str(e), EXIT_BAD_INPUT) from None
     SIGNALS.check()
-    paths = write_study(study, a.out)
+    from pathlib import Path
+
+    from graspgait.models.files import OutputSet
+
+    with OutputSet(a.out, (JSON_NAME, FIGURE_NAME), critical=SIGNALS.deferred) as stage:
+        staged = write_study(study, stage)
+    paths = {k: Path(a.out) / v.name for k, v in staged.items()}
     print(summary_text(study))
     print(f"study: {paths['json']}  (figure: {paths['figure']}); {study.wall_time_s:.1f} s, executor {what}")
     return EXIT_OK
@@ -783,6 +876,18 @@ def _numeric_options() -> dict[str, str]:
 
     names = [o.name for o in OPTIONS if o.kind in ("float", "int")] + list(_OTHER_NUMERIC_OPTIONS)
     return {n.replace("-", "_"): f"--{n}" for n in names}
+
+
+def _check_cache_env(command: str | None) -> None:
+    """An empty GRASPGAIT_CACHE is an error (it is not taken for the current folder), said before any work."""
+    if command not in ("plan", "run", "sweep", "bench", "cache"):
+        return
+    from graspgait.planner.cache import CacheError, check_env
+
+    try:
+        check_env()
+    except CacheError as e:
+        raise CliError(str(e), EXIT_BAD_INPUT) from None
 
 
 def _dispatch(argv: list[str] | None) -> int:
@@ -802,6 +907,7 @@ def _dispatch(argv: list[str] | None) -> int:
         memory_budget_bytes()
     except LimitError as e:
         raise CliError(str(e), EXIT_BAD_INPUT) from None
+    _check_cache_env(a.command)
     if a.command is None:
         parser.print_help()
         return EXIT_BAD_INPUT

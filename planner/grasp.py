@@ -34,6 +34,7 @@ import numpy as np
 
 from graspgait.models.dynamics import finger_disk_rhs, landing_push_N, sticking_contact_force
 from graspgait.models.limits import check_planner_size, max_elements_per_phase
+from graspgait.models.limits import check_force_scale as _check_force_scale
 from graspgait.models.state import (CONE_AXIS_RAD, CONTACT_FORCE_NAMES, FINGER, FINGERS, INPUT_NAMES, NX, PHI,
                                     PHI_DOT, STATE_NAMES, normal_tangential, other, polar_to_world)
 from graspgait.models.task import MAX_SWITCHES, Task
@@ -92,6 +93,15 @@ def check_reachable(task: Task) -> None:
         f"with alpha = {a:g}° and {n} switch{'es' if n != 1 else ''} the disk can turn at most "
         f"{math.degrees(reach):.1f}° (finger 2 turns it at most alpha, each later phase at most 2·alpha), "
         f"not {math.degrees(task.rotation_rad):g}°: {what}")
+
+
+def check_force_scale(task: Task, options: PlannerOptions) -> None:
+    """Raise LimitError if the plan would need contact forces beyond what the solver resolves
+    (`models.limits.check_force_scale`: the normal-force floor, or what turning the disk needs inside the
+    friction cone the plan may use)."""
+    limit = options.friction_margin * task.friction_coefficient if options.constraints == "realistic" else None
+    _check_force_scale(task.min_normal_force_N, task.duration_s, task.disk_inertia_kgm2, task.rotation_rad,
+                       task.disk_radius_m, limit)
 
 
 def check_friction(task: Task, constraints: str) -> None:
@@ -590,6 +600,7 @@ def plan_grasp_gait(task: Task = Task(), options: PlannerOptions = PlannerOption
     task = planning_task(task, options)
     check_reachable(task)
     check_friction(task, options.constraints)
+    check_force_scale(task, options)
     grids = [phase_grid(task, options, j) for j in range(task.n_switches + 1)]  # InfeasibleTaskError first
     most = max(options.elements if g is None else g.size - 1 for g in grids)
     check_planner_size(most, task.n_switches + 1, options.transcription, options.solver)  # before building
