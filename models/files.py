@@ -247,7 +247,13 @@ class OutputSet:
                 os.mkdir(p)
                 self._created.append(p)
             stage = self.out.absolute().parent / f".{self.out.name}.{tag}"
-        os.mkdir(stage)  # mode 0o777 minus the umask: what the output folder gets when it is renamed into place
+        try:
+            os.mkdir(stage)  # mode 0o777 minus the umask: what the output folder gets when it is renamed into place
+        except OSError as e:
+            for p in reversed(self._created):
+                with contextlib.suppress(OSError):
+                    os.rmdir(p)
+            raise OSError(e.errno, e.strerror, str(self.out)) from None
         self.stage = stage
         _STAGED[stage] = self.out
         return stage

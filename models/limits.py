@@ -182,7 +182,7 @@ def check_force_scale(min_normal_force_N: float, duration_s: float, inertia_kgm2
                          f"in it needs a tangential force of at least {ft:.3g} N"
                          + (f" and, inside the friction cone, a normal force of {fn:.3g} N" if fn > ft else "")
                          + f", beyond the {MAX_FORCE_N:.3g} N the solver can resolve: at least {shortest:.4g} s "
-                           f"(or a smaller inertia or rotation)")
+                           f"(or a smaller inertia or rotation{', or more friction' if fn > ft else ''})")
 
 
 def max_plan_file_bytes() -> int:

@@ -25,6 +25,8 @@ OUTPUT_NAMES = ("plan.json", "report.json", "sim.mcap", "session.rrd", "figure5.
                 "model.xml", "scene.xml")
 """Files `run` writes into its --out folder (`simulate` all but plan.json; `--video` adds VIDEO_NAME)."""
 VIDEO_NAME = "replay.mp4"
+MAX_CONNECT_TIMEOUT_S = 3600.0
+"""The longest --connect-timeout (an hour: a cluster that takes longer to answer is not there)."""
 _VIDEO_HELP = ("also write replay.mp4: an offscreen MuJoCo render of the replay with the plan's ghost and the "
                "contact events (needs EGL or OSMesa, and the video extra: pip install 'graspgait[video]')")
 
@@ -787,8 +789,8 @@ def do_sweep(a) -> int:
         timeout = a.task_timeout if a.task_timeout is not None else extra.get("task_timeout_s")
         if timeout is not None and not timeout > 0:
             raise GridError(f"--task-timeout must be > 0 s, got {timeout}")
-        if not a.connect_timeout > 0:
-            raise GridError(f"--connect-timeout must be > 0 s, got {a.connect_timeout}")
+        if not 0 < a.connect_timeout <= MAX_CONNECT_TIMEOUT_S:
+            raise GridError(f"--connect-timeout must be > 0 and <= {MAX_CONNECT_TIMEOUT_S:g} s, got {a.connect_timeout}")
         spec = SweepSpec(grid, tuple(simulate), tuple(fig_axes) if fig_axes else None, timeout)
         _check_out_dir(a.out, SWEEP_NAMES)
         check_out_dir(a.out, a.resume)
@@ -829,8 +831,9 @@ def do_robustness(a) -> int:
         raise CliError(f"--seed must be an integer >= 0, got {a.seed}", EXIT_BAD_INPUT)
     if a.task_timeout is not None and not a.task_timeout > 0:
         raise CliError(f"--task-timeout must be > 0 s, got {a.task_timeout}", EXIT_BAD_INPUT)
-    if not a.connect_timeout > 0:
-        raise CliError(f"--connect-timeout must be > 0 s, got {a.connect_timeout}", EXIT_BAD_INPUT)
+    if not 0 < a.connect_timeout <= MAX_CONNECT_TIMEOUT_S:
+        raise CliError(f"--connect-timeout must be > 0 and <= {MAX_CONNECT_TIMEOUT_S:g} s, got {a.connect_timeout}",
+                       EXIT_BAD_INPUT)
     _check_out_dir(a.out, (JSON_NAME, FIGURE_NAME))
     settings = _settings_from_args(a)
     try:

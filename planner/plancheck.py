@@ -75,6 +75,20 @@ def _at(t: np.ndarray, k: int) -> str:
 def check_plan(task: Task, transcription: str, per_element: int, t: np.ndarray, phase: np.ndarray, x: np.ndarray,
                u: np.ndarray, F: np.ndarray, cost: float, max_violation: float | None,
                margins: dict | None = None) -> str | None:
+    """The first disagreement of a solved plan with itself, as one line, or None (see `_check`); numbers
+    that overflow or divide by zero in a hostile file count as a disagreement, silently."""
+    with np.errstate(all="ignore"):
+        return _check(task, transcription, per_element, t, phase, x, u, F, cost, max_violation, margins)
+
+
+def _bad_is_inf(ratio: np.ndarray) -> np.ndarray:
+    """Ratios to a tolerance with NaN (an overflow in a hostile file) as infinitely bad."""
+    return np.where(np.isnan(ratio), np.inf, ratio)
+
+
+def _check(task: Task, transcription: str, per_element: int, t: np.ndarray, phase: np.ndarray, x: np.ndarray,
+           u: np.ndarray, F: np.ndarray, cost: float, max_violation: float | None,
+           margins: dict | None = None) -> str | None:
     """The first disagreement of a solved plan with itself, as one line, or None.
 
     Args:
@@ -123,6 +137,7 @@ def check_plan(task: Task, transcription: str, per_element: int, t: np.ndarray, 
                 (f"r{c} - (disk_radius_m + tip_radius_m)", xj[fc.r] - Rc, "m"),
                 (f"r{c}_dot", xj[fc.r_dot], "m/s"),
                 (f"(R + ρ)·theta{c}_dot - R·phi_dot", Rc * xj[fc.theta_dot] - R * xj[PHI_DOT], "m/s")):
+            err = np.where(np.isnan(err), np.inf, err)
             k = int(np.argmax(np.abs(err)))
             note("contact", abs(err[k]) / tol_contact)
             if not abs(err[k]) <= tol_contact:
@@ -132,6 +147,7 @@ def check_plan(task: Task, transcription: str, per_element: int, t: np.ndarray, 
         # workspace cones
         for i in FINGERS:
             off = np.abs(xj[FINGER[i].theta] - CONE_AXIS_RAD[i]) - task.workspace_half_angle_rad
+            off = np.where(np.isnan(off), np.inf, off)
             k = int(np.argmax(off))
             note("cone", max(off[k], 0.0) / SOLVED_VIOLATION_TOL)
             if not off[k] <= SOLVED_VIOLATION_TOL:
@@ -142,7 +158,7 @@ def check_plan(task: Task, transcription: str, per_element: int, t: np.ndarray, 
         Fd = _forces(task, j, xj[:, tp], uj[:, tp])
         err = np.abs(Fj[:, tp] - Fd)
         tol = defect_tolerance(np.abs(Fd) + np.abs(Fj[:, tp])) * (1.0 + np.abs(Fd).max(initial=0.0))
-        ratio = err / tol
+        ratio = _bad_is_inf(err / tol)
         q, k = np.unravel_index(int(np.argmax(ratio)), ratio.shape)
         note("contact_force", ratio[q, k])
         if not ratio[q, k] <= 1.0:
@@ -166,6 +182,7 @@ def check_plan(task: Task, transcription: str, per_element: int, t: np.ndarray, 
             if r > 2:
                 pts = a[:, None] + np.arange(1, r)[None, :]
                 drift = np.abs(tj[pts] - (tj[a][:, None] + np.arange(1, r)[None, :] / r * dt[:, None]))
+                drift = np.where(np.isnan(drift), np.inf, drift)
                 k = int(np.argmax(drift))
                 note("sub-point time", drift.flat[k] / (TIME_TOL_S * max(1.0, float(t[-1]))))
                 if not drift.flat[k] <= TIME_TOL_S * max(1.0, float(t[-1])):
@@ -187,7 +204,7 @@ def check_plan(task: Task, transcription: str, per_element: int, t: np.ndarray, 
             checks = [("trapezoid defect", trap, scale, a, b)]
             total += float(np.sum(dt / 2 * (L[a] + L[b])))
         for name, d, scale, a_, b_ in checks:
-            ratio = np.abs(d) / defect_tolerance(scale)
+            ratio = _bad_is_inf(np.abs(d) / defect_tolerance(scale))
             q, e = np.unravel_index(int(np.argmax(ratio)), ratio.shape)
             note(name, ratio[q, e])
             if worst is None or ratio[q, e] > worst[0]:
@@ -226,7 +243,7 @@ def _off_element(t, x, u, F, f, a, b, r):
         got = vals[:, pts]
         dev = np.abs(got - want)
         tol = defect_tolerance(np.abs(got) + np.abs(want))
-        ratio = dev / tol
+        ratio = _bad_is_inf(dev / tol)
         q, e, s = np.unravel_index(int(np.argmax(ratio)), ratio.shape)
         if best is None or ratio[q, e, s] > best[0]:
             best = (float(ratio[q, e, s]), q, int(pts[e, s]), float(dev[q, e, s]), key, float(tol[q, e, s]))
