@@ -258,7 +258,7 @@ def test_plan_json_records_the_planner_options_and_sensitivities(default_plan):
     assert d["planner"]["export_points_per_element"] == 8
     assert set(d["sensitivity"]) == set(SENSITIVITY_FIELDS)
     back = from_json_dict(json.loads(json.dumps(d)))
-    assert back.sensitivity == default_plan.sensitivity and back.planner == d["planner"]
+    assert back.sensitivity == default_plan.sensitivity and back.planner.to_dict() == d["planner"]
 
 
 def test_cache_folder_follows_the_environment(monkeypatch, tmp_path):

@@ -76,7 +76,9 @@ def test_small_sweep_rows_and_infeasible_points(tmp_path):
     """One switch cannot reach 60° at alpha 15° (infeasible row with the reason); auto picks 2; the
     table has one typed row per point in grid order."""
     spec = SweepSpec(Grid((parse_axis("alpha=15"), parse_axis("switches=1,auto"))))
-    res = run_sweep(spec, tmp_path / "s", LocalExecutor(1))
+    from graspgait.planner.grasp import plan
+
+    res = run_sweep(spec, tmp_path / "s", LocalExecutor(1), planner=plan)
     rows = read_rows(res.table)
     assert [r["index"] for r in rows] == [0, 1] and res.n_run == 2
     assert rows[0]["status"] == "infeasible" and "try --switches 2" in rows[0]["error"]

@@ -431,6 +431,10 @@ def _probe(address: str, host: str, port: int, timeout_s: float) -> None:
                             f"`ray start --head`)") from None
 
 
+_PARKED = threading.Event()
+"""Never set: the thread that started Ray waits on it for the rest of the process (`_init_ray`)."""
+
+
 class _DropMessage:
     """A logging filter that drops records whose message starts with `prefix`."""
 
@@ -455,8 +459,12 @@ def _init_ray(ray, kwargs: dict, address: str | None, timeout_s: float) -> None:
             ray.init(**kwargs)
         except BaseException as e:  # handed to the waiting thread
             outcome["error"] = e
-        finally:
             done.set()
+            return
+        done.set()
+        # The node processes a private instance starts die with the thread that started them (Ray gives
+        # them PR_SET_PDEATHSIG, which Linux sends when that thread ends): this thread stays, parked
+        _PARKED.wait()
 
     # In the main thread ray.init would replace the command's SIGTERM handler with its own; in this thread
     # it says that it does not, in a warning that is no news here
