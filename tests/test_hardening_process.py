@@ -174,11 +174,13 @@ def test_an_interrupt_landing_in_a_weakref_callback_still_stops_the_command_with
 
 def _kick_ipopt(monkeypatch, delay_s: float) -> list[threading.Timer]:
     """Send this process SIGINT `delay_s` into every IPOPT solve (the solver object is wrapped)."""
-    timers: list[threading.Timer] = []
-    original = ocp.NLP.ipopt_solver
+    from graspgait.planner import solvers
 
-    def ipopt_solver(self, options=None):
-        solver = original(self, options)
+    timers: list[threading.Timer] = []
+    original = solvers.ipopt_solver
+
+    def ipopt_solver(nlp, options=None):
+        solver = original(nlp, options)
 
         class Kicked:
             def __call__(self, **kw):
@@ -191,7 +193,7 @@ def _kick_ipopt(monkeypatch, delay_s: float) -> list[threading.Timer]:
                 return solver.stats()
         return Kicked()
 
-    monkeypatch.setattr(ocp.NLP, "ipopt_solver", ipopt_solver)
+    monkeypatch.setattr(solvers, "ipopt_solver", ipopt_solver)
     return timers
 
 
@@ -203,7 +205,9 @@ def test_ctrl_c_inside_ipopt_is_an_interrupt_not_a_failed_solve(monkeypatch, cap
     # the mechanism, shown without the planner's guard: IPOPT reports a failed solve
     import contextlib
 
-    monkeypatch.setattr(ocp, "solver_interrupts", contextlib.nullcontext)
+    from graspgait.planner import solvers
+
+    monkeypatch.setattr(solvers, "solver_interrupts", contextlib.nullcontext)
     p = grasp.plan_grasp_gait(Task(), options)
     timers[-1].join()
     assert not p.ok and "NonIpopt_Exception_Thrown" in p.message

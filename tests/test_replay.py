@@ -12,6 +12,7 @@ import pytest
 from graspgait.models.state import FINGER, PHI, R_COLS
 from graspgait.models.task import Task
 from graspgait.planner.ocp import Status
+from graspgait.planner.options import PlannerRecord
 from graspgait.planner.planfile import Plan, PlanFileError, save_plan, to_json_dict
 from graspgait.validate import metrics
 from graspgait.validate.replay import ReplayInputError, control_averages, liftoff_step_correction, replay
@@ -36,9 +37,10 @@ def _toy_plan(task: Task = Task(), u_interpolation: str = "linear") -> Plan:
     F[phase != 1, FINGER[2].fx] = fn         # finger 2 at θ = π pushes toward +x
     F[phase == 1, FINGER[1].fx] = -fn        # finger 1 at θ = 0 pushes toward −x
     u = F.copy()                    # at rest: u balances the contact reaction
+    # a trapezoid plan (one point per element) whose cost is its own ½∫|u|²: it agrees with itself
     return Plan(status=Status.SOLVED, message="toy", task=task, switch_times=sw, t=t, phase=phase, x=x,
-                     u=u, contact_force=F, cost=0.0, solver={"name": "toy"}, u_interpolation=u_interpolation,
-                     max_violation=0.0)
+                     u=u, contact_force=F, cost=0.5 * fn**2 * T, solver={"name": "toy"}, u_interpolation=u_interpolation,
+                     max_violation=0.0, planner=PlannerRecord(transcription="trapezoid"))
 
 
 def test_control_averages_are_exact_cell_means():

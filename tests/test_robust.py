@@ -295,8 +295,8 @@ def test_every_plan_the_planner_writes_is_accepted_by_simulate(tmp_path):
 
     for i, args in enumerate(random_family(3, seed=2024)):
         a = cli.build_parser().parse_args(["run", *shlex.split(args)])
-        task = cli._task_from_args(a)
-        p = plan(task, cli._options_from_args(a, task), switches=a.switches)
+        task, options = cli._task_and_options(a)
+        p = plan(task, options, switches=a.switches)
         if not p.ok:
             continue
         path = tmp_path / f"plan{i}.json"
