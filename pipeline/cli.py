@@ -4,7 +4,8 @@ Exit status: 0 success; 1 the replay ran but missed a threshold of report.json; 
 option, an impossible parameter, a bad plan file, an --out that cannot be written, a request beyond a
 resource limit, a plan the simulator cannot run); 3 no plan exists (infeasible task, solver failure);
 130 / 143 interrupted by SIGINT (Ctrl-C) / SIGTERM; 70 an internal error (a bug). Every error is one line on stderr, and a command
-that exits 2, 3, 130 or 143 leaves no file behind (a run writes its files only once everything worked).
+that exits 2, 3, 130 or 143 leaves its --out as it was: its files are written as one set, staged and moved into
+place together once every one is written (`models.files.OutputSet`; docs/formats.md).
 
 The console script enters through `graspgait.pipeline.console`, which installs the signal handlers
 (`graspgait.pipeline.signals`) before this module (and the heavy libraries it imports on use) is imported.
