@@ -26,7 +26,26 @@ from graspgait.planner import cache, reuse, snapshot
 from graspgait.planner.grasp import PlannerOptions, plan_grasp_gait, structure_key, transcribed
 
 GRASPGAIT = Path(sys.executable).with_name("graspgait")
-SESSION_CACHE = Path(os.environ["GRASPGAIT_CACHE"])  # conftest's
+
+
+@pytest.fixture(scope="module")
+def compiled_cache(tmp_path_factory) -> Path:
+    """A cache folder holding the default structure's snapshot and compiled library: these tests are
+    about the cache's entries, so they compile (once; the rest of the suite plans uncompiled)."""
+    folder = tmp_path_factory.mktemp("compiled") / "cache"
+    saved = {k: os.environ.get(k) for k in ("GRASPGAIT_CACHE", "GRASPGAIT_COMPILE")}
+    os.environ.update(GRASPGAIT_CACHE=str(folder), GRASPGAIT_COMPILE="1")
+    try:
+        reuse.clear()
+        assert plan_grasp_gait(Task()).ok
+    finally:
+        reuse.clear()
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+    return folder
 
 
 @pytest.fixture(autouse=True)
@@ -49,15 +68,15 @@ def _keys(task=Task(), options=PlannerOptions()) -> tuple[str, str]:
     return cache.snapshot_key(repr(structure_key(task, options) + ("kernels",))), cache.library_key(nlp.key)
 
 
-def _filled(tmp_path: Path, default_plan) -> tuple[Path, str, str]:
+def _filled(tmp_path: Path, compiled: Path) -> tuple[Path, str, str]:
     """A cache folder of this user holding the default structure's snapshot and library (copied from the
-    session's cache, where the default plan put them)."""
+    `compiled_cache` folder)."""
     folder = tmp_path / "cache"
     os.mkdir(folder, 0o700)
     snap, lib = _keys()
     for name in (f"{snap}.npz", f"{snap}.json", f"{lib}.so", f"{lib}.json"):
-        if (SESSION_CACHE / name).exists():
-            shutil.copy(SESSION_CACHE / name, folder / name)
+        if (compiled / name).exists():
+            shutil.copy(compiled / name, folder / name)
     return folder, snap, lib
 
 
@@ -181,12 +200,13 @@ DAMAGE = {"snapshot bounds widened": _widen_bounds, "snapshot rows dropped": _dr
 
 @pytest.mark.parametrize("damage", list(DAMAGE))
 def test_a_damaged_or_foreign_entry_is_rebuilt_with_one_warning_and_the_plan_is_right(damage, tmp_path, monkeypatch,
-                                                                                       caplog, default_plan):
+                                                                                       caplog, default_plan, compiled_cache):
     if cache.compiler() is None:
         pytest.skip("no C compiler: no library in the session cache")
-    folder, snap, lib = _filled(tmp_path, default_plan)
+    folder, snap, lib = _filled(tmp_path, compiled_cache)
     DAMAGE[damage](folder, snap, lib)
     monkeypatch.setenv("GRASPGAIT_CACHE", str(folder))
+    monkeypatch.setenv("GRASPGAIT_COMPILE", "1")  # the library is what these tests are about
     monkeypatch.setenv("CC", str(tmp_path / "no-such-compiler"))  # no recompile here: uncompiled kernels
     loaded = []
     real_external = cache.ca.external
@@ -201,11 +221,12 @@ def test_a_damaged_or_foreign_entry_is_rebuilt_with_one_warning_and_the_plan_is_
         assert loaded == [], "a library that does not match its record is never loaded"
 
 
-def test_an_intact_cache_is_used_silently(tmp_path, monkeypatch, caplog, default_plan):
+def test_an_intact_cache_is_used_silently(tmp_path, monkeypatch, caplog, default_plan, compiled_cache):
     if cache.compiler() is None:
         pytest.skip("no C compiler")
-    folder, _, _ = _filled(tmp_path, default_plan)
+    folder, _, _ = _filled(tmp_path, compiled_cache)
     monkeypatch.setenv("GRASPGAIT_CACHE", str(folder))
+    monkeypatch.setenv("GRASPGAIT_COMPILE", "1")  # the library is what these tests are about
     with caplog.at_level(logging.WARNING):
         p = plan_grasp_gait(Task())
     nlp, _ = transcribed(Task(), PlannerOptions())
@@ -214,12 +235,13 @@ def test_an_intact_cache_is_used_silently(tmp_path, monkeypatch, caplog, default
     _same_plan(p, default_plan)
 
 
-def test_a_restored_nlp_builds_its_kernels_when_it_compiles_and_checks_them(tmp_path, monkeypatch, default_plan):
+def test_a_restored_nlp_builds_its_kernels_when_it_compiles_and_checks_them(tmp_path, monkeypatch, default_plan, compiled_cache):
     """Without a library the restored NLP builds its kernels from the problem; they must give the stored
     tables and key (here they do: the plan is the same)."""
-    folder, snap, lib = _filled(tmp_path, default_plan)
+    folder, snap, lib = _filled(tmp_path, compiled_cache)
     (folder / f"{lib}.so").unlink()
     monkeypatch.setenv("GRASPGAIT_CACHE", str(folder))
+    monkeypatch.setenv("GRASPGAIT_COMPILE", "1")  # the library is what these tests are about
     monkeypatch.setenv("GRASPGAIT_COMPILE", "0")
     p = plan_grasp_gait(Task())
     nlp, _ = transcribed(Task(), PlannerOptions())
@@ -227,11 +249,12 @@ def test_a_restored_nlp_builds_its_kernels_when_it_compiles_and_checks_them(tmp_
     _same_plan(p, default_plan)
 
 
-def test_tables_the_problem_does_not_reproduce_are_transcribed_again(tmp_path, monkeypatch, caplog, default_plan):
+def test_tables_the_problem_does_not_reproduce_are_transcribed_again(tmp_path, monkeypatch, caplog, default_plan, compiled_cache):
     """A snapshot whose hash holds but whose content is not the problem's (only a bug could write one)
     is caught when its kernels are built: the NLP is transcribed again, with one warning."""
-    folder, snap, lib = _filled(tmp_path, default_plan)
+    folder, snap, lib = _filled(tmp_path, compiled_cache)
     monkeypatch.setenv("GRASPGAIT_CACHE", str(folder))
+    monkeypatch.setenv("GRASPGAIT_COMPILE", "1")  # the library is what these tests are about
     monkeypatch.setenv("GRASPGAIT_COMPILE", "0")
     path = folder / f"{snap}.npz"
     _rewrite_npz(path, lambda a: a.__setitem__("c", a["c"] * 1.5))
@@ -340,6 +363,7 @@ def test_an_untrusted_folder_is_named_once_and_not_used(tmp_path, monkeypatch, c
     folder.mkdir()
     os.chmod(folder, 0o777)
     monkeypatch.setenv("GRASPGAIT_CACHE", str(folder))
+    monkeypatch.setenv("GRASPGAIT_COMPILE", "1")  # the library is what these tests are about
     with caplog.at_level(logging.WARNING):
         assert cache.trusted_dir() is None and cache.trusted_dir() is None
         assert cache.load_snapshot("t" + "0" * 31) is None
@@ -364,8 +388,8 @@ def _cache_cli(folder: Path, *args: str, cwd: Path | None = None) -> subprocess.
                           capture_output=True, text=True, cwd=cwd, timeout=120)
 
 
-def test_clear_refuses_a_folder_with_anything_else_and_removes_nothing(tmp_path, default_plan):
-    folder, snap, lib = _filled(tmp_path, default_plan)
+def test_clear_refuses_a_folder_with_anything_else_and_removes_nothing(tmp_path, default_plan, compiled_cache):
+    folder, snap, lib = _filled(tmp_path, compiled_cache)
     (folder / ".git").mkdir()
     (folder / ".git" / "HEAD").write_text("ref: refs/heads/main\n")
     (folder / ".env").write_text("SECRET=1\n")
@@ -387,8 +411,8 @@ def test_clear_in_the_current_folder_keeps_the_users_plan(tmp_path):
     assert r.returncode == 2 and (tmp_path / "plan.json").read_text() == "{}"
 
 
-def test_clear_removes_every_name_the_cache_makes(tmp_path, default_plan):
-    folder, snap, lib = _filled(tmp_path, default_plan)
+def test_clear_removes_every_name_the_cache_makes(tmp_path, default_plan, compiled_cache):
+    folder, snap, lib = _filled(tmp_path, compiled_cache)
     (folder / f"{snap}.nlp").write_bytes(b"an old snapshot")
     (folder / f".{lib}.json.0123456789ab.tmp").write_text("")
     (folder / f".{lib}.0123456789ab.so").write_bytes(b"")
@@ -425,6 +449,7 @@ def test_build_folders_of_dead_processes_are_removed(tmp_path, monkeypatch):
     stale = time.time() - cache.STALE_AFTER_S - 10
     os.utime(old_style, (stale, stale))
     monkeypatch.setenv("GRASPGAIT_CACHE", str(folder))
+    monkeypatch.setenv("GRASPGAIT_COMPILE", "1")  # the library is what these tests are about
     assert cache.trusted_dir() == folder
     assert sorted(p.name for p in folder.iterdir()) == sorted([live.name, other_host.name])
 
