@@ -295,7 +295,7 @@ def _plant(folder: Path, snap: str, lib: str, marker: Path) -> None:
 
 
 def _plan_in(folder: Path, tmp_path: Path, *args: str) -> subprocess.CompletedProcess:
-    env = {**os.environ, "GRASPGAIT_CACHE": str(folder)}
+    env = {**os.environ, "GRASPGAIT_CACHE": str(folder), "GRASPGAIT_COMPILE": "1"}  # the suite's 0 would hide the library
     return subprocess.run([str(GRASPGAIT), "plan", "--out", str(tmp_path / "plan.json"), *args], env=env,
                           capture_output=True, text=True, timeout=600)
 
@@ -459,7 +459,7 @@ def test_a_compile_killed_with_sigkill_leaves_nothing_after_the_next_run(tmp_pat
     if cache.compiler() is None:
         pytest.skip("no C compiler")
     folder = tmp_path / "c"
-    env = {**os.environ, "GRASPGAIT_CACHE": str(folder)}
+    env = {**os.environ, "GRASPGAIT_CACHE": str(folder), "GRASPGAIT_COMPILE": "1"}  # a compile is what is killed
     args = [str(GRASPGAIT), "plan", "--elements", "12", "--landing-speed", "0"]  # 1050 variables: compiled
     p = subprocess.Popen([*args, "--out", str(tmp_path / "a.json")], env=env, stdout=subprocess.DEVNULL,
                          stderr=subprocess.DEVNULL, start_new_session=True)
