@@ -25,6 +25,7 @@ Constraint sets:
 from __future__ import annotations
 
 import dataclasses
+import functools
 import logging
 import math
 from typing import Callable
@@ -34,11 +35,13 @@ import numpy as np
 
 from graspgait.models.dynamics import finger_disk_rhs, landing_push_N, sticking_contact_force
 from graspgait.models.limits import check_planner_size, max_elements_per_phase
+from graspgait.models.sim_settings import CONTACT_DAMPRATIO, CONTACT_TIMECONST_S
 from graspgait.models.state import (CONE_AXIS_RAD, CONTACT_FORCE_NAMES, FINGER, FINGERS, INPUT_NAMES, NX, PHI,
-                                    PHI_DOT, STATE_NAMES, normal_tangential, other, polar_to_world)
+                                    PHI_DOT, STATE_NAMES, normal_tangential, other, polar_to_cartesian, polar_to_world)
 from graspgait.models.task import MAX_SWITCHES, Task
 from graspgait.planner import reuse
 from graspgait.planner.options import CONSTRAINT_SETS, PlannerOptions, PlannerRecord
+from graspgait.planner.integrate import integrate_converged, integrate_inputs
 from graspgait.planner.planfile import Plan
 from graspgait.planner.problem import OCPResult, Problem
 from graspgait.planner.status import InfeasibleTaskError, Status, Transcription
@@ -200,11 +203,12 @@ def _window_elements(task: Task, options: PlannerOptions, j: int, n: int) -> tup
     return head, tail, dur - sum(head) - sum(tail)
 
 
-def phase_grid(task: Task, options: PlannerOptions, j: int) -> np.ndarray | None:
+def phase_grid(task: Task, options: PlannerOptions, j: int, elements: int | None = None) -> np.ndarray | None:
     """Element boundaries (in the phase fraction) of phase j: with guarded landings, window_elements
     short elements over the departure window at its start (after a lift-off, j > 0) and over the
-    approach window at its end, elements growing by at most GRID_GROWTH from them, and `options.elements`
-    equal elements in between, sized from the guessed phase duration. None (equal elements) otherwise.
+    approach window at its end, elements growing by at most GRID_GROWTH from them, and `elements`
+    (default `options.elements`) equal elements in between, sized from the guessed phase duration.
+    None (equal elements) otherwise.
 
     Raises:
         InfeasibleTaskError: the phases are too short for the windows.
@@ -212,13 +216,16 @@ def phase_grid(task: Task, options: PlannerOptions, j: int) -> np.ndarray | None
     if not guarded(task, options):
         return None
     dur = _guess_duration(task)
-    n = options.elements
+    n = options.elements if elements is None else int(elements)
     head, tail, rest = _window_elements(task, options, j, n)
     if rest < 0.5 * dur:
         windows = options.approach_window_s + (options.departure_window_s if j > 0 else 0.0)
         most = max_elements_per_phase(task.n_switches + 1, options.transcription, options.solver)
         fits = lambda k: all(_window_elements(task, options, i, k)[2] >= 0.5 * dur for i in range(task.n_switches + 1))
         enough = next((k for k in range(n + 1, most + 1) if fits(k)), None) if windows < 0.5 * dur else None
+        if enough is not None and elements is not None:  # a refined phase: the others keep their count
+            enough = next((k for k in range(n + 1, most + 1) if _window_elements(task, options, j, k)[2] >= 0.5 * dur),
+                          None)
         if enough is not None:  # long enough phases, too few elements: the grading between them fills them
             raise InfeasibleTaskError(
                 f"with {n} elements per phase the elements that grade from the guarded landings' windows to the "
@@ -353,12 +360,14 @@ def impact_reset(task: Task, options: PlannerOptions):
     return reset
 
 
-def build_problem(task: Task, options: PlannerOptions = PlannerOptions()) -> Problem:
+def build_problem(task: Task, options: PlannerOptions = PlannerOptions(),
+                  elements: tuple[int, ...] | None = None) -> Problem:
     """The grasp-gait variational problem for `task` (paper §4), on the general planner.
 
     Every task constant and margin is a parameter of the problem (set to `task`'s and `options`'
     values), so its transcription serves every task with the same structure (`structure_key`: switch
-    count, grid, transcription, constraint set, landing kind).
+    count, grid, transcription, constraint set, landing kind). `elements` gives each phase's main
+    elements (default `options.elements` in every phase; a refined mesh, `plan_grasp_gait`).
 
     Raises:
         InfeasibleTaskError: the phases are too short for the guarded landings' windows.
@@ -389,11 +398,12 @@ def build_problem(task: Task, options: PlannerOptions = PlannerOptions()) -> Pro
         return prm["contact_hold_factor"] * st.finger_mass_kg[i - 1] * p[f"r{i}"] * p[f"theta{i}_dot"] ** 2
 
     guesses, switch_guess = initial_guess(task)
+    counts = phase_elements(task, options, elements)
     phases = []
     for j, mode in enumerate(task.modes):
         c = task.contact_finger(j)
         fr = other(c)
-        ph = ocp.add_phase(mode, dynamics, energy, elements=options.elements, grid=phase_grid(task, options, j))
+        ph = ocp.add_phase(mode, dynamics, energy, elements=counts[j], grid=phase_grid(task, options, j, counts[j]))
         phases.append(ph)
         # The contact force is the one that keeps the contact finger sticking, r̈ = 0 and (R+ρ)θ̈ = Rφ̈
         # (its position and velocity levels are imposed where it lands); the free finger exerts none
@@ -425,9 +435,10 @@ def build_problem(task: Task, options: PlannerOptions = PlannerOptions()) -> Pro
                 return ca.vertcat(lower - fn_, ft - mu * fn_, -ft - mu * fn_, hold(p, c) - fn_)
             ph.subject_to_path("contact_force_cone", cone, kind="<=")
             if guard:
-                _approach_window(ph, fr, app, options.approach_window_s, st)
+                trap = Transcription(options.transcription) is Transcription.TRAPEZOID
+                _approach_window(ph, fr, app, options.approach_window_s, st, trap)
                 if j > 0:
-                    _departure_window(ph, fr, dep, st, floor)
+                    _departure_window(ph, fr, dep, st, floor, trap)
             # clear of the disk between the windows; the bound and its slope vanish at their edges (at
             # the switches without guarded landings), where the windows' own constraints shape the path
             # near the rim (so it is left out at the phase's ends)
@@ -456,7 +467,27 @@ def build_problem(task: Task, options: PlannerOptions = PlannerOptions()) -> Pro
     return ocp
 
 
-def _approach_window(phase, finger: int, width: float, window_s: float, st: "_SymbolicTask") -> None:
+def _with_rim(phase, name: str, finger: int, st: "_SymbolicTask", velocity_at, acceleration_at) -> None:
+    """The free `finger` moves with the rim, (R+ρ)·θ̇ = R·φ̇, at the points `velocity_at` selects, and with
+    the rim's tangential acceleration, (R+ρ)·θ̈ = R·φ̈, at the points `acceleration_at` selects (None:
+    nowhere).
+
+    The trapezoid imposes the velocities where a window begins and the accelerations over it: velocity
+    rows at every knot would leave each element's two end accelerations free but for their sum (the
+    rule integrates their mean), so a mismatch where the window begins rings on, alternating sign from
+    knot to knot (the inputs zig-zag), and between the knots the finger slips hundreds of µm/s against
+    the rim (measured: ±520 µm/s in a 46 ms window); equal accelerations at every knot give the same
+    velocities at the knots without it."""
+    R, Rc = st.disk_radius_m, st.contact_radius_m
+    if velocity_at is not None:
+        phase.subject_to_path(name, lambda p: Rc * p[f"theta{finger}_dot"] - R * p["phi_dot"], when=velocity_at)
+    if acceleration_at is not None:
+        phase.subject_to_path(f"{name}_acceleration", lambda p: Rc * p.dot(f"theta{finger}_dot") - R * p.dot("phi_dot"),
+                              when=acceleration_at)
+
+
+def _approach_window(phase, finger: int, width: float, window_s: float, st: "_SymbolicTask",
+                     trapezoid: bool = False) -> None:
     """The guarded approach of `finger`, which lands at the end of `phase`, over its last `width` (phase
     fraction), `window_s` seconds as the grid was sized.
 
@@ -468,7 +499,6 @@ def _approach_window(phase, finger: int, width: float, window_s: float, st: "_Sy
     (APPROACH_PUSH_FRACTION) is what holds an early touch: a finger that touches before its landing is
     pressed on by what it pushes with (docs/physics.md, "Guarded landings").
     """
-    R, Rc = st.disk_radius_m, st.contact_radius_m
     m = st.finger_mass_kg[finger - 1]
     push = approach_push_N(m, st.landing_speed_m_s, window_s)
 
@@ -480,43 +510,61 @@ def _approach_window(phase, finger: int, width: float, window_s: float, st: "_Sy
         w = _smoothstep(2 * (window_s - (1 - p.tau) * p.duration) / window_s)
         return m * p.dot(f"r{finger}_dot") + push * w
     phase.subject_to_path("landing_guard", guard, kind="<=", when=_window_mask(1 - width, 1.0, False, True))
-    phase.subject_to_path("landing_with_rim", lambda p: Rc * p[f"theta{finger}_dot"] - R * p["phi_dot"],
-                          when=_window_mask(1 - width, 1.0, True, False))
+    if trapezoid:  # velocities where the window begins, accelerations over it (`_with_rim`)
+        _with_rim(phase, "landing_with_rim", finger, st, _window_mask(1 - width, 1 - width, True, True),
+                  _window_mask(1 - width, 1.0, True, False))
+    else:
+        _with_rim(phase, "landing_with_rim", finger, st, _window_mask(1 - width, 1.0, True, False), None)
 
 
-def _departure_window(phase, finger: int, width: float, st: "_SymbolicTask", floor) -> None:
+def _departure_window(phase, finger: int, width: float, st: "_SymbolicTask", floor, trapezoid: bool = False) -> None:
     """The departure of `finger`, which lifted off at the start of `phase`, over its first `width`: it
     moves with the rim (at the lift-off itself continuity from the contact phase implies it) and is
     pulled outward with the floor weighted by a smooth step from 1 at the lift-off to 0 at the window's
     end, so once the contact releases, force noise cannot press it back."""
-    R, Rc = st.disk_radius_m, st.contact_radius_m
     m = st.finger_mass_kg[finger - 1]
 
     def pull(p):
         w = _smoothstep(2 * (width - p.tau) / width)
         return floor * w - m * p.dot(f"r{finger}_dot")
     phase.subject_to_path("liftoff_departure", pull, kind="<=", when=_window_mask(0.0, width, True, False))
-    phase.subject_to_path("liftoff_with_rim", lambda p: Rc * p[f"theta{finger}_dot"] - R * p["phi_dot"],
-                          when=_window_mask(0.0, width, False, True))
+    if trapezoid:  # the velocities match at the lift-off (continuity); accelerations over the window
+        _with_rim(phase, "liftoff_with_rim", finger, st, None, _window_mask(0.0, width, True, True))
+    else:
+        _with_rim(phase, "liftoff_with_rim", finger, st, _window_mask(0.0, width, False, True), None)
 
 
-def structure_key(task: Task, options: PlannerOptions) -> tuple:
+def phase_elements(task: Task, options: PlannerOptions, elements: tuple[int, ...] | None = None) -> tuple[int, ...]:
+    """Each phase's main elements: `elements` as given, else `options.elements` in every phase."""
+    if elements is None:
+        return (options.elements,) * (task.n_switches + 1)
+    if len(elements) != task.n_switches + 1:
+        raise ValueError(f"{len(elements)} element counts for {task.n_switches + 1} phases")
+    return tuple(int(n) for n in elements)
+
+
+def structure_key(task: Task, options: PlannerOptions, elements: tuple[int, ...] | None = None) -> tuple:
     """What decides the NLP's structure (the rest are parameter values): switch count, grid,
     transcription, constraint set, and the landing kind; with guarded landings the windows' grid (it
-    depends on the duration and the window options)."""
-    key = (task.n_switches, options.elements, Transcription(options.transcription).value, options.constraints,
+    depends on the duration and the window options). `elements`: each phase's main elements (a refined
+    mesh; default `options.elements` in every phase)."""
+    counts = phase_elements(task, options, elements)
+    n = counts[0] if len(set(counts)) == 1 else counts  # equal counts: the key of `--elements n`
+    key = (task.n_switches, n, Transcription(options.transcription).value, options.constraints,
            guarded(task, options))
     if guarded(task, options):
-        grids = tuple(tuple(float(v) for v in phase_grid(task, options, j)) for j in range(task.n_switches + 1))
+        grids = tuple(tuple(float(v) for v in phase_grid(task, options, j, counts[j]))
+                      for j in range(task.n_switches + 1))
         key += (grids, options.approach_window_s, options.departure_window_s)
     return key
 
 
-def transcribed(task: Task, options: PlannerOptions, progress: Callable[[str], None] | None = None):
+def transcribed(task: Task, options: PlannerOptions, progress: Callable[[str], None] | None = None,
+                elements: tuple[int, ...] | None = None):
     """(NLP for task's structure, whether it was reused in this process): one per structure
     (`structure_key`) and process, restored from the disk cache's snapshot where one is stored
-    (`graspgait.planner.reuse`)."""
-    return reuse.transcribed(structure_key(task, options), lambda: build_problem(task, options),
+    (`graspgait.planner.reuse`). `elements`: each phase's main elements (default `options.elements`)."""
+    return reuse.transcribed(structure_key(task, options, elements), lambda: build_problem(task, options, elements),
                              Transcription(options.transcription).value, progress)
 
 
@@ -525,21 +573,280 @@ def clear_solver_cache() -> None:
     reuse.clear()
 
 
+# --- the integration defect and its tolerance ------------------------------------------------------------
+DEFECT_FRACTION = 0.1
+"""The share of an execution threshold a plan's integration defect may use (docs/physics.md, "The
+integration defect"). The defect is one of several errors an open-loop landing adds up: the replay's
+own drift (open-loop growth) reaches 27 µm, 9 ms at 3 mm/s, at the 90th percentile of the moderate-growth
+tasks, and the approach window's full-strength 20 ms are what holds an early touch. A tenth of the
+50 ms landing threshold, 5 ms (15 µm at 3 mm/s), keeps drift plus defect (14 ms) inside those 20 ms."""
+LANDING_TIMING_THRESHOLD_S = 0.050
+"""report.json's landing_timing_error_max_ms (validate.metrics.THRESHOLDS; a test holds them equal)."""
+FINAL_ANGLE_THRESHOLD_RAD = math.radians(0.05)
+"""report.json's final_angle_error_deg (validate.metrics.THRESHOLDS; a test holds them equal)."""
+SLIP_MATCH_S = CONTACT_TIMECONST_S * CONTACT_DAMPRATIO
+"""How fast the simulator's soft contact takes up a touching finger's slip, s: its time constant times
+its damping ratio (0.4 ms at the default settings); the holding finger's friction must deliver its share
+of that impulse within it (`slip_tolerance_m_s`)."""
+DEFECT_STEP_RTOL, DEFECT_STEP_ATOL = 0.01, 1e-9
+"""The re-integration is converged when halving its step changes every state's largest defect by less
+than 1 % or by less than 1e-9 (m, rad, m/s, rad/s)."""
+REFINE_SAFETY = 1.2
+"""A refined phase gets this many times the elements its defect's order of convergence predicts."""
+REFINE_MAX_GROWTH = 4.0
+"""A refinement multiplies a phase's elements by at most this (a prediction from a coarse mesh may be
+far off its asymptotic order)."""
+DEFECT_ORDER = {Transcription.TRAPEZOID: 2, Transcription.HERMITE_SIMPSON: 4}
+"""The order in the element length h at which a phase's defect falls: the trapezoid's inputs are
+consistent with its states to O(h²), Hermite–Simpson's to O(h⁴)."""
+
+
+@functools.lru_cache(maxsize=128)
+def phase_dynamics(task: Task, contact: int) -> ca.Function:
+    """f(x, u) -> ẋ of a phase whose contact finger is `contact`: eqs. 17–18 with the sticking contact
+    force of that finger and none of the free one's, as in the planner."""
+    x, u = ca.SX.sym("x", NX), ca.SX.sym("u", len(INPUT_NAMES))
+    F = sticking_contact_force(task, x, u, contact)
+    return ca.Function("phase_dynamics", [x, u], [finger_disk_rhs(task, x, u, F)])
+
+
+def defect_tolerance(task: Task, constraints: str) -> dict | None:
+    """What execution tolerates of a plan's integration defect (docs/physics.md, "The integration
+    defect"), or None for the paper's set (point fingers and bilateral contact without a friction
+    limit: no simulator executes it as planned, and its landings have no clearance to time a touch by)
+    and for no-impact landings without clearance (nothing then times the touch either).
+
+    Every landing may move its touch by at most DEFECT_FRACTION of the landing timing threshold: a
+    guarded landing (v_n > 0) descends at v_n, so |δr| <= v_n·shift, and its impact speed may be off by
+    DEFECT_FRACTION of v_n; a no-impact landing's bound depends on its phase (`landing_ratio`). The
+    slip a touch brings has its own bound per landing (`slip_tolerance_m_s`). The disk's angle defects,
+    summed over the phases, may use DEFECT_FRACTION of the final-angle threshold."""
+    vn = task.landing_speed_m_s
+    if constraints == "paper" or (vn == 0 and task.clearance_m == 0):
+        return None
+    f = DEFECT_FRACTION
+    tol = {"fraction": f, "landing_timing_threshold_s": LANDING_TIMING_THRESHOLD_S,
+           "touch_shift_s": f * LANDING_TIMING_THRESHOLD_S, "final_angle_threshold_rad": FINAL_ANGLE_THRESHOLD_RAD,
+           "angle_rad": f * FINAL_ANGLE_THRESHOLD_RAD}
+    if vn > 0:
+        tol["landing_radial_m"] = vn * tol["touch_shift_s"]
+        tol["landing_radial_velocity_m_s"] = f * vn
+    return tol
+
+
+def slip_tolerance_m_s(task: Task, lander: int, hold_N: float, friction_margin: float) -> float:
+    """The slip (tangential velocity against the rim, m/s) a landing finger may touch with while the
+    other finger holds the disk with `hold_N` of normal force.
+
+    The touch takes up the slip v_s with a tangential impulse; the rim's speed changes by
+    v_s·m_l/(m_l + I/R² + m_h), and the holding finger must follow it, m_h·Δv, with the friction it has
+    in reserve, (1 − friction_margin)·μ·hold_N (the plan uses at most friction_margin of μ), within the
+    contact's SLIP_MATCH_S: v_s <= (1 − margin)·μ·hold_N·SLIP_MATCH_S·(m_l + I/R² + m_h)/(m_l·m_h).
+    At a switch the holding finger is unloaded to its floor (0.030 N on the default task: 15 µm/s);
+    at the plan's end it holds with f_min."""
+    m_l, m_h = task.finger_mass_kg[lander - 1], task.finger_mass_kg[other(lander) - 1]
+    disk = task.disk_inertia_kgm2 / task.disk_radius_m**2
+    reserve = (1.0 - friction_margin) * task.friction_coefficient * hold_N
+    return reserve * SLIP_MATCH_S * (m_l + disk + m_h) / (m_l * m_h)
+
+
+def landing_ratio(task: Task, tol: dict, dr: float, drd: float, phase_s: float) -> tuple[float, float]:
+    """(touch shift, s; its ratio to what the tolerance allows, > 1 exceeds it) of a landing whose
+    finger ends its free phase of `phase_s` seconds δr = `dr` m and δṙ = `drd` m/s off the plan.
+
+    Guarded (v_n > 0): the finger descends at v_n, so the touch moves by |δr|/v_n; the ratio is the
+    larger of |δr| and |δṙ| against their tolerances. No impact (v_n = 0): the finger arrives with ṙ = 0
+    along the clearance bound c·(4s(1−s))², which near the landing is a·τ² above the rim τ before it,
+    a = 16c/T² (T the phase's length); displaced by δr with δṙ it reaches the rim τ* early, where
+    a·τ*² = |δr| + |δṙ|·τ*. The ratio is (|δr| + |δṙ|·τ_lim)/(a·τ_lim²), τ_lim the touch shift allowed
+    (0.36 µm at δṙ = 0 on the default task with --landing-speed 0)."""
+    vn, lim = task.landing_speed_m_s, tol["touch_shift_s"]
+    dr, drd = abs(dr), abs(drd)
+    if vn > 0:
+        return dr / vn, max(dr / tol["landing_radial_m"], drd / tol["landing_radial_velocity_m_s"])
+    a = 16.0 * task.clearance_m / phase_s**2  # > 0: `defect_tolerance` gives none without clearance
+    shift = (drd + math.sqrt(drd**2 + 4 * a * dr)) / (2 * a)
+    return shift, (dr + drd * lim) / (a * lim**2)
+
+
+def _finger_errors(xa: np.ndarray, xb: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(K, 2) distance between the fingers' tip positions and between their velocities of two state
+    series (m, m/s)."""
+    pa, va = polar_to_cartesian(xa)
+    pb, vb = polar_to_cartesian(xb)
+    return np.linalg.norm(pa - pb, axis=-1), np.linalg.norm(va - vb, axis=-1)
+
+
+def _landed(task: Task, j: int, e: np.ndarray) -> np.ndarray:
+    """The part of a state defect `e` at switch j that phase j carries on: the finger that lands there
+    touches the rim and sticks to it, so its radial position and velocity errors end there and its
+    angular rate error becomes the rim's, (R/(R+ρ))·δφ̇; its angle error (where along the rim it
+    landed), the disk's and the lifting finger's errors carry on."""
+    e = e.copy()
+    f = FINGER[task.contact_finger(j)]
+    e[f.r], e[f.r_dot] = 0.0, 0.0
+    e[f.theta_dot] = task.disk_radius_m / task.contact_radius_m * e[PHI_DOT]
+    return e
+
+
+def integration_defect(plan: Plan, constraints: str | None = None) -> dict:
+    """The plan's integration defect: its inputs (interpolated as `plan.u_interpolation` says) integrated
+    through the task's dynamics phase by phase, from each phase's own start state, against its states.
+
+    Per phase: the largest tip position and velocity defect of either finger and the disk's angle and
+    rate defect. Per landing (the free finger at the end of each phase): its radial position and
+    velocity defect at the switch (along the rim normal), along the rim, and its slip against the rim
+    ((R+ρ)·δθ̇ − R·δφ̇); what the earlier phases' defects add to them (`carried_*`: each phase
+    integrated again from its start state plus the defect the previous one ended with, the landed
+    finger's part of it absorbed by its contact, `_landed`), as an open-loop execution meets them; the
+    touch shift their sums cause and the ratio to the tolerance (`landing_ratio`, `slip_tolerance_m_s`);
+    the tolerance (`defect_tolerance`) and whether the plan meets it. The integrator is RK4 with its
+    substeps doubled until halving the step changes the defect by < 1 % or < 1e-9
+    (`graspgait.planner.integrate.integrate_converged`).
+    """
+    task = plan.task
+    constraints = constraints or plan.planner.constraints
+    tol = defect_tolerance(task, constraints)
+    zoh = plan.u_interpolation == "zoh"
+    bounds = np.concatenate([[0.0], np.asarray(plan.switch_times, float), [task.duration_s]])
+    floor = float(plan.solver.get("contact_floor_N", 0.0))
+    phases, landings = [], []
+    substeps, halving, open_loop_angle, angle_sum = 0, 0.0, 0.0, 0.0
+    carried = np.zeros(NX)  # the defect the previous phase ended with, as the next one starts
+    for j in range(task.n_switches + 1):
+        m = np.asarray(plan.phase) == j
+        t, x, u = np.asarray(plan.t, float)[m], np.asarray(plan.x, float)[m], np.asarray(plan.u, float)[m]
+
+        def converged(fine, coarse, x=x):
+            d = np.max(np.abs(fine - x), axis=0)
+            ch = np.max(np.abs(fine - coarse), axis=0)
+            return bool(np.all((ch <= DEFECT_STEP_RTOL * d) | (ch <= DEFECT_STEP_ATOL)))
+
+        f = phase_dynamics(task, task.contact_finger(j))
+        run = integrate_converged(f, t, x[0], u, converged, zoh)
+        d = run.x - x
+        if j > 0:
+            carried = _landed(task, j, carried)
+        chained = integrate_inputs(f, t, x[0] + carried, u, run.substeps, zoh) - x if np.any(carried) else d
+        dp, dv = _finger_errors(run.x, x)
+        substeps = max(substeps, run.substeps)
+        ch = run.change
+        halving = max(halving, *(ch[FINGER[i].r] for i in FINGERS),
+                      *(task.contact_radius_m * ch[FINGER[i].theta] for i in FINGERS), task.disk_radius_m * ch[PHI])
+        angle = float(np.max(np.abs(d[:, PHI])))
+        angle_sum += angle
+        open_loop_angle = max(open_loop_angle, float(np.max(np.abs(chained[:, PHI]))))
+        phases.append({"phase": j, "mode": task.modes[j], "max_position_m": float(dp.max()),
+                       "max_velocity_m_s": float(dv.max()), "max_angle_rad": angle,
+                       "max_angular_velocity_rad_s": float(np.max(np.abs(d[:, PHI_DOT])))})
+        lander = other(task.contact_finger(j))
+        fl = FINGER[lander]
+
+        def slip(e, fl=fl):
+            return float(task.contact_radius_m * e[fl.theta_dot] - task.disk_radius_m * e[PHI_DOT])
+        own = (float(d[-1, fl.r]), float(d[-1, fl.r_dot]), slip(d[-1]))
+        came = tuple(float(v) for v in np.subtract((chained[-1, fl.r], chained[-1, fl.r_dot], slip(chained[-1])), own))
+        row = {"phase": j, "finger": lander, "time_s": float(t[-1]), "radial_m": own[0],
+               "radial_velocity_m_s": own[1], "slip_m_s": own[2], "along_rim_m": float(x[-1, fl.r] * d[-1, fl.theta]),
+               "carried_radial_m": came[0], "carried_radial_velocity_m_s": came[1], "carried_slip_m_s": came[2]}
+        if tol is not None:
+            hold = floor if j < task.n_switches else task.min_normal_force_N
+            row["slip_tolerance_m_s"] = slip_tolerance_m_s(task, lander, hold, plan.planner.friction_margin)
+            length = float(bounds[j + 1] - bounds[j])
+            shift, ratio = landing_ratio(task, tol, own[0] + came[0], own[1] + came[1], length)
+            row["touch_shift_s"] = shift
+            row["ratio"] = max(ratio, abs(own[2] + came[2]) / row["slip_tolerance_m_s"])
+            # each part's ratio alone, for refining where the defect arose (`refined_elements`)
+            row["own_ratio"] = max(landing_ratio(task, tol, own[0], own[1], length)[1],
+                                   abs(own[2]) / row["slip_tolerance_m_s"])
+            row["carried_ratio"] = max(landing_ratio(task, tol, came[0], came[1], length)[1],
+                                       abs(came[2]) / row["slip_tolerance_m_s"])
+        landings.append(row)
+        carried = chained[-1]
+    within = None
+    if tol is not None:
+        within = bool(all(ld["ratio"] <= 1.0 for ld in landings) and angle_sum <= tol["angle_rad"])
+    return {"method": "rk4", "substeps_per_interval": int(substeps), "step_halving_change_m": float(halving),
+            "phases": phases, "landings": landings, "angle_sum_rad": float(angle_sum),
+            "open_loop_angle_rad": open_loop_angle, "tolerance": tol, "within_tolerance": within}
+
+
+def refined_elements(elements: tuple[int, ...], defect: dict, transcription: str, most: int) -> tuple[int, ...]:
+    """Each phase's main elements for the next solve, refined where the defect is largest.
+
+    A landing that exceeds its tolerance blames its own phase for its own defect and the phase before
+    for what that one carried into it (the lift-off state of the landing finger, mostly), each against
+    half the tolerance; an angle sum over its tolerance blames each phase for its own angle defect
+    against an equal share. A blamed phase gets REFINE_SAFETY × ratio^(1/order) times its elements (at
+    most REFINE_MAX_GROWTH times, at most `most`, at least one more); the others keep theirs. The defect
+    accumulates over a whole flight, so a phase is refined evenly (its window elements, already short,
+    stay as they are)."""
+    tol = defect["tolerance"]
+    P = len(elements)
+    order = DEFECT_ORDER[Transcription(transcription)]
+    blame = [0.0] * P
+    for ld in defect["landings"]:
+        if ld["ratio"] <= 1.0:
+            continue
+        j = ld["phase"]
+        blame[j] = max(blame[j], 2 * ld["own_ratio"])
+        if j > 0:
+            blame[j - 1] = max(blame[j - 1], 2 * ld["carried_ratio"])
+    if defect["angle_sum_rad"] > tol["angle_rad"]:
+        for j, ph in enumerate(defect["phases"]):
+            blame[j] = max(blame[j], P * ph["max_angle_rad"] / tol["angle_rad"])
+    out = []
+    for n, ratio in zip(elements, blame):
+        if ratio > 1.0:
+            grow = min(REFINE_MAX_GROWTH, REFINE_SAFETY * ratio ** (1.0 / order))
+            n = min(most, max(n + 1, math.ceil(n * grow)))
+        out.append(int(n))
+    return tuple(out)
+
+
+def _defect_summary(defect: dict) -> str:
+    """The landing that misses its tolerance the most, in words."""
+    worst = max(defect["landings"], key=lambda ld: ld["ratio"])
+    tol = defect["tolerance"]
+    dr = worst["radial_m"] + worst["carried_radial_m"]
+    drd = worst["radial_velocity_m_s"] + worst["carried_radial_velocity_m_s"]
+    slip = worst["slip_m_s"] + worst["carried_slip_m_s"]
+    text = (f"finger {worst['finger']}'s landing at {worst['time_s']:.3f} s is {dr * 1e6:+.3g} µm, {drd * 1e6:+.3g} µm/s "
+            f"off the plan, touching {worst['touch_shift_s'] * 1e3:.3g} ms early or late (tolerance "
+            f"{tol['touch_shift_s'] * 1e3:.3g} ms) with {slip * 1e6:+.3g} µm/s of slip (tolerance "
+            f"{worst['slip_tolerance_m_s'] * 1e6:.3g} µm/s)")
+    if defect["angle_sum_rad"] > tol["angle_rad"]:
+        text += (f"; the disk's angle defects sum to {math.degrees(defect['angle_sum_rad']):.3g}° "
+                 f"(tolerance {math.degrees(tol['angle_rad']):.3g}°)")
+    return text
+
+
 # solver statistics that say how this process got its solver, not how the plan was made: left out of
 # plan.json so the same task gives the same file whether the kernels were compiled, loaded or neither
 _PROCESS_STATS = ("assembly", "compiled", "kernel_cache", "nlp_reused", "nlp_restored")
 
 
-def planner_record(options: PlannerOptions) -> PlannerRecord:
-    """Every planner choice that shaped a plan: plan.json's "planner" block."""
+def planner_record(options: PlannerOptions, task: Task | None = None, elements: tuple[int, ...] | None = None,
+                   refinements: int = 0) -> PlannerRecord:
+    """Every planner choice that shaped a plan: plan.json's "planner" block; with `task`, the mesh it
+    was solved on (each phase's main elements and element boundaries)."""
     hs = Transcription(options.transcription) is Transcription.HERMITE_SIMPSON
+    mesh = {}
+    if task is not None:
+        counts = phase_elements(task, options, elements)
+        grids = [phase_grid(task, options, j, n) for j, n in enumerate(counts)]
+        mesh = {"phase_elements": counts, "refinements": int(refinements),
+                "grid": tuple(tuple(float(b) for b in (np.linspace(0.0, 1.0, n + 1) if g is None else g))
+                              for g, n in zip(grids, counts))}
     return PlannerRecord.from_options(
         options, solver_settings={str(k): v for k, v in _solver_options(options).items()},
-        min_phase_fraction=MIN_PHASE_FRACTION, export_points_per_element=HS_EXPORT_REFINE if hs else 1)
+        min_phase_fraction=MIN_PHASE_FRACTION, export_points_per_element=HS_EXPORT_REFINE if hs else 1, **mesh)
 
 
-def to_plan(task: Task, res: OCPResult, options: PlannerOptions) -> Plan:
-    """Convert a solved (or failed) OCP result into a Plan (knots in time order per phase)."""
+def to_plan(task: Task, res: OCPResult, options: PlannerOptions, elements: tuple[int, ...] | None = None,
+            refinements: int = 0) -> Plan:
+    """Convert a solved (or failed) OCP result into a Plan (knots in time order per phase), solved on
+    `elements` main elements per phase (default `options.elements`) after `refinements` refinements."""
     solver = {k: v for k, v in res.stats.items() if k not in _PROCESS_STATS}
     solver["constraints"] = options.constraints
     if res.worst and res.status is not Status.SOLVED:
@@ -548,7 +855,7 @@ def to_plan(task: Task, res: OCPResult, options: PlannerOptions) -> Plan:
     return Plan(status=res.status, message=res.message, task=task, switch_times=res.switch_times,
                 t=res.t, phase=res.phase, x=res.x, u=res.u, contact_force=res.z, cost=res.cost,
                 solver=solver, u_interpolation="linear", max_violation=res.max_violation,
-                sensitivity=sens, planner=planner_record(options))
+                sensitivity=sens, planner=planner_record(options, task, elements, refinements))
 
 
 def planning_task(task: Task, options: PlannerOptions) -> Task:
@@ -579,6 +886,13 @@ def plan_grasp_gait(task: Task = Task(), options: PlannerOptions = PlannerOption
     `plan.solver` records the floor used (`contact_floor_N`) and the peak it was sized from
     (`floor_peak_input_N`).
 
+    The plan's integration defect is measured (`integration_defect`, `plan.defect`); while it exceeds
+    its tolerance the mesh is refined where it is largest (`refined_elements`) and the task solved
+    again, warm-started from the last solution interpolated onto the new mesh, at most
+    `options.max_refinements` times. A plan that still exceeds it keeps status "solved" (its NLP was
+    solved) and says so in its message and in `plan.defect["within_tolerance"]`. `plan.solver`
+    records each solve (`solves`); `iterations` and `solve_time_s` are their sums.
+
     Raises:
         InfeasibleTaskError: the rotation is out of reach with task.n_switches switches, the friction
             coefficient is 0 (realistic set), or the phases are too short for the guarded landings' windows.
@@ -593,8 +907,68 @@ def plan_grasp_gait(task: Task = Task(), options: PlannerOptions = PlannerOption
     grids = [phase_grid(task, options, j) for j in range(task.n_switches + 1)]  # InfeasibleTaskError first
     most = max(options.elements if g is None else g.size - 1 for g in grids)
     check_planner_size(most, task.n_switches + 1, options.transcription, options.solver)  # before building
-    nlp, reused = transcribed(task, options, progress)
-    guesses, switch_guess = initial_guess(task)
+    sized = options.constraints == "realistic" and options.liftoff_normal_force_N is None
+    peak = peak_input_estimate_N(task, options)
+    elements = phase_elements(task, options)
+    res, peak = _solve_on_mesh(task, options, elements, peak, sized, None, progress)
+    solves = [_solve_record(elements, res)]
+    p = _finish(task, options, res, peak, elements, 0, solves)
+    if not p.ok:
+        return p
+    defect = integration_defect(p, options.constraints)
+    refinements = 0
+    note = ""
+    n_phases = task.n_switches + 1
+    cap = max_elements_per_phase(n_phases, options.transcription, options.solver)
+    while defect["within_tolerance"] is False:
+        if refinements >= options.max_refinements:
+            note = (f"; the integration defect exceeds its tolerance after {refinements} mesh refinement"
+                    f"{'s' if refinements != 1 else ''} (the limit, max_refinements = {options.max_refinements}): "
+                    f"{_defect_summary(defect)}")
+            break
+        finer = refined_elements(elements, defect, options.transcription, _most_main_elements(task, options, cap))
+        if finer == elements:
+            note = (f"; the integration defect exceeds its tolerance and the mesh cannot be refined further "
+                    f"within the memory budget: {_defect_summary(defect)}")
+            break
+        if progress is not None:
+            progress(f"refining the mesh: {'/'.join(map(str, finer))} elements per phase (integration defect: "
+                     f"{_defect_summary(defect)})")
+        trial, trial_peak = _solve_on_mesh(task, options, finer, peak, sized, res, progress)
+        solves.append(_solve_record(finer, trial))
+        if trial.status is not Status.SOLVED:
+            note = (f"; refining the mesh to {'/'.join(map(str, finer))} elements per phase failed ({trial.message}), "
+                    f"so this is the plan of the last mesh, whose integration defect exceeds its tolerance: "
+                    f"{_defect_summary(defect)}")
+            break
+        res, peak, elements = trial, trial_peak, finer
+        refinements += 1
+        p = _finish(task, options, res, peak, elements, refinements, solves)
+        defect = integration_defect(p, options.constraints)
+    if refinements and defect["within_tolerance"]:
+        note = (f"; the mesh was refined {refinements} time{'s' if refinements != 1 else ''} (to "
+                f"{'/'.join(map(str, elements))} elements per phase) until the integration defect met its tolerance")
+    return _finish(task, options, res, peak, elements, refinements, solves, defect, note)
+
+
+def _most_main_elements(task: Task, options: PlannerOptions, cap: int) -> int:
+    """The most main elements a phase may have within the memory budget (`cap` elements in all)."""
+    extra = 0
+    if guarded(task, options):
+        extra = max(phase_grid(task, options, j).size - 1 - options.elements for j in range(task.n_switches + 1))
+    return max(options.elements, cap - extra)
+
+
+def _solve_on_mesh(task: Task, options: PlannerOptions, elements: tuple[int, ...], peak: float, sized: bool,
+                   warm: OCPResult | None, progress):
+    """(result, the peak input its floor was sized from) of the task on a
+    mesh of `elements` main elements per phase, from the task's own guess or warm from `warm`; solved
+    once more with the floor of its peak input where that exceeds `peak` by PEAK_FORCE_RESOLVE_RTOL."""
+    nlp, reused = transcribed(task, options, progress, elements)
+    if warm is None:
+        guesses, switch_guess = initial_guess(task)
+    else:
+        guesses, switch_guess = warm.phase_guesses(), warm.switch_times
 
     def solve(peak: float):
         pv = np.array(list(parameter_values(task, options, peak).values()))
@@ -604,19 +978,35 @@ def plan_grasp_gait(task: Task = Task(), options: PlannerOptions = PlannerOption
             settings = {**LINEAR_SOLVER_OPTIONS, **settings}
         return nlp.solve(options.solver, settings or None, w0=w0, p=pv)
 
-    peak = peak_input_estimate_N(task, options)
     res = solve(peak)
-    sized = options.constraints == "realistic" and options.liftoff_normal_force_N is None
     if sized and res.status is Status.SOLVED and peak_input_N(res.u) > peak * (1 + PEAK_FORCE_RESOLVE_RTOL):
-        first_s = res.stats["solve_time_s"]
+        first_s, first_it = res.stats["solve_time_s"], res.stats["iterations"]
         peak = peak_input_N(res.u)
         res = solve(peak)
         res.stats["solve_time_s"] += first_s  # both solves made the plan
+        res.stats["iterations"] += first_it
     res.stats["build_time_s"] = 0.0 if reused else nlp.build_time_s
     res.stats["nlp_reused"] = reused
+    return res, peak
+
+
+def _solve_record(elements: tuple[int, ...], res: OCPResult) -> dict:
+    return {"phase_elements": list(elements), "status": res.status.value, "iterations": res.stats["iterations"],
+            "solve_time_s": res.stats["solve_time_s"]}
+
+
+def _finish(task: Task, options: PlannerOptions, res: OCPResult, peak: float, elements: tuple[int, ...],
+            refinements: int, solves: list[dict], defect: dict | None = None, note: str = "") -> Plan:
+    """The plan of `res` with its solver record: the contact floor, and every solve that made it."""
     floor = contact_floor_N(task, options, peak) if options.constraints == "realistic" else 0.0
     res.stats["contact_floor_N"], res.stats["floor_peak_input_N"] = floor, peak
-    return to_plan(task, res, options)
+    p = to_plan(task, res, options, elements, refinements)
+    solver = dict(p.solver)
+    if len(solves) > 1:
+        solver["iterations"] = int(sum(s["iterations"] for s in solves))
+        solver["solve_time_s"] = float(sum(s["solve_time_s"] for s in solves))
+        solver["solves"] = [dict(s) for s in solves]
+    return dataclasses.replace(p, solver=solver, message=p.message + note, defect=defect or {})
 
 
 def plan(task: Task = Task(), options: PlannerOptions | None = None, *, switches: int | str | None = None,

@@ -46,6 +46,8 @@ class PlannerOptions:
             after a lift-off, s.
         window_elements: short elements per window.
         landing_push_s_inv: a just-landed finger presses with ≥ this × m × v_n, 1/s (0 disables it).
+        max_refinements: the most times the mesh is refined and the task solved again when the plan's
+            integration defect exceeds its tolerance (0: never; docs/physics.md, "The integration defect").
     """
 
     transcription: str = Transcription.HERMITE_SIMPSON.value
@@ -63,6 +65,7 @@ class PlannerOptions:
     departure_window_s: float = 0.02
     window_elements: int = 4
     landing_push_s_inv: float = 250.0
+    max_refinements: int = 4
 
 
 @dataclasses.dataclass(frozen=True)
@@ -76,12 +79,19 @@ class PlannerRecord(PlannerOptions):
         solver_settings: the settings the solver ran with (the grasp gait's own, then `solver_options`).
         min_phase_fraction: each phase lasted at least this fraction of the duration.
         export_points_per_element: points exported per element (Hermite–Simpson: its sub-points).
+        phase_elements: the final mesh's main (equal) elements of each phase: `elements` unless the
+            mesh was refined (empty: `elements` in every phase, as files before refinement meant).
+        grid: the final mesh, per phase its element boundaries in the phase fraction (0 .. 1).
+        refinements: how many times the mesh was refined (each a solve warm-started from the last).
         extra: keys of the block this version does not know (kept, and written back as they were).
     """
 
     solver_settings: dict = dataclasses.field(default_factory=dict)
     min_phase_fraction: float = 0.02
     export_points_per_element: int = 1
+    phase_elements: tuple = ()
+    grid: tuple = ()
+    refinements: int = 0
     extra: dict = dataclasses.field(default_factory=dict, compare=False)
 
     @property
@@ -104,6 +114,10 @@ class PlannerRecord(PlannerOptions):
             v = getattr(self, f.name)
             if f.name == "solver_options":
                 v = {str(k): val for k, val in v}
+            elif f.name == "phase_elements":
+                v = [int(n) for n in v]
+            elif f.name == "grid":
+                v = [[float(b) for b in g] for g in v]
             elif isinstance(v, dict):
                 v = dict(v)
             d[f.name] = v
@@ -144,7 +158,8 @@ _RECORD_KINDS = {
     "noise_sigmas": "number", "liftoff_normal_force_N": "number|null", "unload_fraction": "number",
     "contact_hold_factor": "number", "friction_margin": "number", "approach_window_s": "number",
     "departure_window_s": "number", "window_elements": "count", "landing_push_s_inv": "number",
-    "solver_settings": "object", "min_phase_fraction": "number", "export_points_per_element": "count",
+    "max_refinements": "count0", "solver_settings": "object", "min_phase_fraction": "number",
+    "export_points_per_element": "count", "phase_elements": "counts", "grid": "grids", "refinements": "count0",
 }
 
 
@@ -161,10 +176,21 @@ def _field_value(name: str, kind: str | None, v: Any) -> Any:
         if v not in allowed:
             raise ValueError(f"planner.{name} must be one of {', '.join(allowed)}, got {v!r}")
         return v
-    if kind == "count":
-        if not (_is_number(v) and float(v).is_integer() and v >= 1):
-            raise ValueError(f"planner.{name} must be an integer >= 1, got {v!r}")
+    if kind in ("count", "count0"):
+        least = 1 if kind == "count" else 0
+        if not (_is_number(v) and float(v).is_integer() and v >= least):
+            raise ValueError(f"planner.{name} must be an integer >= {least}, got {v!r}")
         return int(v)
+    if kind == "counts":
+        if not (isinstance(v, list) and all(_is_number(n) and float(n).is_integer() and n >= 1 for n in v)):
+            raise ValueError(f"planner.{name} must be a list of integers >= 1, got {v!r}")
+        return tuple(int(n) for n in v)
+    if kind == "grids":
+        ok = isinstance(v, list) and all(isinstance(g, list) and len(g) >= 2 and all(_is_number(b) for b in g)
+                                         for g in v)
+        if not ok:
+            raise ValueError(f"planner.{name} must be a list of lists of at least 2 numbers, got {v!r}")
+        return tuple(tuple(float(b) for b in g) for g in v)
     if kind == "number|null":
         if v is None:
             return None

@@ -53,6 +53,9 @@ class Plan:
             solve did not converge).
         planner: what the planner chose (`PlannerRecord`: transcription, grid, solver, margins, landing
             push, ...); readers take the plan's choices from here.
+        defect: the plan's integration defect: how far its states are from its own inputs integrated
+            through the task's dynamics, per phase and at each landing, against the tolerance execution
+            needs (docs/formats.md, "The integration defect"; empty when not measured).
     """
 
     status: Status
@@ -70,6 +73,7 @@ class Plan:
     max_violation: float = float("nan")
     sensitivity: dict = dataclasses.field(default_factory=dict)
     planner: PlannerRecord = dataclasses.field(default_factory=PlannerRecord)
+    defect: dict = dataclasses.field(default_factory=dict)
 
     state_names = STATE_NAMES
     input_names = INPUT_NAMES
@@ -129,6 +133,7 @@ def to_json_dict(plan: Plan) -> dict[str, Any]:
         "solver": plan.solver,
         "sensitivity": {k: float(v) for k, v in plan.sensitivity.items()},
         "planner": plan.planner.to_dict(),
+        **({"defect": plan.defect} if plan.defect else {}),
     }
 
 
@@ -170,6 +175,7 @@ _EXPECT = {
     "solver": "an object (solver statistics)",
     "sensitivity": "an object of {task field: finite number}",
     "planner": "an object (the planner options)",
+    "defect": "an object (the integration defect)",
 }
 _EXPECT_BY_TYPE = {"float_type": "a number", "finite_number": "a finite number", "int_type": "an integer",
                    "string_type": "a string", "list_type": "a list", "dict_type": "an object",
@@ -365,7 +371,7 @@ def from_json_dict(d: Any) -> Plan:
     return Plan(status=Status(m.status), message=m.message, task=task, switch_times=sw, t=t, phase=phase.astype(int),
                 x=x, u=u, contact_force=f, cost=float(m.cost), solver=dict(m.solver),
                 u_interpolation=m.u_interpolation, max_violation=float("nan") if mv is None else float(mv),
-                sensitivity=dict(m.sensitivity), planner=planner)
+                sensitivity=dict(m.sensitivity), planner=planner, defect=dict(m.defect))
 
 
 def _check_switch_knots(task: Task, starts: np.ndarray, x: np.ndarray) -> None:

@@ -50,3 +50,4 @@ class PlanSchema(BaseModel):
     solver: dict[str, Any]
     sensitivity: dict[str, _Num] = {}
     planner: dict[str, Any] = {}
+    defect: dict[str, Any] = {}

@@ -226,6 +226,25 @@ class OCPResult:
         return (f"OCPResult({self.status.value}, switch_times=[{sw}], t_final={self.t_final:.6g}, "
                 f"cost={self.cost:.6g}, max_violation={self.max_violation:.1e})")
 
+    def phase_guesses(self) -> list[Callable[[np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray]]]:
+        """This solution as an initial guess for a problem of the same phases on another grid: per phase
+        fn(tau) -> (x, u, z) interpolated linearly in the phase fraction between the exported points
+        (`Phase.set_guess`, `NLP.initial_guess`), e.g. to warm-start a solve on a refined mesh."""
+        out = []
+        for j in range(int(self.phase.max()) + 1 if self.phase.size else 0):
+            m = self.phase == j
+            t = self.t[m]
+            span = t[-1] - t[0]
+            tau = (t - t[0]) / span if span > 0 else np.linspace(0.0, 1.0, t.size)
+            vals = [self.x[m], self.u[m], self.z[m]]
+
+            def fn(q, tau=tau, vals=vals):
+                q = np.asarray(q, float)
+                return tuple(np.column_stack([np.interp(q, tau, v[:, i]) for i in range(v.shape[1])])
+                             if v.shape[1] else np.zeros((q.size, 0)) for v in vals)
+            out.append(fn)
+        return out
+
     def sample(self, name: str, t: np.ndarray | float) -> np.ndarray:
         """Named column at time(s) t, s, interpolated linearly between points."""
         for names, arr in ((self.state_names, self.x), (self.input_names, self.u), (self.algebraic_names, self.z)):
