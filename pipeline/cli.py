@@ -444,7 +444,22 @@ def _plan(a, task, options):
                        f"--switches auto)", EXIT_NO_PLAN)
     if a.switches == "auto":
         _say(f"auto: chose {p.task.n_switches} switches")
+    if p.defect and p.defect.get("within_tolerance") is False:
+        _say(f"warning: the plan may not execute open loop as planned: {p.message}")
     return p
+
+
+def _defect_text(p) -> str:
+    """The summary line's words on the plan's integration defect (docs/formats.md, "The integration defect")."""
+    d = p.defect
+    if not d or d.get("tolerance") is None:
+        return ""
+    shift = max(ld["touch_shift_s"] for ld in d["landings"]) * 1e3
+    refined = p.planner.refinements
+    mesh = f", mesh refined {refined}× to {'/'.join(map(str, p.planner.phase_elements))} elements" if refined else ""
+    if d["within_tolerance"]:
+        return f"; integration defect within tolerance (touch ≤ {shift:.2g} ms off{mesh})"
+    return f"; integration defect EXCEEDS its tolerance (touch up to {shift:.2g} ms off{mesh}; see the message)"
 
 
 def _plan_line(p, out_path) -> str:
@@ -453,7 +468,7 @@ def _plan_line(p, out_path) -> str:
     sw = ", ".join(f"{v:.3f} s" for v in p.switch_times) or "none"
     line = (f"plan: {s['status']} in {s['solve_time_s']:.3f} s ({s['iterations']} iterations, {s['name']}); "
             f"modes {'-'.join(p.modes)}; switch times {sw}; cost {p.cost:.6g} N²s; "
-            f"max violation {p.max_violation:.1e}" + (f" -> {out_path}" if out_path is not None else ""))
+            f"max violation {p.max_violation:.1e}{_defect_text(p)}" + (f" -> {out_path}" if out_path is not None else ""))
     if p.sensitivity:
         line += "\nsensitivity dJ/d(task field), N²s per unit: " + ", ".join(
             f"{k} {v:+.4g}" for k, v in p.sensitivity.items())

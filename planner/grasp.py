@@ -188,11 +188,12 @@ def window_widths(task: Task, options: PlannerOptions, j: int) -> tuple[float, f
     return (options.departure_window_s / dur if j > 0 else 0.0), options.approach_window_s / dur
 
 
-def _window_elements(task: Task, options: PlannerOptions, j: int, n: int) -> tuple[list[float], list[float], float]:
+def _window_elements(task: Task, options: PlannerOptions, j: int, n: int,
+                     m: int | None = None) -> tuple[list[float], list[float], float]:
     """Phase j's element lengths, s, over its departure window and the grading after it (head), over its
     approach window and the grading before it (tail, from the landing backwards), and the time left
-    for its n main elements, s."""
-    dur, m = _guess_duration(task), options.window_elements
+    for its n main elements, s; m elements per window (default `options.window_elements`)."""
+    dur, m = _guess_duration(task), (options.window_elements if m is None else int(m))
     h_main = dur / n
     tail = [options.approach_window_s / m] * m
     tail = tail + _graded(tail[-1], h_main, GRID_GROWTH)
@@ -203,12 +204,13 @@ def _window_elements(task: Task, options: PlannerOptions, j: int, n: int) -> tup
     return head, tail, dur - sum(head) - sum(tail)
 
 
-def phase_grid(task: Task, options: PlannerOptions, j: int, elements: int | None = None) -> np.ndarray | None:
-    """Element boundaries (in the phase fraction) of phase j: with guarded landings, window_elements
-    short elements over the departure window at its start (after a lift-off, j > 0) and over the
-    approach window at its end, elements growing by at most GRID_GROWTH from them, and `elements`
-    (default `options.elements`) equal elements in between, sized from the guessed phase duration.
-    None (equal elements) otherwise.
+def phase_grid(task: Task, options: PlannerOptions, j: int, elements: int | None = None,
+               windows: int | None = None) -> np.ndarray | None:
+    """Element boundaries (in the phase fraction) of phase j: with guarded landings, `windows` (default
+    `options.window_elements`) short elements over the departure window at its start (after a
+    lift-off, j > 0) and over the approach window at its end, elements growing by at most GRID_GROWTH
+    from them, and `elements` (default `options.elements`) equal elements in between, sized from the
+    guessed phase duration. None (equal elements) otherwise.
 
     Raises:
         InfeasibleTaskError: the phases are too short for the windows.
@@ -217,15 +219,15 @@ def phase_grid(task: Task, options: PlannerOptions, j: int, elements: int | None
         return None
     dur = _guess_duration(task)
     n = options.elements if elements is None else int(elements)
-    head, tail, rest = _window_elements(task, options, j, n)
+    head, tail, rest = _window_elements(task, options, j, n, windows)
     if rest < 0.5 * dur:
         windows = options.approach_window_s + (options.departure_window_s if j > 0 else 0.0)
         most = max_elements_per_phase(task.n_switches + 1, options.transcription, options.solver)
         fits = lambda k: all(_window_elements(task, options, i, k)[2] >= 0.5 * dur for i in range(task.n_switches + 1))
         enough = next((k for k in range(n + 1, most + 1) if fits(k)), None) if windows < 0.5 * dur else None
         if enough is not None and elements is not None:  # a refined phase: the others keep their count
-            enough = next((k for k in range(n + 1, most + 1) if _window_elements(task, options, j, k)[2] >= 0.5 * dur),
-                          None)
+            enough = next((k for k in range(n + 1, most + 1)
+                           if _window_elements(task, options, j, k, windows)[2] >= 0.5 * dur), None)
         if enough is not None:  # long enough phases, too few elements: the grading between them fills them
             raise InfeasibleTaskError(
                 f"with {n} elements per phase the elements that grade from the guarded landings' windows to the "
@@ -361,13 +363,14 @@ def impact_reset(task: Task, options: PlannerOptions):
 
 
 def build_problem(task: Task, options: PlannerOptions = PlannerOptions(),
-                  elements: tuple[int, ...] | None = None) -> Problem:
+                  elements: tuple[int, ...] | None = None, windows: tuple[int, ...] | None = None) -> Problem:
     """The grasp-gait variational problem for `task` (paper §4), on the general planner.
 
     Every task constant and margin is a parameter of the problem (set to `task`'s and `options`'
     values), so its transcription serves every task with the same structure (`structure_key`: switch
-    count, grid, transcription, constraint set, landing kind). `elements` gives each phase's main
-    elements (default `options.elements` in every phase; a refined mesh, `plan_grasp_gait`).
+    count, grid, transcription, constraint set, landing kind). `elements` and `windows` give each
+    phase's main elements and elements per window (default `options.elements` and
+    `options.window_elements` in every phase; a refined mesh, `plan_grasp_gait`).
 
     Raises:
         InfeasibleTaskError: the phases are too short for the guarded landings' windows.
@@ -399,11 +402,13 @@ def build_problem(task: Task, options: PlannerOptions = PlannerOptions(),
 
     guesses, switch_guess = initial_guess(task)
     counts = phase_elements(task, options, elements)
+    wins = phase_windows(task, options, windows)
     phases = []
     for j, mode in enumerate(task.modes):
         c = task.contact_finger(j)
         fr = other(c)
-        ph = ocp.add_phase(mode, dynamics, energy, elements=counts[j], grid=phase_grid(task, options, j, counts[j]))
+        ph = ocp.add_phase(mode, dynamics, energy, elements=counts[j],
+                           grid=phase_grid(task, options, j, counts[j], wins[j]))
         phases.append(ph)
         # The contact force is the one that keeps the contact finger sticking, r̈ = 0 and (R+ρ)θ̈ = Rφ̈
         # (its position and velocity levels are imposed where it lands); the free finger exerts none
@@ -543,29 +548,43 @@ def phase_elements(task: Task, options: PlannerOptions, elements: tuple[int, ...
     return tuple(int(n) for n in elements)
 
 
-def structure_key(task: Task, options: PlannerOptions, elements: tuple[int, ...] | None = None) -> tuple:
+def phase_windows(task: Task, options: PlannerOptions, windows: tuple[int, ...] | None = None) -> tuple[int, ...]:
+    """Each phase's elements per guarded window: `windows` as given, else `options.window_elements`."""
+    if windows is None:
+        return (options.window_elements,) * (task.n_switches + 1)
+    if len(windows) != task.n_switches + 1:
+        raise ValueError(f"{len(windows)} window element counts for {task.n_switches + 1} phases")
+    return tuple(int(m) for m in windows)
+
+
+def structure_key(task: Task, options: PlannerOptions, elements: tuple[int, ...] | None = None,
+                  windows: tuple[int, ...] | None = None) -> tuple:
     """What decides the NLP's structure (the rest are parameter values): switch count, grid,
     transcription, constraint set, and the landing kind; with guarded landings the windows' grid (it
     depends on the duration and the window options). `elements`: each phase's main elements (a refined
-    mesh; default `options.elements` in every phase)."""
+    mesh; default `options.elements` in every phase) and `windows` its elements per window."""
     counts = phase_elements(task, options, elements)
+    wins = phase_windows(task, options, windows)
     n = counts[0] if len(set(counts)) == 1 else counts  # equal counts: the key of `--elements n`
     key = (task.n_switches, n, Transcription(options.transcription).value, options.constraints,
            guarded(task, options))
     if guarded(task, options):
-        grids = tuple(tuple(float(v) for v in phase_grid(task, options, j, counts[j]))
+        grids = tuple(tuple(float(v) for v in phase_grid(task, options, j, counts[j], wins[j]))
                       for j in range(task.n_switches + 1))
         key += (grids, options.approach_window_s, options.departure_window_s)
     return key
 
 
 def transcribed(task: Task, options: PlannerOptions, progress: Callable[[str], None] | None = None,
-                elements: tuple[int, ...] | None = None):
+                elements: tuple[int, ...] | None = None, windows: tuple[int, ...] | None = None,
+                compile: bool | None = None):
     """(NLP for task's structure, whether it was reused in this process): one per structure
     (`structure_key`) and process, restored from the disk cache's snapshot where one is stored
-    (`graspgait.planner.reuse`). `elements`: each phase's main elements (default `options.elements`)."""
-    return reuse.transcribed(structure_key(task, options, elements), lambda: build_problem(task, options, elements),
-                             Transcription(options.transcription).value, progress)
+    (`graspgait.planner.reuse`). `elements`, `windows`: each phase's main elements and elements per
+    window (default `options.elements`, `options.window_elements`); `compile`: as `NLP`'s."""
+    return reuse.transcribed(structure_key(task, options, elements, windows),
+                             lambda: build_problem(task, options, elements, windows),
+                             Transcription(options.transcription).value, progress, compile)
 
 
 def clear_solver_cache() -> None:
@@ -591,6 +610,10 @@ of that impulse within it (`slip_tolerance_m_s`)."""
 DEFECT_STEP_RTOL, DEFECT_STEP_ATOL = 0.01, 1e-9
 """The re-integration is converged when halving its step changes every state's largest defect by less
 than 1 % or by less than 1e-9 (m, rad, m/s, rad/s)."""
+REFINED_MESH_COMPILE: bool | None = False
+"""Whether a refined mesh's NLP is compiled (None: as any NLP). Not: a refined mesh is a structure of
+its own, rarely planned again, and compiling one took 15–20 s against a few seconds more to solve it
+uncompiled (docs/performance.md, "Mesh refinement"); compiled and uncompiled give the same plan."""
 REFINE_SAFETY = 1.2
 """A refined phase gets this many times the elements its defect's order of convergence predicts."""
 REFINE_MAX_GROWTH = 4.0
@@ -679,13 +702,18 @@ def _finger_errors(xa: np.ndarray, xb: np.ndarray) -> tuple[np.ndarray, np.ndarr
 
 def _landed(task: Task, j: int, e: np.ndarray) -> np.ndarray:
     """The part of a state defect `e` at switch j that phase j carries on: the finger that lands there
-    touches the rim and sticks to it, so its radial position and velocity errors end there and its
-    angular rate error becomes the rim's, (R/(R+ρ))·δφ̇; its angle error (where along the rim it
-    landed), the disk's and the lifting finger's errors carry on."""
+    touches the rim and sticks to it (a plastic impact), so its radial position and velocity errors
+    end there, and the slip it touches with is shared with the disk as the impact conserves the angular
+    momentum of finger and disk about the axis: δφ̇⁺ = (m·Rc²·δθ̇ + I·δφ̇)/(m·Rc²·k + I), δθ̇⁺ = k·δφ̇⁺,
+    k = R/Rc, Rc = R + ρ. Its angle error (where along the rim it landed), the disk's angle error and
+    the lifting finger's errors carry on."""
     e = e.copy()
-    f = FINGER[task.contact_finger(j)]
-    e[f.r], e[f.r_dot] = 0.0, 0.0
-    e[f.theta_dot] = task.disk_radius_m / task.contact_radius_m * e[PHI_DOT]
+    lander = task.contact_finger(j)
+    f = FINGER[lander]
+    m, inertia, Rc = task.finger_mass_kg[lander - 1], task.disk_inertia_kgm2, task.contact_radius_m
+    k = task.disk_radius_m / Rc
+    e[PHI_DOT] = (m * Rc**2 * e[f.theta_dot] + inertia * e[PHI_DOT]) / (m * Rc**2 * k + inertia)
+    e[f.r], e[f.r_dot], e[f.theta_dot] = 0.0, 0.0, k * e[PHI_DOT]
     return e
 
 
@@ -771,16 +799,21 @@ def integration_defect(plan: Plan, constraints: str | None = None) -> dict:
             "open_loop_angle_rad": open_loop_angle, "tolerance": tol, "within_tolerance": within}
 
 
-def refined_elements(elements: tuple[int, ...], defect: dict, transcription: str, most: int) -> tuple[int, ...]:
-    """Each phase's main elements for the next solve, refined where the defect is largest.
+def refined_elements(elements: tuple[int, ...], windows: tuple[int, ...], defect: dict, transcription: str,
+                     most: int) -> tuple[tuple[int, ...], tuple[int, ...]]:
+    """Each phase's (main elements, elements per window) for the next solve, refined where the defect
+    is largest.
 
     A landing that exceeds its tolerance blames its own phase for its own defect and the phase before
     for what that one carried into it (the lift-off state of the landing finger, mostly), each against
     half the tolerance; an angle sum over its tolerance blames each phase for its own angle defect
-    against an equal share. A blamed phase gets REFINE_SAFETY × ratio^(1/order) times its elements (at
-    most REFINE_MAX_GROWTH times, at most `most`, at least one more); the others keep theirs. The defect
-    accumulates over a whole flight, so a phase is refined evenly (its window elements, already short,
-    stay as they are)."""
+    against an equal share. A blamed phase is refined evenly, h-refinement of all of its elements: its
+    main elements and its elements per window each grow REFINE_SAFETY × ratio^(1/order) times (at most
+    REFINE_MAX_GROWTH times, at least one more; main elements at most `most`), and the grading between
+    them follows; the others keep theirs. Evenly, because the defect accumulates over a whole flight,
+    and the windows too: there the inputs bend where the windows' constraints begin, and the largest
+    local errors of a Hermite–Simpson plan sit in the elements around them (measured: refining only the
+    main elements left a four-switch plan's defect where it was)."""
     tol = defect["tolerance"]
     P = len(elements)
     order = DEFECT_ORDER[Transcription(transcription)]
@@ -795,13 +828,15 @@ def refined_elements(elements: tuple[int, ...], defect: dict, transcription: str
     if defect["angle_sum_rad"] > tol["angle_rad"]:
         for j, ph in enumerate(defect["phases"]):
             blame[j] = max(blame[j], P * ph["max_angle_rad"] / tol["angle_rad"])
-    out = []
-    for n, ratio in zip(elements, blame):
+    out, out_w = [], []
+    for n, m, ratio in zip(elements, windows, blame):
         if ratio > 1.0:
             grow = min(REFINE_MAX_GROWTH, REFINE_SAFETY * ratio ** (1.0 / order))
             n = min(most, max(n + 1, math.ceil(n * grow)))
+            m = max(m + 1, math.ceil(m * grow))
         out.append(int(n))
-    return tuple(out)
+        out_w.append(int(m))
+    return tuple(out), tuple(out_w)
 
 
 def _defect_summary(defect: dict) -> str:
@@ -827,15 +862,16 @@ _PROCESS_STATS = ("assembly", "compiled", "kernel_cache", "nlp_reused", "nlp_res
 
 
 def planner_record(options: PlannerOptions, task: Task | None = None, elements: tuple[int, ...] | None = None,
-                   refinements: int = 0) -> PlannerRecord:
+                   refinements: int = 0, windows: tuple[int, ...] | None = None) -> PlannerRecord:
     """Every planner choice that shaped a plan: plan.json's "planner" block; with `task`, the mesh it
-    was solved on (each phase's main elements and element boundaries)."""
+    was solved on (each phase's main elements, elements per window and element boundaries)."""
     hs = Transcription(options.transcription) is Transcription.HERMITE_SIMPSON
     mesh = {}
     if task is not None:
-        counts = phase_elements(task, options, elements)
-        grids = [phase_grid(task, options, j, n) for j, n in enumerate(counts)]
+        counts, wins = phase_elements(task, options, elements), phase_windows(task, options, windows)
+        grids = [phase_grid(task, options, j, n, m) for j, (n, m) in enumerate(zip(counts, wins))]
         mesh = {"phase_elements": counts, "refinements": int(refinements),
+                "phase_window_elements": wins if guarded(task, options) else (),
                 "grid": tuple(tuple(float(b) for b in (np.linspace(0.0, 1.0, n + 1) if g is None else g))
                               for g, n in zip(grids, counts))}
     return PlannerRecord.from_options(
@@ -844,9 +880,10 @@ def planner_record(options: PlannerOptions, task: Task | None = None, elements: 
 
 
 def to_plan(task: Task, res: OCPResult, options: PlannerOptions, elements: tuple[int, ...] | None = None,
-            refinements: int = 0) -> Plan:
+            refinements: int = 0, windows: tuple[int, ...] | None = None) -> Plan:
     """Convert a solved (or failed) OCP result into a Plan (knots in time order per phase), solved on
-    `elements` main elements per phase (default `options.elements`) after `refinements` refinements."""
+    `elements` main elements and `windows` elements per window in each phase (default the options')
+    after `refinements` refinements."""
     solver = {k: v for k, v in res.stats.items() if k not in _PROCESS_STATS}
     solver["constraints"] = options.constraints
     if res.worst and res.status is not Status.SOLVED:
@@ -855,7 +892,7 @@ def to_plan(task: Task, res: OCPResult, options: PlannerOptions, elements: tuple
     return Plan(status=res.status, message=res.message, task=task, switch_times=res.switch_times,
                 t=res.t, phase=res.phase, x=res.x, u=res.u, contact_force=res.z, cost=res.cost,
                 solver=solver, u_interpolation="linear", max_violation=res.max_violation,
-                sensitivity=sens, planner=planner_record(options, task, elements, refinements))
+                sensitivity=sens, planner=planner_record(options, task, elements, refinements, windows))
 
 
 def planning_task(task: Task, options: PlannerOptions) -> Task:
@@ -909,10 +946,10 @@ def plan_grasp_gait(task: Task = Task(), options: PlannerOptions = PlannerOption
     check_planner_size(most, task.n_switches + 1, options.transcription, options.solver)  # before building
     sized = options.constraints == "realistic" and options.liftoff_normal_force_N is None
     peak = peak_input_estimate_N(task, options)
-    elements = phase_elements(task, options)
-    res, peak = _solve_on_mesh(task, options, elements, peak, sized, None, progress)
-    solves = [_solve_record(elements, res)]
-    p = _finish(task, options, res, peak, elements, 0, solves)
+    elements, windows = phase_elements(task, options), phase_windows(task, options)
+    res, peak = _solve_on_mesh(task, options, elements, windows, peak, sized, None, progress)
+    solves = [_solve_record(elements, windows, res)]
+    p = _finish(task, options, res, peak, elements, windows, 0, solves)
     if not p.ok:
         return p
     defect = integration_defect(p, options.constraints)
@@ -926,29 +963,32 @@ def plan_grasp_gait(task: Task = Task(), options: PlannerOptions = PlannerOption
                     f"{'s' if refinements != 1 else ''} (the limit, max_refinements = {options.max_refinements}): "
                     f"{_defect_summary(defect)}")
             break
-        finer = refined_elements(elements, defect, options.transcription, _most_main_elements(task, options, cap))
-        if finer == elements:
+        finer, finer_w = refined_elements(elements, windows, defect, options.transcription,
+                                          _most_main_elements(task, options, cap))
+        if not guarded(task, options):
+            finer_w = windows  # no windows to refine
+        if finer == elements and finer_w == windows:
             note = (f"; the integration defect exceeds its tolerance and the mesh cannot be refined further "
                     f"within the memory budget: {_defect_summary(defect)}")
             break
         if progress is not None:
             progress(f"refining the mesh: {'/'.join(map(str, finer))} elements per phase (integration defect: "
                      f"{_defect_summary(defect)})")
-        trial, trial_peak = _solve_on_mesh(task, options, finer, peak, sized, res, progress)
-        solves.append(_solve_record(finer, trial))
+        trial, trial_peak = _solve_on_mesh(task, options, finer, finer_w, peak, sized, res, progress)
+        solves.append(_solve_record(finer, finer_w, trial))
         if trial.status is not Status.SOLVED:
             note = (f"; refining the mesh to {'/'.join(map(str, finer))} elements per phase failed ({trial.message}), "
                     f"so this is the plan of the last mesh, whose integration defect exceeds its tolerance: "
                     f"{_defect_summary(defect)}")
             break
-        res, peak, elements = trial, trial_peak, finer
+        res, peak, elements, windows = trial, trial_peak, finer, finer_w
         refinements += 1
-        p = _finish(task, options, res, peak, elements, refinements, solves)
+        p = _finish(task, options, res, peak, elements, windows, refinements, solves)
         defect = integration_defect(p, options.constraints)
     if refinements and defect["within_tolerance"]:
         note = (f"; the mesh was refined {refinements} time{'s' if refinements != 1 else ''} (to "
                 f"{'/'.join(map(str, elements))} elements per phase) until the integration defect met its tolerance")
-    return _finish(task, options, res, peak, elements, refinements, solves, defect, note)
+    return _finish(task, options, res, peak, elements, windows, refinements, solves, defect, note)
 
 
 def _most_main_elements(task: Task, options: PlannerOptions, cap: int) -> int:
@@ -959,12 +999,14 @@ def _most_main_elements(task: Task, options: PlannerOptions, cap: int) -> int:
     return max(options.elements, cap - extra)
 
 
-def _solve_on_mesh(task: Task, options: PlannerOptions, elements: tuple[int, ...], peak: float, sized: bool,
-                   warm: OCPResult | None, progress):
-    """(result, the peak input its floor was sized from) of the task on a
-    mesh of `elements` main elements per phase, from the task's own guess or warm from `warm`; solved
-    once more with the floor of its peak input where that exceeds `peak` by PEAK_FORCE_RESOLVE_RTOL."""
-    nlp, reused = transcribed(task, options, progress, elements)
+def _solve_on_mesh(task: Task, options: PlannerOptions, elements: tuple[int, ...], windows: tuple[int, ...],
+                   peak: float, sized: bool, warm: OCPResult | None, progress):
+    """(result, the peak input its floor was sized from) of the task on a mesh of `elements` main
+    elements and `windows` elements per window in each phase, from the task's own guess or warm from
+    `warm` (a refined mesh: its NLP is solved uncompiled, REFINED_MESH_COMPILE); solved once more with
+    the floor of its peak input where that exceeds `peak` by PEAK_FORCE_RESOLVE_RTOL."""
+    nlp, reused = transcribed(task, options, progress, elements, windows,
+                              compile=None if warm is None else REFINED_MESH_COMPILE)
     if warm is None:
         guesses, switch_guess = initial_guess(task)
     else:
@@ -990,17 +1032,18 @@ def _solve_on_mesh(task: Task, options: PlannerOptions, elements: tuple[int, ...
     return res, peak
 
 
-def _solve_record(elements: tuple[int, ...], res: OCPResult) -> dict:
-    return {"phase_elements": list(elements), "status": res.status.value, "iterations": res.stats["iterations"],
-            "solve_time_s": res.stats["solve_time_s"]}
+def _solve_record(elements: tuple[int, ...], windows: tuple[int, ...], res: OCPResult) -> dict:
+    return {"phase_elements": list(elements), "phase_window_elements": list(windows), "status": res.status.value,
+            "iterations": res.stats["iterations"], "solve_time_s": res.stats["solve_time_s"]}
 
 
 def _finish(task: Task, options: PlannerOptions, res: OCPResult, peak: float, elements: tuple[int, ...],
-            refinements: int, solves: list[dict], defect: dict | None = None, note: str = "") -> Plan:
+            windows: tuple[int, ...], refinements: int, solves: list[dict], defect: dict | None = None,
+            note: str = "") -> Plan:
     """The plan of `res` with its solver record: the contact floor, and every solve that made it."""
     floor = contact_floor_N(task, options, peak) if options.constraints == "realistic" else 0.0
     res.stats["contact_floor_N"], res.stats["floor_peak_input_N"] = floor, peak
-    p = to_plan(task, res, options, elements, refinements)
+    p = to_plan(task, res, options, elements, refinements, windows)
     solver = dict(p.solver)
     if len(solves) > 1:
         solver["iterations"] = int(sum(s["iterations"] for s in solves))

@@ -82,6 +82,8 @@ class PlannerRecord(PlannerOptions):
         phase_elements: the final mesh's main (equal) elements of each phase: `elements` unless the
             mesh was refined (empty: `elements` in every phase, as files before refinement meant).
         grid: the final mesh, per phase its element boundaries in the phase fraction (0 .. 1).
+        phase_window_elements: the final mesh's elements per guarded window of each phase
+            (`window_elements` unless the mesh was refined; empty without guarded landings).
         refinements: how many times the mesh was refined (each a solve warm-started from the last).
         extra: keys of the block this version does not know (kept, and written back as they were).
     """
@@ -90,6 +92,7 @@ class PlannerRecord(PlannerOptions):
     min_phase_fraction: float = 0.02
     export_points_per_element: int = 1
     phase_elements: tuple = ()
+    phase_window_elements: tuple = ()
     grid: tuple = ()
     refinements: int = 0
     extra: dict = dataclasses.field(default_factory=dict, compare=False)
@@ -114,7 +117,7 @@ class PlannerRecord(PlannerOptions):
             v = getattr(self, f.name)
             if f.name == "solver_options":
                 v = {str(k): val for k, val in v}
-            elif f.name == "phase_elements":
+            elif f.name in ("phase_elements", "phase_window_elements"):
                 v = [int(n) for n in v]
             elif f.name == "grid":
                 v = [[float(b) for b in g] for g in v]
@@ -159,7 +162,8 @@ _RECORD_KINDS = {
     "contact_hold_factor": "number", "friction_margin": "number", "approach_window_s": "number",
     "departure_window_s": "number", "window_elements": "count", "landing_push_s_inv": "number",
     "max_refinements": "count0", "solver_settings": "object", "min_phase_fraction": "number",
-    "export_points_per_element": "count", "phase_elements": "counts", "grid": "grids", "refinements": "count0",
+    "export_points_per_element": "count", "phase_elements": "counts",
+    "phase_window_elements": "counts", "grid": "grids", "refinements": "count0",
 }
 
 

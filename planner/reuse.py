@@ -39,7 +39,7 @@ def assembly() -> str:
 
 
 def transcribed(structure: tuple, build: Callable[[], Problem], transcription: str,
-                progress: Callable[[str], None] | None = None) -> tuple[NLP, bool]:
+                progress: Callable[[str], None] | None = None, compile: bool | None = None) -> tuple[NLP, bool]:
     """(the NLP of a structure, whether it was reused in this process).
 
     Args:
@@ -47,6 +47,7 @@ def transcribed(structure: tuple, build: Callable[[], Problem], transcription: s
         build: builds the problem (called unless this process already holds the structure's NLP).
         transcription: "hermite-simpson" or "trapezoid".
         progress: told when something slow happens (a first compile).
+        compile: whether to compile the NLP's functions (`NLP`; None: when it is large enough).
     """
     how = assembly()
     key = structure + (how,)
@@ -58,9 +59,9 @@ def transcribed(structure: tuple, build: Callable[[], Problem], transcription: s
     problem = build()
     stored = how == "kernels"  # the flat assembly is the reference path: no disk cache of any kind
     snap_key = cache.snapshot_key(repr(key))
-    nlp = _restored(problem, snap_key, progress) if stored else None
+    nlp = _restored(problem, snap_key, progress, compile) if stored else None
     if nlp is None:
-        nlp = NLP(problem, Transcription(transcription), assembly=how, progress=progress)
+        nlp = NLP(problem, Transcription(transcription), assembly=how, compile=compile, progress=progress)
         if stored:
             cache.store_snapshot(snap_key, snapshot.snapshot(nlp))
     with _LOCK:
@@ -70,14 +71,14 @@ def transcribed(structure: tuple, build: Callable[[], Problem], transcription: s
     return nlp, False
 
 
-def _restored(problem: Problem, snap_key: str, progress) -> NLP | None:
+def _restored(problem: Problem, snap_key: str, progress, compile: bool | None = None) -> NLP | None:
     """The NLP of `problem` from the disk cache's snapshot of its structure, or None (none stored, or one
     that cannot be used: it is then built again and the snapshot replaced)."""
     blob = cache.load_snapshot(snap_key)
     if blob is None:
         return None
     try:
-        return snapshot.restore(problem, blob, progress=progress)
+        return snapshot.restore(problem, blob, compile=compile, progress=progress)
     except ValueError as e:
         log.warning("transcription snapshot unusable (%s); transcribing again", e)
         return None
