@@ -468,7 +468,8 @@ def _plan_line(p, out_path) -> str:
     sw = ", ".join(f"{v:.3f} s" for v in p.switch_times) or "none"
     line = (f"plan: {s['status']} in {s['solve_time_s']:.3f} s ({s['iterations']} iterations, {s['name']}); "
             f"modes {'-'.join(p.modes)}; switch times {sw}; cost {p.cost:.6g} N²s; "
-            f"max violation {p.max_violation:.1e}{_defect_text(p)}" + (f" -> {out_path}" if out_path is not None else ""))
+            f"max violation {p.max_violation:.1e}{_defect_text(p)}"
+            + (f" -> {out_path}" if out_path is not None else ""))
     if p.sensitivity:
         line += "\nsensitivity dJ/d(task field), N²s per unit: " + ", ".join(
             f"{k} {v:+.4g}" for k, v in p.sensitivity.items())

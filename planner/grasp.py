@@ -43,7 +43,7 @@ from graspgait.planner import reuse
 from graspgait.planner.options import CONSTRAINT_SETS, PlannerOptions, PlannerRecord
 from graspgait.planner.integrate import integrate_converged, integrate_inputs
 from graspgait.planner.planfile import Plan
-from graspgait.planner.problem import OCPResult, Problem
+from graspgait.planner.problem import OCPResult, ParametricGrid, Problem
 from graspgait.planner.status import InfeasibleTaskError, Status, Transcription
 from graspgait.planner.transcription import HS_EXPORT_REFINE
 
@@ -72,7 +72,8 @@ TASK_PARAMETERS = ("disk_radius_m", "disk_inertia_kgm2", "finger1_mass_kg", "fin
                    "workspace_half_angle_rad", "friction_coefficient", "min_normal_force_N", "rotation_rad",
                    "duration_s", "clearance_m", "landing_speed_m_s")
 """Task constants the NLP takes as parameters (finger_mass_kg as one parameter per finger). With guarded
-landings the windows' grid depends on duration_s too, so the duration is then also part of the structure."""
+landings the grid moves with duration_s (`phase_grid_parametric`); how many elements grade from the
+windows to the equal ones is structure, so durations share an NLP in bands of about 2× (`structure_key`)."""
 MARGIN_PARAMETERS = ("unload_fraction", "contact_hold_factor", "friction_margin", "landing_push_s_inv")
 """PlannerOptions margins the NLP takes as parameters: changing them needs no new transcription."""
 DERIVED_PARAMETERS = ("contact_floor_N",)
@@ -243,6 +244,29 @@ def phase_grid(task: Task, options: PlannerOptions, j: int, elements: int | None
     return grid
 
 
+def phase_grid_parametric(task: Task, options: PlannerOptions, j: int, g, elements: int | None = None,
+                          windows: int | None = None) -> ParametricGrid:
+    """`phase_grid` as boundaries that move with the duration: a + b·g, with g = (N+1)/duration_s (the
+    guessed phase length's inverse, a parameter expression). The windows' and the grading's elements
+    are fixed in seconds (b·g), the equal elements share what is left (1/n − S/n·g, S the others' sum),
+    so at any duration with the same grading counts the grid is that duration's `phase_grid`: one NLP
+    serves every such duration (`structure_key`)."""
+    n = options.elements if elements is None else int(elements)
+    head, tail, _rest = _window_elements(task, options, j, n, windows)
+    short = sum(head) + sum(tail)
+    a = np.concatenate([[0.0], np.cumsum([0.0] * len(head) + [1.0 / n] * n + [0.0] * len(tail))])
+    b = np.concatenate([[0.0], np.cumsum(head + [-short / n] * n + tail[::-1])])
+    a[-1], b[-1] = 1.0, 0.0
+    return ParametricGrid(a, b, g)
+
+
+def _grid_counts(task: Task, options: PlannerOptions, j: int, elements: int, windows: int) -> tuple[int, int]:
+    """(elements over phase j's departure window and its grading, over its approach window and its
+    grading): with its equal elements' count, what decides the structure of its grid."""
+    head, tail, _rest = _window_elements(task, options, j, elements, windows)
+    return len(head), len(tail)
+
+
 def _smoothstep(x):
     """0 for x <= 0, 1 for x >= 1, 3x² − 2x³ between (zero slope at both ends); numpy or CasADi."""
     if isinstance(x, (int, float, np.ndarray, np.generic)):
@@ -403,12 +427,14 @@ def build_problem(task: Task, options: PlannerOptions = PlannerOptions(),
     guesses, switch_guess = initial_guess(task)
     counts = phase_elements(task, options, elements)
     wins = phase_windows(task, options, windows)
+    per_phase_s = (task.n_switches + 1) / st.duration_s  # the inverse guessed phase length, a parameter expression
     phases = []
     for j, mode in enumerate(task.modes):
         c = task.contact_finger(j)
         fr = other(c)
-        ph = ocp.add_phase(mode, dynamics, energy, elements=counts[j],
-                           grid=phase_grid(task, options, j, counts[j], wins[j]))
+        # with guarded landings the windows' elements are fixed in seconds: the grid moves with the duration
+        grid = phase_grid_parametric(task, options, j, per_phase_s, counts[j], wins[j]) if guard else None
+        ph = ocp.add_phase(mode, dynamics, energy, elements=counts[j], grid=grid)
         phases.append(ph)
         # The contact force is the one that keeps the contact finger sticking, r̈ = 0 and (R+ρ)θ̈ = Rφ̈
         # (its position and velocity levels are imposed where it lands); the free finger exerts none
@@ -426,7 +452,10 @@ def build_problem(task: Task, options: PlannerOptions = PlannerOptions(),
         if realistic:
             lifts = j < task.n_switches  # the contact finger lifts off at this phase's end
             w = prm["unload_fraction"]
-            dep, app = window_widths(task, options, j)
+            dep_at, app_at = window_widths(task, options, j)  # at this task's duration: which points (structure)
+            # the widths as the duration moves them (one NLP serves every duration of the same grid counts)
+            dep = options.departure_window_s * per_phase_s if (guard and j > 0) else 0.0
+            app = options.approach_window_s * per_phase_s if guard else 0.0
             push = landing_push_N(prm["landing_push_s_inv"], st.finger_mass_kg[c - 1], vn) if (guard and j > 0) else None
 
             def cone(p, c=c, lifts=lifts, push=push, dep=dep):
@@ -441,16 +470,19 @@ def build_problem(task: Task, options: PlannerOptions = PlannerOptions(),
             ph.subject_to_path("contact_force_cone", cone, kind="<=")
             if guard:
                 trap = Transcription(options.transcription) is Transcription.TRAPEZOID
-                _approach_window(ph, fr, app, options.approach_window_s, st, trap)
+                _approach_window(ph, fr, app_at, options.approach_window_s, st, trap)
                 if j > 0:
-                    _departure_window(ph, fr, dep, st, floor, trap)
+                    _departure_window(ph, fr, dep_at, dep, st, floor, trap)
             # clear of the disk between the windows; the bound and its slope vanish at their edges (at
             # the switches without guarded landings), where the windows' own constraints shape the path
             # near the rim (so it is left out at the phase's ends)
 
             def clearance(tau, lo=dep, hi=app):
-                sfrac = np.clip((tau - lo) / (1 - lo - hi), 0.0, 1.0)
-                return Rc + clear * ca.DM((4 * sfrac * (1 - sfrac)) ** 2)
+                if isinstance(tau, np.ndarray):  # numbers: a fixed grid (no windows)
+                    sfrac = np.clip((tau - lo) / (1 - lo - hi), 0.0, 1.0)
+                    return Rc + clear * ca.DM((4 * sfrac * (1 - sfrac)) ** 2)
+                sfrac = ca.fmin(ca.fmax((tau - lo) / (1 - lo - hi), 0.0), 1.0)  # expressions of the duration
+                return Rc + clear * (4 * sfrac * (1 - sfrac)) ** 2
             ph.bound(f"r{fr}", clearance, interior=True)
         else:
             ph.bound(f"r{fr}", Rc, interior=True)
@@ -522,15 +554,17 @@ def _approach_window(phase, finger: int, width: float, window_s: float, st: "_Sy
         _with_rim(phase, "landing_with_rim", finger, st, _window_mask(1 - width, 1.0, True, False), None)
 
 
-def _departure_window(phase, finger: int, width: float, st: "_SymbolicTask", floor, trapezoid: bool = False) -> None:
-    """The departure of `finger`, which lifted off at the start of `phase`, over its first `width`: it
+def _departure_window(phase, finger: int, width: float, width_of, st: "_SymbolicTask", floor,
+                      trapezoid: bool = False) -> None:
+    """The departure of `finger`, which lifted off at the start of `phase`, over its first `width` (the
+    points it selects; `width_of`, the same width as an expression of the duration, shapes the pull): it
     moves with the rim (at the lift-off itself continuity from the contact phase implies it) and is
     pulled outward with the floor weighted by a smooth step from 1 at the lift-off to 0 at the window's
     end, so once the contact releases, force noise cannot press it back."""
     m = st.finger_mass_kg[finger - 1]
 
     def pull(p):
-        w = _smoothstep(2 * (width - p.tau) / width)
+        w = _smoothstep(2 * (width_of - p.tau) / width_of)
         return floor * w - m * p.dot(f"r{finger}_dot")
     phase.subject_to_path("liftoff_departure", pull, kind="<=", when=_window_mask(0.0, width, True, False))
     if trapezoid:  # the velocities match at the lift-off (continuity); accelerations over the window
@@ -560,18 +594,20 @@ def phase_windows(task: Task, options: PlannerOptions, windows: tuple[int, ...] 
 def structure_key(task: Task, options: PlannerOptions, elements: tuple[int, ...] | None = None,
                   windows: tuple[int, ...] | None = None) -> tuple:
     """What decides the NLP's structure (the rest are parameter values): switch count, grid,
-    transcription, constraint set, and the landing kind; with guarded landings the windows' grid (it
-    depends on the duration and the window options). `elements`: each phase's main elements (a refined
-    mesh; default `options.elements` in every phase) and `windows` its elements per window."""
+    transcription, constraint set, and the landing kind; with guarded landings the element counts of
+    the windows and of the grading from them (the grid itself moves with the duration,
+    `phase_grid_parametric`, so durations of the same counts share one NLP) and the window options.
+    `elements`: each phase's main elements (a refined mesh; default `options.elements` in every
+    phase) and `windows` its elements per window."""
     counts = phase_elements(task, options, elements)
     wins = phase_windows(task, options, windows)
     n = counts[0] if len(set(counts)) == 1 else counts  # equal counts: the key of `--elements n`
     key = (task.n_switches, n, Transcription(options.transcription).value, options.constraints,
            guarded(task, options))
     if guarded(task, options):
-        grids = tuple(tuple(float(v) for v in phase_grid(task, options, j, counts[j], wins[j]))
-                      for j in range(task.n_switches + 1))
-        key += (grids, options.approach_window_s, options.departure_window_s)
+        # the grid moves with the duration (`phase_grid_parametric`): only its element counts are structure
+        regions = tuple(_grid_counts(task, options, j, counts[j], wins[j]) for j in range(task.n_switches + 1))
+        key += (regions, wins, options.approach_window_s, options.departure_window_s)
     return key
 
 
@@ -846,9 +882,9 @@ def _defect_summary(defect: dict) -> str:
     dr = worst["radial_m"] + worst["carried_radial_m"]
     drd = worst["radial_velocity_m_s"] + worst["carried_radial_velocity_m_s"]
     slip = worst["slip_m_s"] + worst["carried_slip_m_s"]
-    text = (f"finger {worst['finger']}'s landing at {worst['time_s']:.3f} s is {dr * 1e6:+.3g} µm, {drd * 1e6:+.3g} µm/s "
-            f"off the plan, touching {worst['touch_shift_s'] * 1e3:.3g} ms early or late (tolerance "
-            f"{tol['touch_shift_s'] * 1e3:.3g} ms) with {slip * 1e6:+.3g} µm/s of slip (tolerance "
+    text = (f"finger {worst['finger']}'s landing at {worst['time_s']:.3f} s is {dr * 1e6:+.3g} µm, "
+            f"{drd * 1e6:+.3g} µm/s off the plan, touching {worst['touch_shift_s'] * 1e3:.3g} ms early or late "
+            f"(tolerance {tol['touch_shift_s'] * 1e3:.3g} ms) with {slip * 1e6:+.3g} µm/s of slip (tolerance "
             f"{worst['slip_tolerance_m_s'] * 1e6:.3g} µm/s)")
     if defect["angle_sum_rad"] > tol["angle_rad"]:
         text += (f"; the disk's angle defects sum to {math.degrees(defect['angle_sum_rad']):.3g}° "

@@ -78,6 +78,26 @@ class Point:
 
 
 PointFn = Callable[[Point], ca.SX]
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class ParametricGrid:
+    """Element boundaries of a phase that move with the problem's parameters: τ_k = a_k + b_k·g, with g
+    a scalar expression of the parameters (e.g. 1/duration, for elements sized in seconds).
+
+    The element count, and which points a `when` mask selects, are decided at the parameter values the
+    problem is built with; the boundaries follow the values it is solved at, so one transcription
+    serves every value for which they still increase from 0 to 1 (the caller keeps to those).
+
+    Attributes:
+        a, b: (elements + 1,) the boundaries' constant part and their part per unit of g; a[0] = 0,
+            a[-1] = 1 and b[0] = b[-1] = 0.
+        g: the scalar expression (CasADi SX of the problem's parameter symbols).
+    """
+
+    a: np.ndarray
+    b: np.ndarray
+    g: ca.SX
 Bound = "float | ca.SX | Callable[[np.ndarray], np.ndarray | ca.SX]"
 
 
@@ -94,7 +114,16 @@ class Phase:
     """One discrete state D_j: its dynamics, cost, path and boundary constraints, and its grid."""
 
     def __init__(self, problem: "Problem", name: str, dynamics: Callable, cost: Callable | None, elements: int,
-                 grid: Sequence[float] | None = None):
+                 grid: "Sequence[float] | ParametricGrid | None" = None):
+        self.grid_parametric: ParametricGrid | None = None
+        if isinstance(grid, ParametricGrid):
+            a, b = np.asarray(grid.a, float), np.asarray(grid.b, float)
+            if a.shape != b.shape or a.ndim != 1 or a[0] != 0.0 or a[-1] != 1.0 or b[0] != 0.0 or b[-1] != 0.0:
+                raise ProblemError(f"phase {name!r}: a parametric grid needs a, b of one shape with a from 0 to 1 "
+                                   f"and b zero at both ends")
+            self.grid_parametric = ParametricGrid(a, b, ca.SX(grid.g))
+            grid = a + b * problem.value(grid.g)  # at the values the problem is built with
+            grid[0], grid[-1] = 0.0, 1.0
         if grid is not None:
             grid = np.array(grid, float)
             if grid.ndim != 1 or grid.size < 2 or grid[0] != 0.0 or grid[-1] != 1.0 or np.any(np.diff(grid) <= 0):
@@ -104,7 +133,8 @@ class Phase:
             raise ProblemError(f"phase {name!r}: elements must be >= 1, got {elements}")
         self.problem, self.name, self.dynamics, self.cost, self.elements = problem, name, dynamics, cost, elements
         self.grid = np.linspace(0.0, 1.0, elements + 1) if grid is None else grid
-        """(elements + 1,) element boundaries in the phase fraction tau (equal elements by default)."""
+        """(elements + 1,) element boundaries in the phase fraction tau (equal elements by default; a
+        `ParametricGrid` at the parameter values the problem was built with)."""
         self.path: list[_Constraint] = []
         self.start: list[_Constraint] = []
         self.end: list[_Constraint] = []
@@ -368,12 +398,13 @@ class Problem:
 
     # --- phases and conditions ----------------------------------------------------------------------
     def add_phase(self, name: str, dynamics: Callable, cost: Callable | None = None, elements: int = 30,
-                  grid: Sequence[float] | None = None) -> Phase:
+                  grid: "Sequence[float] | ParametricGrid | None" = None) -> Phase:
         """Append phase D_j with ẋ = dynamics(x, u, z) and running cost cost(x, u, z) (None: no cost).
 
         `grid` optionally gives the element boundaries in the phase fraction tau, strictly increasing
         from 0 to 1 (it then sets the element count): e.g. short elements where constraints act over a
-        short window. Default: `elements` equal elements.
+        short window; a `ParametricGrid` makes them move with the parameters (declare them first).
+        Default: `elements` equal elements.
         """
         ph = Phase(self, name, dynamics, cost, elements, grid)
         self.phases.append(ph)

@@ -12,11 +12,11 @@ from graspgait.planner.problem import Problem
 from graspgait.planner.status import Transcription
 from graspgait.planner.transcription import NLP
 
-SNAPSHOT_FORMAT = "graspgait.nlp-snapshot/2"
+SNAPSHOT_FORMAT = "graspgait.nlp-snapshot/3"
 """Version of a snapshot's contents (a changed NLP layout bumps it)."""
 
 _TRANSIENT = ("problem", "p_sym", "_progress", "_compile", "_functions", "_solvers", "compiled", "cache_event",
-              "_bounds_ser", "build_time_s", "setup_time_s", "restored")
+              "_bounds_ser", "build_time_s", "setup_time_s", "restored", "_grid_g_cache")
 """What a snapshot leaves out: the problem's closures and symbols (rebuilt by the caller), this process's
 solvers and functions, and how this process got them."""
 

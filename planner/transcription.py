@@ -175,6 +175,8 @@ class NLP:
                 self._reset_fns.append(None)
             self._reset_new.append(new)
         self.xi, self.ui, self.zi, self.tau, self.npts = [], [], [], [], []
+        self.tau_a, self.tau_b = [], []  # per phase: a parametric grid's points, tau = a + b·g(p) (else None)
+        self._grid_g_ser = []  # per phase: its g(p), serialized (else None)
         self.point_id = []  # per phase: (npts,) global point id (a shared switch knot has one id)
         pid = 0
         for j, ph in enumerate(pr.phases):
@@ -207,12 +209,18 @@ class NLP:
             self.xi.append(X)
             self.ui.append(U)
             self.zi.append(Z)
-            if hs:  # knots on the grid, collocation midpoints halfway between
-                tau = np.empty(npts)
-                tau[0::2], tau[1::2] = ph.grid, 0.5 * (ph.grid[:-1] + ph.grid[1:])
-            else:
-                tau = ph.grid.copy()
+            def points(grid):  # knots on the grid, Hermite–Simpson's collocation midpoints halfway between
+                if not hs:
+                    return np.array(grid, float)
+                out = np.empty(npts)
+                out[0::2], out[1::2] = grid, 0.5 * (grid[:-1] + grid[1:])
+                return out
+            tau = points(ph.grid)
             self.tau.append(tau)
+            par = ph.grid_parametric
+            self.tau_a.append(None if par is None else points(par.a))
+            self.tau_b.append(None if par is None else points(par.b))
+            self._grid_g_ser.append(None if par is None else ca.Function("g", [pr.p], [par.g]).serialize())
             self.npts.append(npts)
             self.point_id.append(ids)
         self.nw = nxt[0]
@@ -290,10 +298,20 @@ class NLP:
         for j, ph in enumerate(pr.phases):
             n, npts, tau = ph.elements, self.npts[j], self.tau[j]
             # each element's length in tau is a per-instance constant of the element kernels (one kernel
-            # serves equal and graded grids); in s it is h_tau / P
-            h_tau = np.diff(ph.grid)[:, None]
-            h_sym = ca.SX.sym("h_tau")
-            h_s = h_sym / P
+            # serves equal and graded grids); in s it is h_tau / P. A parametric grid's lengths are
+            # a + b·g(p): two constants per element, and the kernel computes its length from p.
+            par = ph.grid_parametric
+            if par is None:
+                h_tau = np.diff(ph.grid)[:, None]
+                h_sym = ca.SX.sym("h_tau")
+                h_s = h_sym / P
+                tau_c, tau_of = tau_s, tau_s
+            else:
+                h_tau = np.column_stack([np.diff(par.a), np.diff(par.b)])
+                h_sym = ca.SX.sym("h_tau", 2)
+                h_s = (h_sym[0] + h_sym[1] * par.g) / P
+                tau_c = ca.SX.sym("tau_ab", 2)
+                tau_of = tau_c[0] + tau_c[1] * par.g
             tv = self._time_vars(j)
             tsym = ca.SX.sym("t", len(tv))
             t_start, t_end = self._phase_times(j, tsym, tv)
@@ -356,7 +374,7 @@ class NLP:
                                     np.zeros(len(rows), bool), tau[k0])
             # point constraints: path (at the points it selects), start, end
             seg, x, u, z, F, _ = point_terms("")
-            pt = Point(x, u, z, F, tau_s, dur, pr._names)
+            pt = Point(x, u, z, F, tau_of, dur, pr._names)
             v = ca.vertcat(*seg, tsym)
             for c in ph.path:
                 expr = ca.vec(_sx(c.fn(pt)))
@@ -364,14 +382,14 @@ class NLP:
                 k = np.array([k for k in range(lo, hi) if c.when is None or bool(c.when(tau[k:k + 1])[0])], int)
                 if k.size == 0 or expr.numel() == 0:
                     continue
-                fn = ca.Function(f"{ph.name}_{c.name}_{j}", [v, p, tau_s], [expr, ca.SX(0)])
+                fn = ca.Function(f"{ph.name}_{c.name}_{j}", [v, p, tau_c], [expr, ca.SX(0)])
                 self._add_group(f"{ph.name}.{c.name}", j, fn, np.hstack([self._point_widx(j, k), tcols[k]]),
-                                tau[k][:, None], None, np.full(expr.numel(), c.kind == "=="), tau[k],
+                                self._tau_constants(j, k), None, np.full(expr.numel(), c.kind == "=="), tau[k],
                                 points=list(self.point_id[j][k]))
             for cons, k in ((ph.start, 0), (ph.end, npts - 1)):
                 for c in cons:
-                    self._point_group(f"{ph.name}.{c.name}", f"{ph.name}_{c.name}_{j}", j, k, c, pt, v, tau_s, tcols)
-            points_at.append((pt, v, tau_s, tcols))
+                    self._point_group(f"{ph.name}.{c.name}", f"{ph.name}_{c.name}_{j}", j, k, c, pt, v, tau_c, tcols)
+            points_at.append((pt, v, tau_c, tcols))
         # boundary conditions at the first and the last point (named points, like a phase's start and end)
         for cons, j, k in ((pr.initial, 0, 0), (pr.final, P - 1, self.npts[-1] - 1)):
             pt, v, tau_s, tcols = points_at[j]
@@ -393,8 +411,38 @@ class NLP:
         expr = ca.vec(_sx(c.fn(pt)))
         fn = ca.Function(fname, [v, self.p_sym, tau_s], [expr, ca.SX(0)])
         tau = self.tau[j][k]
-        self._add_group(group, j, fn, np.hstack([self._point_widx(j, [k]), tcols[[k]]]), [[tau]], None,
-                        np.full(expr.numel(), c.kind == "=="), [tau], points=[self.point_id[j][k]])
+        self._add_group(group, j, fn, np.hstack([self._point_widx(j, [k]), tcols[[k]]]), self._tau_constants(j, [k]),
+                        None, np.full(expr.numel(), c.kind == "=="), [tau], points=[self.point_id[j][k]])
+
+    def _tau_constants(self, j: int, k) -> np.ndarray:
+        """(len(k), 1) the phase fractions of points k of phase j, the point kernels' constants; for a
+        parametric grid (len(k), 2), the (a, b) of tau = a + b·g(p)."""
+        k = np.asarray(k, int)
+        if self.tau_b[j] is None:
+            return self.tau[j][k][:, None]
+        return np.column_stack([self.tau_a[j][k], self.tau_b[j][k]])
+
+    def _grid_g(self, j: int) -> ca.Function | None:
+        """Phase j's g(p) of its parametric grid (None: a fixed grid)."""
+        cache = self.__dict__.setdefault("_grid_g_cache", {})
+        if j not in cache:
+            ser = self._grid_g_ser[j]
+            cache[j] = None if ser is None else ca.Function.deserialize(ser)
+        return cache[j]
+
+    def point_tau(self, j: int, p: Sequence[float] | None = None) -> np.ndarray:
+        """Phase j's points' phase fractions at parameter values p (a parametric grid moves with them)."""
+        g = self._grid_g(j)
+        if g is None:
+            return self.tau[j]
+        tau = self.tau_a[j] + self.tau_b[j] * float(g(self.parameter_vector(p)))
+        tau[0], tau[-1] = 0.0, 1.0
+        return tau
+
+    def grid_at(self, j: int, p: Sequence[float] | None = None) -> np.ndarray:
+        """Phase j's element boundaries at parameter values p."""
+        tau = self.point_tau(j, p)
+        return tau[0::2] if self.transcription is Transcription.HERMITE_SIMPSON else tau
 
     def _dedup_boundary_rows(self):
         """Leave out a point-constraint row where an identical row already holds at that point.
@@ -491,12 +539,15 @@ class NLP:
                     for k in range(npts):
                         lb[idx[i, k]] = meet(lb[idx[i, k]], lo, False)
                         ub[idx[i, k]] = meet(ub[idx[i, k]], hi, True)
+            par = ph.grid_parametric
             for name, (lo, hi, interior) in ph.state_bounds.items():
                 i = pr._names[name][1]
                 ks = np.arange(1, npts - 1) if interior else np.arange(npts)
                 for b, hi_side in ((lo, False), (hi, True)):
                     if callable(b):
-                        vals = b(tau[ks])
+                        # on a parametric grid the points' phase fractions are expressions of p
+                        at = tau[ks] if par is None else ca.DM(self.tau_a[j][ks]) + ca.DM(self.tau_b[j][ks]) * par.g
+                        vals = b(at)
                         vals = [vals[q] for q in range(len(ks))] if isinstance(vals, (ca.SX, ca.DM)) else \
                             [float(v) for v in np.broadcast_to(np.asarray(vals, float), ks.shape)]
                         vals = [float(v) if isinstance(v, ca.DM) else v for v in vals]
@@ -570,7 +621,7 @@ class NLP:
         w0[self.Tf_idx] = tf
         for j, ph in enumerate(pr.phases):
             fn = phase_guesses[j] if phase_guesses is not None else ph.guess
-            tau = self.tau[j]
+            tau = self.point_tau(j, p)
             if fn is None:
                 xg, ug, zg = np.zeros((tau.size, pr.nx)), np.zeros((tau.size, pr.nu)), np.zeros((tau.size, pr.nz))
             else:
@@ -875,7 +926,7 @@ class NLP:
         ts, ss, ph_idx, rows = [], [], [], []
         P = len(self.problem.phases)
         for j, val in enumerate(self.point_values(w, pv)):
-            tau = self.tau[j]
+            tau = self.point_tau(j, pv)
             if hs and refine != 2:
                 val, tau = self._refine_hs(j, val, bt[j + 1] - bt[j], refine, pv)
             t = np.minimum(bt[j] + tau * (bt[j + 1] - bt[j]), bt[j + 1])
@@ -901,7 +952,7 @@ class NLP:
         Xd = np.asarray(self.f_phase[j].map(X.shape[0])(X.T, U.T, Zf.T, pv)).T * duration  # dx/dτ
         k, m, k1 = np.arange(0, 2 * n, 2), np.arange(1, 2 * n, 2), np.arange(2, 2 * n + 1, 2)
         sig = np.arange(refine) / refine  # fraction within an element, excluding its end
-        grid = p.phases[j].grid
+        grid = self.grid_at(j, pv)
         h = np.diff(grid)[:, None, None]  # (n, 1, 1) element lengths in τ
         # cubic Hermite for states, quadratic Lagrange for inputs and algebraic variables
         h00, h10, h01, h11 = hermite_basis(sig)

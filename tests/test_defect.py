@@ -200,7 +200,8 @@ def test_a_trapezoid_plan_is_refined_until_it_meets_its_tolerance_and_says_so():
     assert list(p.planner.phase_elements) == solves[-1]["phase_elements"]
     assert p.solver["iterations"] == sum(s["iterations"] for s in solves)
     assert p.solver["elements_per_phase"] == [len(g) - 1 for g in p.planner.grid]
-    assert len(p.planner.phase_window_elements) == 3 and solves[-1]["phase_window_elements"] == list(p.planner.phase_window_elements)
+    windows = list(p.planner.phase_window_elements)
+    assert len(windows) == 3 and solves[-1]["phase_window_elements"] == windows
     # deterministic: the same task gives the same file (timings aside)
     again = plan_grasp_gait(Task(), o)
     a, b = to_json_dict(p), to_json_dict(again)
@@ -233,3 +234,29 @@ def test_the_trapezoid_windows_do_not_ring():
         # the integrated slip departs from the knots' smoothly: no ±hundreds of µm/s between them
         assert np.abs(slip).max() < np.abs(at_knots).max() + 1e-4
         assert other(ld["finger"]) == p.task.contact_finger(j)
+
+
+# --- durations sharing one structure -----------------------------------------------------------------------
+def test_durations_of_the_same_grading_share_one_nlp_and_plan_as_if_alone():
+    """The guarded windows' elements are fixed in seconds and the grid moves with the duration (an NLP
+    parameter): durations whose grading counts agree share one transcription, and each plans exactly as
+    a fresh process would."""
+    from graspgait.planner.grasp import transcribed
+
+    def timeless(p):
+        d = to_json_dict(p)
+        d["solver"] = {k: v for k, v in d["solver"].items() if not k.endswith("_time_s") and not k.startswith("t_proc")}
+        return json.dumps(d)
+    a, b = Task(duration_s=8.0), Task(duration_s=12.0)
+    assert structure_key(a, PlannerOptions()) == structure_key(b, PlannerOptions())
+    assert structure_key(Task(duration_s=20.0), PlannerOptions()) != structure_key(a, PlannerOptions())
+    grasp.clear_solver_cache()
+    plan_grasp_gait(a)
+    nlp, _ = transcribed(a, PlannerOptions())
+    shared = plan_grasp_gait(b)
+    assert transcribed(b, PlannerOptions())[0] is nlp and shared.solver["build_time_s"] == 0.0
+    pv = list(grasp.parameter_values(b, PlannerOptions()).values())
+    for j in range(3):  # the shared NLP's grid at 12 s is the 12 s task's own
+        assert np.allclose(nlp.grid_at(j, pv), phase_grid(b, PlannerOptions(), j), rtol=0, atol=1e-14)
+    grasp.clear_solver_cache()
+    assert timeless(plan_grasp_gait(b)) == timeless(shared)
