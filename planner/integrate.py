@@ -23,8 +23,9 @@ import functools
 import casadi as ca
 import numpy as np
 
-START_SUBSTEPS = 8
-"""RK4 steps per interval of the first integration (`integrate_converged` doubles them as needed)."""
+START_SUBSTEPS = 2
+"""RK4 steps per interval of the first integration (`integrate_converged` doubles them as needed; an
+exported plan's intervals are short, and 4 already agree with 2 to 1e-11 on the default plan)."""
 MAX_SUBSTEPS = 1024
 """The most RK4 steps per interval `integrate_converged` tries."""
 
@@ -57,9 +58,8 @@ def integrate_inputs(f: ca.Function, t: np.ndarray, x0: np.ndarray, u: np.ndarra
     K = t.size
     if K < 2:
         return np.asarray(x0, float).reshape(1, -1)
-    step = _interval_function(f, int(substeps), bool(zoh))
     cols = np.vstack([u[:-1].T, u[1:].T, np.diff(t)[None, :]])
-    xs = np.asarray(step.mapaccum(K - 1)(np.asarray(x0, float), cols))
+    xs = np.asarray(_accumulated(f, int(substeps), bool(zoh), K - 1)(np.asarray(x0, float), cols))
     return np.vstack([np.asarray(x0, float)[None, :], xs.T])
 
 
@@ -72,6 +72,12 @@ def integrate_intervals(f: ca.Function, t: np.ndarray, x: np.ndarray, u: np.ndar
     step = _interval_function(f, int(substeps), bool(zoh))
     cols = np.vstack([u[:-1].T, u[1:].T, np.diff(t)[None, :]])
     return np.asarray(step.map(K - 1)(x[:-1].T, cols)).T
+
+
+@functools.lru_cache(maxsize=256)
+def _accumulated(f: ca.Function, substeps: int, zoh: bool, n: int) -> ca.Function:
+    """`_interval_function` accumulated over n intervals (one call integrates a phase)."""
+    return _interval_function(f, substeps, zoh).mapaccum(n)
 
 
 @dataclasses.dataclass(frozen=True)
