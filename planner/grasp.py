@@ -760,11 +760,13 @@ def integration_defect(plan: Plan, constraints: str | None = None) -> dict:
     Per phase: the largest tip position and velocity defect of either finger and the disk's angle and
     rate defect. Per landing (the free finger at the end of each phase): its radial position and
     velocity defect at the switch (along the rim normal), along the rim, and its slip against the rim
-    ((R+ρ)·δθ̇ − R·δφ̇); what the earlier phases' defects add to them (`carried_*`: each phase
+    ((R+ρ)·δθ̇ − R·δφ̇); what the previous phase's own defect adds to them (`carried_*`: each phase
     integrated again from its start state plus the defect the previous one ended with, the landed
-    finger's part of it absorbed by its contact, `_landed`), as an open-loop execution meets them; the
+    finger's part of it absorbed by its contact, `_landed`: the landing finger lifted off with it); the
     touch shift their sums cause and the ratio to the tolerance (`landing_ratio`, `slip_tolerance_m_s`);
-    the tolerance (`defect_tolerance`) and whether the plan meets it. The integrator is RK4 with its
+    the tolerance (`defect_tolerance`) and whether the plan meets it; and the largest angle defect with
+    every earlier phase's carried on (`open_loop_angle_rad`: what the open-loop instability then makes
+    of the defects, recorded, not bounded — no mesh removes that growth). The integrator is RK4 with its
     substeps doubled until halving the step changes the defect by < 1 % or < 1e-9
     (`graspgait.planner.integrate.integrate_converged`).
     """
@@ -776,7 +778,8 @@ def integration_defect(plan: Plan, constraints: str | None = None) -> dict:
     floor = float(plan.solver.get("contact_floor_N", 0.0))
     phases, landings = [], []
     substeps, halving, open_loop_angle, angle_sum = 0, 0.0, 0.0, 0.0
-    carried = np.zeros(NX)  # the defect the previous phase ended with, as the next one starts
+    carried = np.zeros(NX)  # the previous phase's own defect at its end, as the next one starts
+    chain = np.zeros(NX)  # every earlier phase's, accumulated: the open-loop drift (recorded, not bounded)
     for j in range(task.n_switches + 1):
         m = np.asarray(plan.phase) == j
         t, x, u = np.asarray(plan.t, float)[m], np.asarray(plan.x, float)[m], np.asarray(plan.u, float)[m]
@@ -790,8 +793,9 @@ def integration_defect(plan: Plan, constraints: str | None = None) -> dict:
         run = integrate_converged(f, t, x[0], u, converged, zoh)
         d = run.x - x
         if j > 0:
-            carried = _landed(task, j, carried)
+            carried, chain = _landed(task, j, carried), _landed(task, j, chain)
         chained = integrate_inputs(f, t, x[0] + carried, u, run.substeps, zoh) - x if np.any(carried) else d
+        drift = integrate_inputs(f, t, x[0] + chain, u, run.substeps, zoh) - x if np.any(chain) else d
         dp, dv = _finger_errors(run.x, x)
         substeps = max(substeps, run.substeps)
         ch = run.change
@@ -799,7 +803,7 @@ def integration_defect(plan: Plan, constraints: str | None = None) -> dict:
                       *(task.contact_radius_m * ch[FINGER[i].theta] for i in FINGERS), task.disk_radius_m * ch[PHI])
         angle = float(np.max(np.abs(d[:, PHI])))
         angle_sum += angle
-        open_loop_angle = max(open_loop_angle, float(np.max(np.abs(chained[:, PHI]))))
+        open_loop_angle = max(open_loop_angle, float(np.max(np.abs(drift[:, PHI]))))
         phases.append({"phase": j, "mode": task.modes[j], "max_position_m": float(dp.max()),
                        "max_velocity_m_s": float(dv.max()), "max_angle_rad": angle,
                        "max_angular_velocity_rad_s": float(np.max(np.abs(d[:, PHI_DOT])))})
@@ -826,7 +830,7 @@ def integration_defect(plan: Plan, constraints: str | None = None) -> dict:
             row["carried_ratio"] = max(landing_ratio(task, tol, came[0], came[1], length)[1],
                                        abs(came[2]) / row["slip_tolerance_m_s"])
         landings.append(row)
-        carried = chained[-1]
+        carried, chain = d[-1], drift[-1]
     within = None
     if tol is not None:
         within = bool(all(ld["ratio"] <= 1.0 for ld in landings) and angle_sum <= tol["angle_rad"])
