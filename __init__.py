@@ -41,8 +41,11 @@ _EXPORTS = {
     "SimSettings": "graspgait.models.sim_settings",
     "Control": "graspgait.validate.control",
     "Perturbation": "graspgait.validate.perturb",
+    "Distribution": "graspgait.validate.perturb",
+    "BenchSpec": "graspgait.validate.control",
     "run_study": "graspgait.validate.study",
     "Study": "graspgait.validate.study",
+    "run_envelope": "graspgait.validate.study",
 }
 __all__ = ["__version__", *_EXPORTS]
 
@@ -53,13 +56,13 @@ if TYPE_CHECKING:  # pragma: no cover - for type checkers and IDEs only
     from graspgait.planner.grasp import plan
     from graspgait.planner.options import PlannerOptions
     from graspgait.planner.status import InfeasibleTaskError, Status
-    from graspgait.validate.study import Study, run_study
+    from graspgait.validate.study import Study, run_envelope, run_study
     from graspgait.planner.planfile import Plan, PlanFileError, load_plan, save_plan
     from graspgait.validate.logs import write_logs
     from graspgait.validate.metrics import Report
     from graspgait.validate.replay import ReplayInputError
-    from graspgait.validate.control import Control
-    from graspgait.validate.perturb import Perturbation
+    from graspgait.validate.control import BenchSpec, Control
+    from graspgait.validate.perturb import Distribution, Perturbation
     from graspgait.validate.simulate import simulate
 
 

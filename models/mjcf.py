@@ -61,13 +61,8 @@ SLIDE_NAMES = JOINT_NAMES[1:]
 """The finger slides, in the order of the plan's inputs (u1x, u1y, u2x, u2y)."""
 ACTUATOR_INPUT = {"finger1_x_act": "u1x", "finger1_y_act": "u1y", "finger2_x_act": "u2x", "finger2_y_act": "u2y"}
 """The force motor of each plan input (plan.json's `input_names`)."""
-SERVO_SLIDE = {f"{j}_servo": j for j in SLIDE_NAMES}
-"""The position servo (force kp·(ctrl − qpos), ctrl = the planned slide position) on each slide."""
-DAMPER_SLIDE = {f"{j}_damper": j for j in SLIDE_NAMES}
-"""The velocity servo (force kv·(ctrl − qvel), ctrl = the planned slide velocity) on each slide."""
-ACTUATOR_NAMES = tuple(ACTUATOR_INPUT) + tuple(SERVO_SLIDE) + tuple(DAMPER_SLIDE)
-FEEDBACK_SENSOR = {a: f"{a}_force" for a in (*SERVO_SLIDE, *DAMPER_SLIDE)}
-"""The actuatorfrc sensor of each servo: the feedback force it applied, N."""
+ACTUATOR_NAMES = tuple(ACTUATOR_INPUT)
+"""Every actuator of the model: the four force motors (a tracking replay's controller drives them too)."""
 
 
 def ctrl_columns(model: mujoco.MjModel, input_names: tuple[str, ...]) -> np.ndarray:
@@ -81,43 +76,14 @@ def motor_indices(model: mujoco.MjModel) -> np.ndarray:
     return np.array([a for a in range(model.nu) if model.actuator(a).name in ACTUATOR_INPUT], int)
 
 
-def servo_indices(model: mujoco.MjModel) -> tuple[np.ndarray, np.ndarray]:
-    """(position servos, velocity servos): actuator indices in slide order (finger1_x, ..., finger2_y)."""
-    pos = np.array([model.actuator(n).id for n in SERVO_SLIDE], int)
-    vel = np.array([model.actuator(n).id for n in DAMPER_SLIDE], int)
-    return pos, vel
-
-
-def control_matrix(model: mujoco.MjModel, u: np.ndarray, q_ref: np.ndarray | None = None,
-                   qd_ref: np.ndarray | None = None) -> np.ndarray:
-    """(n, nu) ctrl rows: the force motors from the plan's inputs u (n, 4) (columns u1x, u1y, u2x, u2y),
-    the position and velocity servos from the reference slide positions q_ref and velocities qd_ref
-    (n, 4), slide order; servos without a reference get ctrl 0 (idle at zero gain)."""
+def control_matrix(model: mujoco.MjModel, u: np.ndarray) -> np.ndarray:
+    """(n, nu) ctrl rows: the force motors from the plan's inputs u (n, 4) (columns u1x, u1y, u2x, u2y)."""
     from graspgait.models.state import INPUT_NAMES
 
     u = np.asarray(u, float)
     out = np.zeros((u.shape[0], model.nu))
     out[:, motor_indices(model)] = u[:, ctrl_columns(model, INPUT_NAMES)]
-    pos, vel = servo_indices(model)
-    if q_ref is not None:
-        out[:, pos] = q_ref
-    if qd_ref is not None:
-        out[:, vel] = qd_ref
     return out
-
-
-def set_servo_gains(model: mujoco.MjModel, kp_N_per_m: tuple[float, float], kd_N_s_per_m: tuple[float, float]) -> None:
-    """Set the servo gains of finger 1 and finger 2 on a compiled model, through the actuators' names
-    (a position actuator applies gainprm[0]·ctrl + biasprm[1]·qpos, a velocity actuator
-    gainprm[0]·ctrl + biasprm[2]·qvel). Zero gains (the generated model's) make the servos idle."""
-    for name, slide in SERVO_SLIDE.items():
-        k = kp_N_per_m[int(slide[6]) - 1]
-        act = model.actuator(name)
-        act.gainprm[0], act.biasprm[1] = k, -k
-    for name, slide in DAMPER_SLIDE.items():
-        k = kd_N_s_per_m[int(slide[6]) - 1]
-        act = model.actuator(name)
-        act.gainprm[0], act.biasprm[2] = k, -k
 
 
 def _f(x: float) -> str:
@@ -155,17 +121,10 @@ _TEMPLATE = """\
         <geom type="sphere" size="{tip_radius}"/>
         <!-- Frictionless, undamped slides: the only forces on a finger are u_i and the contact. -->
         <joint type="slide" damping="0" armature="0" frictionloss="0"/>
-        <!-- Force actuators: ctrl is the planner's u_i in N (gear 1), never clipped. -->
+        <!-- Force actuators: ctrl is the planner's u_i in N (gear 1), never clipped; in open loop the plan's
+             forces, in a tracking replay the controller's command (the bench gives each motor a first-order
+             lag by name, validate/bench.py). -->
         <motor gear="1" ctrllimited="false"/>
-        <default class="servo">
-          <!-- Feedback servos beside each force motor, idle here (kp = kv = 0, set on each actuator: MuJoCo's
-               position shortcut ignores a default-class kp): a tracking replay sets
-               kp = m·w^2 on the position servo (ctrl = planned slide position) and kv = 2·zeta·m·w on the
-               velocity servo (ctrl = planned slide velocity), so the feedback runs inside MuJoCo's step
-               (implicitfast integrates the velocity servo's damping implicitly). -->
-          <position ctrllimited="false"/>
-          <velocity ctrllimited="false"/>
-        </default>
       </default>
       <default class="finger_disk_contact">
         <!-- condim 3: normal + 2 tangential friction. Torsional/rolling friction (condim 4/6) would act
@@ -232,14 +191,6 @@ _TEMPLATE = """\
     <motor name="finger1_y_act" class="finger" joint="finger1_y"/>
     <motor name="finger2_x_act" class="finger" joint="finger2_x"/>
     <motor name="finger2_y_act" class="finger" joint="finger2_y"/>
-    <position name="finger1_x_servo" class="servo" joint="finger1_x" kp="0"/>
-    <position name="finger1_y_servo" class="servo" joint="finger1_y" kp="0"/>
-    <position name="finger2_x_servo" class="servo" joint="finger2_x" kp="0"/>
-    <position name="finger2_y_servo" class="servo" joint="finger2_y" kp="0"/>
-    <velocity name="finger1_x_damper" class="servo" joint="finger1_x" kv="0"/>
-    <velocity name="finger1_y_damper" class="servo" joint="finger1_y" kv="0"/>
-    <velocity name="finger2_x_damper" class="servo" joint="finger2_x" kv="0"/>
-    <velocity name="finger2_y_damper" class="servo" joint="finger2_y" kv="0"/>
   </actuator>
 
   <sensor>
@@ -265,15 +216,6 @@ _TEMPLATE = """\
     <!-- Signed surface gap tip-disk (negative = penetration), reported up to the cutoff. -->
     <distance name="finger1_gap" geom1="finger1_tip" geom2="disk" cutoff="{gap_cutoff}"/>
     <distance name="finger2_gap" geom1="finger2_tip" geom2="disk" cutoff="{gap_cutoff}"/>
-    <!-- The force each feedback servo applied (zero while idle): the replay's u_feedback. -->
-    <actuatorfrc name="finger1_x_servo_force" actuator="finger1_x_servo"/>
-    <actuatorfrc name="finger1_y_servo_force" actuator="finger1_y_servo"/>
-    <actuatorfrc name="finger2_x_servo_force" actuator="finger2_x_servo"/>
-    <actuatorfrc name="finger2_y_servo_force" actuator="finger2_y_servo"/>
-    <actuatorfrc name="finger1_x_damper_force" actuator="finger1_x_damper"/>
-    <actuatorfrc name="finger1_y_damper_force" actuator="finger1_y_damper"/>
-    <actuatorfrc name="finger2_x_damper_force" actuator="finger2_x_damper"/>
-    <actuatorfrc name="finger2_y_damper_force" actuator="finger2_y_damper"/>
   </sensor>
 </mujoco>
 """

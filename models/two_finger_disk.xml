@@ -26,17 +26,10 @@
         <geom type="sphere" size="0.01"/>
         <!-- Frictionless, undamped slides: the only forces on a finger are u_i and the contact. -->
         <joint type="slide" damping="0" armature="0" frictionloss="0"/>
-        <!-- Force actuators: ctrl is the planner's u_i in N (gear 1), never clipped. -->
+        <!-- Force actuators: ctrl is the planner's u_i in N (gear 1), never clipped; in open loop the plan's
+             forces, in a tracking replay the controller's command (the bench gives each motor a first-order
+             lag by name, validate/bench.py). -->
         <motor gear="1" ctrllimited="false"/>
-        <default class="servo">
-          <!-- Feedback servos beside each force motor, idle here (kp = kv = 0, set on each actuator: MuJoCo's
-               position shortcut ignores a default-class kp): a tracking replay sets
-               kp = m·w^2 on the position servo (ctrl = planned slide position) and kv = 2·zeta·m·w on the
-               velocity servo (ctrl = planned slide velocity), so the feedback runs inside MuJoCo's step
-               (implicitfast integrates the velocity servo's damping implicitly). -->
-          <position ctrllimited="false"/>
-          <velocity ctrllimited="false"/>
-        </default>
       </default>
       <default class="finger_disk_contact">
         <!-- condim 3: normal + 2 tangential friction. Torsional/rolling friction (condim 4/6) would act
@@ -103,14 +96,6 @@
     <motor name="finger1_y_act" class="finger" joint="finger1_y"/>
     <motor name="finger2_x_act" class="finger" joint="finger2_x"/>
     <motor name="finger2_y_act" class="finger" joint="finger2_y"/>
-    <position name="finger1_x_servo" class="servo" joint="finger1_x" kp="0"/>
-    <position name="finger1_y_servo" class="servo" joint="finger1_y" kp="0"/>
-    <position name="finger2_x_servo" class="servo" joint="finger2_x" kp="0"/>
-    <position name="finger2_y_servo" class="servo" joint="finger2_y" kp="0"/>
-    <velocity name="finger1_x_damper" class="servo" joint="finger1_x" kv="0"/>
-    <velocity name="finger1_y_damper" class="servo" joint="finger1_y" kv="0"/>
-    <velocity name="finger2_x_damper" class="servo" joint="finger2_x" kv="0"/>
-    <velocity name="finger2_y_damper" class="servo" joint="finger2_y" kv="0"/>
   </actuator>
 
   <sensor>
@@ -136,14 +121,5 @@
     <!-- Signed surface gap tip-disk (negative = penetration), reported up to the cutoff. -->
     <distance name="finger1_gap" geom1="finger1_tip" geom2="disk" cutoff="1"/>
     <distance name="finger2_gap" geom1="finger2_tip" geom2="disk" cutoff="1"/>
-    <!-- The force each feedback servo applied (zero while idle): the replay's u_feedback. -->
-    <actuatorfrc name="finger1_x_servo_force" actuator="finger1_x_servo"/>
-    <actuatorfrc name="finger1_y_servo_force" actuator="finger1_y_servo"/>
-    <actuatorfrc name="finger2_x_servo_force" actuator="finger2_x_servo"/>
-    <actuatorfrc name="finger2_y_servo_force" actuator="finger2_y_servo"/>
-    <actuatorfrc name="finger1_x_damper_force" actuator="finger1_x_damper"/>
-    <actuatorfrc name="finger1_y_damper_force" actuator="finger1_y_damper"/>
-    <actuatorfrc name="finger2_x_damper_force" actuator="finger2_x_damper"/>
-    <actuatorfrc name="finger2_y_damper_force" actuator="finger2_y_damper"/>
   </sensor>
 </mujoco>

@@ -399,20 +399,27 @@ def bench_sweep(runs: int = 5, workers: tuple[int, ...] = (1, 2)) -> dict:
 
 
 def bench_tracking(runs: int = 5) -> dict:
-    """Tracking replay throughput beside the feedforward replay's, same plan and model, steps/s
-    (medians; each replay alone, without metrics)."""
+    """Tracking replay throughput (the bench controller in the loop, `validate.tracking`) beside the
+    feedforward replay's, same plan, steps/s (medians; each replay alone, without metrics): in the
+    nominal model (no sensor noise, the one-step loop delay) and on the bench distribution's trial 0."""
     from graspgait.planner.grasp import plan_grasp_gait
+    from graspgait.validate.control import resolve_control
+    from graspgait.validate.perturb import BENCH
     from graspgait.validate.replay import replay
 
     plan = plan_grasp_gait(Task())
-    rates = {"feedforward": [], "tracking": []}
-    for _ in range(runs):
-        for mode in rates:  # interleaved, so load changes hit both alike
-            rep = replay(plan, control=mode)
+    tracking = resolve_control("tracking", plan)  # designed once, as a study does
+    draw = BENCH.sample(0, 0, 1e-4)
+    rates = {"feedforward": [], "tracking": [], "tracking_bench": []}
+    for _ in range(runs):  # interleaved, so load changes hit all alike
+        for mode, kw in (("feedforward", {}), ("tracking", {"control": tracking}),
+                         ("tracking_bench", {"control": tracking, "perturbation": draw})):
+            rep = replay(plan, **kw)
             rates[mode].append((len(rep.t) - 1) / rep.wall_time_s)
     med = statistics.median
-    ff, tr = med(rates["feedforward"]), med(rates["tracking"])
+    ff, tr, tb = med(rates["feedforward"]), med(rates["tracking"]), med(rates["tracking_bench"])
     return {"feedforward_steps_per_s": ff, "tracking_steps_per_s": tr, "tracking_to_feedforward_ratio": tr / ff,
+            "tracking_bench_draw_steps_per_s": tb, "tracking_bench_draw_to_feedforward_ratio": tb / ff,
             "runs": runs}
 
 
@@ -433,7 +440,7 @@ def bench_robustness(trials: int = 200, workers: int | None = None, serial_trial
     plan = plan_grasp_gait(Task())
     k = workers or default_workers()
     settings = SimSettings()
-    ctl = resolve_control("tracking", plan.task)
+    ctl = resolve_control("tracking", plan)
     serial = []
     for i in range(serial_trials):
         job = {"plan": plan, "control": ctl, "settings": settings,
@@ -577,7 +584,9 @@ def format_table(res: dict) -> str:
     tr = res.get("tracking")
     if tr:
         lines.append(f"tracking replay: {tr['tracking_steps_per_s']:,.0f} steps/s vs feedforward "
-                     f"{tr['feedforward_steps_per_s']:,.0f} steps/s (ratio {tr['tracking_to_feedforward_ratio']:.2f})")
+                     f"{tr['feedforward_steps_per_s']:,.0f} steps/s (ratio {tr['tracking_to_feedforward_ratio']:.2f}); "
+                     f"on a bench draw {tr['tracking_bench_draw_steps_per_s']:,.0f} steps/s "
+                     f"(ratio {tr['tracking_bench_draw_to_feedforward_ratio']:.2f})")
     rb = res.get("robustness")
     if rb:
         lines.append(f"robustness: {rb['trials']} {rb['control']} trials on {rb['workers']} workers in "

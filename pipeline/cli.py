@@ -133,7 +133,8 @@ def _add_sim_options(p) -> None:
     g = p.add_argument_group("replay")
     g.add_argument("--control", choices=CONTROL_MODES, default="feedforward",
                    help="feedforward (default: the plan's forces only, open loop — what validates a plan) or "
-                        "tracking (the plan's forces plus PD feedback on the fingers around the plan)")
+                        "tracking (the bench controller: 1 kHz on noisy, delayed simulated sensors, force control "
+                        "in contact, the disk's angle corrected; docs/bench.md)")
     g.add_argument("--timestep", type=_number(" of seconds"), default=d.timestep_s, metavar="S",
                    help=f"MuJoCo timestep, s (default {d.timestep_s:g}); the duration must be a whole number of steps")
     g.add_argument("--contact-timeconst", type=_number(" of seconds"), default=d.contact_timeconst_s, metavar="S",
@@ -182,11 +183,22 @@ def build_parser():
     r.add_argument("--video", action="store_true", help=_VIDEO_HELP)
     _add_sim_options(r)
     m = sub.add_parser("robustness", help="Monte Carlo study of a plan under model error; robustness.json + "
-                                          "robustness.png",
+                                          "robustness.png (with --envelope: envelope.json + envelope.png)",
                        description="Replay a plan in many perturbed MuJoCo models (docs/formats.md lists the "
-                                   "distribution) and score each trial by report.json's thresholds.")
+                                   "distributions) and score each trial by report.json's thresholds. With "
+                                   "--envelope, set one factor at a time to each given magnitude instead, the "
+                                   "rest drawn from the distribution.")
     m.add_argument("plan", type=Path, metavar="PLAN.json")
-    m.add_argument("--trials", type=_count(), default=200, metavar="N", help="number of trials (default 200)")
+    m.add_argument("--trials", type=_count(), default=200, metavar="N",
+                   help="number of trials (default 200); with --envelope, trials per value of each factor")
+    m.add_argument("--distribution", choices=("nominal", "bench"), default="nominal",
+                   help="nominal (default: the model errors of a well-identified simulator) or bench (adds "
+                        "sensor noise, a 1-2 ms delay inside the loop, motor lag, the disk's machining errors "
+                        "and wider model errors)")
+    m.add_argument("--envelope", action="append", default=[], metavar="FACTOR=V1,V2,...",
+                   help="one factor at a time: FACTOR (a perturbation field, e.g. position_noise_m, loop_delay_s, "
+                        "friction_factor; SI units) set to each value, --trials trials per value, the rest drawn "
+                        "from --distribution; repeat for more factors; writes envelope.json + envelope.png")
     m.add_argument("--seed", type=_count(), default=0, metavar="S",
                    help="seed: trial i draws from numpy default_rng([S, i]) (default 0)")
     m.add_argument("--out", type=Path, default=Path("robustness"), metavar="DIR",
@@ -508,6 +520,23 @@ def _simulate(plan, control: str = "feedforward", settings=None):
     return report
 
 
+def _check_tracking_step(control: str, settings) -> None:
+    """A tracking replay runs its 1 kHz controller on whole simulator steps: refuse a timestep that does
+    not divide its tick, before any work."""
+    import math
+
+    from graspgait.validate.control import BenchSpec
+
+    if control != "tracking":
+        return
+    tick = BenchSpec().tick_s
+    n = round(tick / settings.timestep_s)
+    if n < 1 or not math.isclose(n * settings.timestep_s, tick, rel_tol=1e-9):
+        raise CliError(f"--control tracking runs its controller every {tick * 1e3:g} ms, which must be a whole number "
+                       f"of --timestep {settings.timestep_s:g} s steps (e.g. --timestep 0.0001 or 0.0005)",
+                       EXIT_BAD_INPUT)
+
+
 def _replayable(plan, settings) -> None:
     """What the replay will refuse, said before anything is simulated or written."""
     if not plan.ok:
@@ -571,6 +600,7 @@ def do_simulate(plan, out_dir, spawn: bool = False, video: bool = False, a=None)
 
     _check_out_dir(out_dir, OUTPUT_NAMES[1:] + ((VIDEO_NAME,) if video else ()))
     settings = _settings_from_args(a)
+    _check_tracking_step(a.control, settings)
     if video:
         _check_video()
     if not isinstance(plan, Plan):
@@ -593,6 +623,7 @@ def do_run(a) -> int:
                        "paper`, or simulate the realistic set (the default)", EXIT_BAD_INPUT)
     _check_out_dir(a.out, OUTPUT_NAMES + ((VIDEO_NAME,) if a.video else ()))
     settings = _settings_from_args(a)
+    _check_tracking_step(a.control, settings)
     if a.video:
         _check_video()
     task, options = _task_and_options(a)
@@ -734,10 +765,44 @@ def do_sweep(a) -> int:
     return EXIT_OK
 
 
+def _envelope_spec(items: list[str]) -> dict:
+    """{factor: values} from the --envelope options, checked (one line says what is wrong)."""
+    import math
+
+    from graspgait.validate.perturb import PerturbationError
+    from graspgait.validate.study import envelope_factors
+
+    spec: dict = {}
+    for item in items:
+        name, sep, text = item.partition("=")
+        name = name.strip()
+        if not sep or not name:
+            raise CliError(f"--envelope {item!r}: give FACTOR=V1,V2,... (e.g. loop_delay_s=0.001,0.002,0.004)",
+                           EXIT_BAD_INPUT)
+        values = []
+        for v in text.split(","):
+            try:
+                x = float(v)
+            except ValueError:
+                x = math.nan
+            if not math.isfinite(x):
+                raise CliError(f"--envelope {item!r}: each value must be a finite number, got {v.strip()!r}",
+                               EXIT_BAD_INPUT)
+            values.append(x)
+        if name in spec:
+            raise CliError(f"--envelope: factor {name} given twice", EXIT_BAD_INPUT)
+        spec[name] = values
+    try:
+        return envelope_factors(spec)
+    except PerturbationError as e:
+        raise CliError(f"--envelope: {e}", EXIT_BAD_INPUT) from None
+
+
 def do_robustness(a) -> int:
-    """`graspgait robustness`: the Monte Carlo study of one plan on the chosen executor."""
+    """`graspgait robustness`: the Monte Carlo study (or the envelope) of one plan on the chosen executor."""
     from graspgait.validate.executor import ExecutorError, make_executor
-    from graspgait.validate.study import FIGURE_NAME, JSON_NAME, run_study, summary_text, write_study
+    from graspgait.validate.study import (ENVELOPE_FIGURE, ENVELOPE_JSON, FIGURE_NAME, JSON_NAME, envelope_summary,
+                                          run_envelope, run_study, summary_text, write_envelope, write_study)
     from graspgait.planner.planfile import PlanFileError, load_plan
 
     if a.trials < 1:
@@ -746,8 +811,10 @@ def do_robustness(a) -> int:
         raise CliError(f"--seed must be an integer >= 0, got {a.seed}", EXIT_BAD_INPUT)
     if a.task_timeout is not None and not a.task_timeout > 0:
         raise CliError(f"--task-timeout must be > 0 s, got {a.task_timeout}", EXIT_BAD_INPUT)
-    _check_out_dir(a.out, (JSON_NAME, FIGURE_NAME))
+    factors = _envelope_spec(a.envelope)
+    _check_out_dir(a.out, (ENVELOPE_JSON, ENVELOPE_FIGURE) if factors else (JSON_NAME, FIGURE_NAME))
     settings = _settings_from_args(a)
+    _check_tracking_step(a.control, settings)
     try:
         plan = load_plan(a.plan)
     except PlanFileError as e:
@@ -759,14 +826,28 @@ def do_robustness(a) -> int:
         engine.close()
     except ExecutorError as e:
         raise CliError(str(e), EXIT_BAD_INPUT) from None
-    _say(f"robustness: {a.trials} trials of {a.plan.name} ({a.control}), seed {a.seed}; executor {what}")
+    common = dict(seed=a.seed, control=a.control, workers=a.workers, executor=a.executor, address=a.address,
+                  task_timeout_s=a.task_timeout, distribution=a.distribution, settings=settings,
+                  plan_name=a.plan.name)
     try:
-        study = run_study(plan, trials=a.trials, seed=a.seed, control=a.control, workers=a.workers,
-                          executor=a.executor, address=a.address, task_timeout_s=a.task_timeout,
-                          settings=settings, plan_name=a.plan.name, progress=progress_bar("trials"))
+        if factors:
+            n = a.trials * sum(len(v) for v in factors.values())
+            _say(f"envelope: {len(factors)} factor{'s' if len(factors) != 1 else ''}, {a.trials} trials per value "
+                 f"({n} trials) of {a.plan.name} ({a.control}, {a.distribution} distribution), seed {a.seed}; "
+                 f"executor {what}")
+            env = run_envelope(plan, factors=factors, trials=a.trials, progress=progress_bar("trials"), **common)
+        else:
+            _say(f"robustness: {a.trials} trials of {a.plan.name} ({a.control}, {a.distribution} distribution), "
+                 f"seed {a.seed}; executor {what}")
+            study = run_study(plan, trials=a.trials, progress=progress_bar("trials"), **common)
     except ExecutorError as e:
         raise CliError(str(e), EXIT_BAD_INPUT) from None
     SIGNALS.check()
+    if factors:
+        paths = write_envelope(env, a.out)
+        print(envelope_summary(env))
+        print(f"envelope: {paths['json']}  (figure: {paths['figure']}); {env.wall_time_s:.1f} s, executor {what}")
+        return EXIT_OK
     paths = write_study(study, a.out)
     print(summary_text(study))
     print(f"study: {paths['json']}  (figure: {paths['figure']}); {study.wall_time_s:.1f} s, executor {what}")

@@ -24,8 +24,10 @@ from graspgait.pipeline.cli import EXIT_OK, main
 from graspgait.planner.grasp import plan
 from graspgait.validate.executor import WORKER_THREAD_CAPS, ExecutorError, LocalExecutor, make_executor
 from graspgait.validate.grid import MAX_POINTS, Grid, GridError, SweepSpec, load_toml, parse_axis, point_key
-from graspgait.validate.perturb import DEFAULT_DISTRIBUTION, Perturbation, perturbed_settings, perturbed_task
-from graspgait.validate.study import ROBUSTNESS_FORMAT, run_study, study_text, write_study
+from graspgait.validate.perturb import (BENCH, DEFAULT_DISTRIBUTION, NOMINAL, Perturbation, PerturbationError,
+                                       perturbed_settings, perturbed_task)
+from graspgait.validate.study import (ROBUSTNESS_FORMAT, envelope_factors, envelope_text, run_envelope, run_study,
+                                     study_text, write_envelope, write_study)
 from graspgait.validate.sweep import JOURNAL_NAME, TIMING_COLUMNS, read_rows, run_sweep
 
 EXE = Path(sys.executable).with_name("graspgait")
@@ -288,19 +290,53 @@ def test_perturbation_draws_depend_on_seed_and_index_only():
 
 @pytest.mark.slow
 def test_robustness_study_same_file_with_one_and_two_workers(default_plan, tmp_path):
-    a = run_study(default_plan, trials=10, seed=5, control="tracking", workers=1)
-    b = run_study(default_plan, trials=10, seed=5, control="tracking", workers=2)
+    a = run_study(default_plan, trials=6, seed=5, control="tracking", distribution="bench", workers=1)
+    b = run_study(default_plan, trials=6, seed=5, control="tracking", distribution="bench", workers=2)
     assert study_text(a) == study_text(b)
     d = json.loads(study_text(a))
-    assert d["format"] == ROBUSTNESS_FORMAT and d["trials"] == 10 and d["seed"] == 5
+    assert d["format"] == ROBUSTNESS_FORMAT and d["trials"] == 6 and d["seed"] == 5
     assert set(d) == {"format", "plan", "control", "trials", "seed", "distribution", "n_passed", "success_rate",
                       "results"}
-    assert [r["index"] for r in d["results"]] == list(range(10))
+    assert d["distribution"] == BENCH.to_dict() and d["distribution"]["name"] == "bench"
+    assert [r["index"] for r in d["results"]] == list(range(6))
     assert d["n_passed"] == sum(r["passed"] for r in d["results"])
-    assert d["control"]["mode"] == "tracking" and d["control"]["kp_N_per_m"] == [1e4, 1e4]
+    assert d["control"]["mode"] == "tracking" and set(d["control"]) == {"mode", "spec", "margins", "gains"}
     for r in d["results"]:
         assert r["passed"] == (r["failed"] == [])
-        assert Perturbation(**r["perturbation"]) == DEFAULT_DISTRIBUTION.sample(5, r["index"], 1e-4)
+        assert Perturbation(**r["perturbation"]) == BENCH.sample(5, r["index"], 1e-4)
     paths = write_study(a, tmp_path / "study")
     assert paths["json"].read_text() == study_text(a)
     assert paths["figure"].read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_nominal_is_the_default_distribution(small_plan):
+    """run_study's default is the nominal distribution, recorded by name and value."""
+    study = run_study(small_plan, trials=1, seed=0, workers=1)
+    assert study.distribution == NOMINAL.to_dict() and study.distribution["name"] == "nominal"
+    assert study.results[0]["perturbation"] == DEFAULT_DISTRIBUTION.sample(0, 0, 1e-4).to_dict()
+
+
+def test_envelope_sets_one_factor_at_a_time(small_plan, tmp_path):
+    """Each value of each factor gets the same K draws of the distribution with that factor set; the
+    file is deterministic, the figure is written."""
+    factors = {"friction_factor": [0.5, 1.0], "control_delay_steps": [0, 3]}
+    env = run_envelope(small_plan, factors=factors, trials=2, seed=4, workers=1)
+    d = json.loads(envelope_text(env))
+    assert d["format"] == "graspgait.envelope/1" and d["trials_per_value"] == 2 and d["seed"] == 4
+    assert d["distribution"]["name"] == "nominal" and d["control"] == {"mode": "feedforward"}
+    assert [f["factor"] for f in d["factors"]] == list(factors)
+    for f, (name, values) in zip(d["factors"], factors.items()):
+        assert [e["value"] for e in f["values"]] == values
+        for e in f["values"]:
+            assert e["trials"] == 2 and e["n_passed"] == sum(r["passed"] for r in e["results"])
+            assert [r["index"] for r in e["results"]] == [0, 1]
+    assert isinstance(d["factors"][1]["values"][1]["value"], int)
+    again = run_envelope(small_plan, factors=factors, trials=2, seed=4, workers=2)
+    assert envelope_text(again) == envelope_text(env)
+    paths = write_envelope(env, tmp_path / "env")
+    assert paths["json"].read_text() == envelope_text(env)
+    assert paths["figure"].read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    for bad, match in (({"gravity": [1.0]}, "unknown envelope factor"), ({"loop_delay_s": [-1e-3]}, ">= 0"),
+                       ({"control_delay_steps": [1.5]}, "whole numbers"), ({"friction_factor": []}, "at least one")):
+        with pytest.raises(PerturbationError, match=match):
+            envelope_factors(bad)

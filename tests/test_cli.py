@@ -77,6 +77,13 @@ def test_one_switch_at_25_deg_solves(tmp_path):
     (["run", "--landing-speed", "-1"], "--landing-speed must be >= 0 and <= 0.05 m/s"),
     (["robustness", "missing.json"], "does not exist"),
     (["robustness", "missing.json", "--trials", "0"], "--trials"),
+    (["robustness", "missing.json", "--distribution", "lab"], "invalid choice"),
+    (["robustness", "missing.json", "--envelope", "gravity=1"], "unknown envelope factor 'gravity'"),
+    (["robustness", "missing.json", "--envelope", "loop_delay_s"], "FACTOR=V1,V2"),
+    (["robustness", "missing.json", "--envelope", "loop_delay_s=1e-3,x"], "finite number, got 'x'"),
+    (["robustness", "missing.json", "--envelope", "friction_factor=0"], "friction_factor must be > 0"),
+    (["robustness", "missing.json", "--envelope", "loop_delay_s=1", "--envelope", "loop_delay_s=2"], "given twice"),
+    (["run", "--control", "tracking", "--timestep", "0.0004"], "whole number of --timestep"),
     (["bench", "--trials", "-1"], "--trials"),
     (["bench", "--only", "sweep,nope"], "unknown part nope"),
 ])

@@ -1,5 +1,5 @@
 """The generated MuJoCo model: compiles cleanly, named, matches the Task and the simulator settings,
-its servos apply the PD force through their names, and it agrees with the planner's dynamics."""
+its four force motors by name, and it agrees with the planner's dynamics."""
 
 from __future__ import annotations
 
@@ -113,31 +113,15 @@ def test_sim_settings_build_the_model_and_refuse_nonsense():
             SimSettings(**bad)
 
 
-def test_servo_actuators_apply_pd_force_through_names():
-    """MuJoCo's servos, with the gains set through their names, apply Kp·(ref − q) + Kd·(vref − v):
-    the finger's acceleration (free, far from the disk) matches Newton's law."""
-    task = Task(finger_mass_kg=(1.5, 0.7))
-    model = mjcf.compile_model(task)
-    mjcf.set_servo_gains(model, (300.0, 120.0), (11.0, 7.0))
-    data = mujoco.MjData(model)
-    rng = np.random.default_rng(4)
-    for _ in range(5):
-        q = rng.uniform(1.5, 2.0, 4) * np.array([1, 1, -1, 1])  # well clear of the disk
-        v = rng.normal(size=4)
-        for k, name in enumerate(mjcf.SLIDE_NAMES):
-            data.qpos[model.joint(name).qposadr[0]] = q[k]
-            data.qvel[model.joint(name).dofadr[0]] = v[k]
-        u, qr, vr = rng.normal(size=(1, 4)), q + rng.normal(0, 0.01, 4), v + rng.normal(0, 0.1, 4)
-        data.ctrl[:] = mjcf.control_matrix(model, u, qr[None], vr[None])[0]
-        mujoco.mj_forward(model, data)
-        assert data.ncon == 0
-        for k, name in enumerate(mjcf.SLIDE_NAMES):
-            i = 1 if k < 2 else 2
-            kp, kd, m = (300.0, 120.0)[i - 1], (11.0, 7.0)[i - 1], task.finger_mass_kg[i - 1]
-            force = u[0, k] + kp * (qr[k] - q[k]) + kd * (vr[k] - v[k])
-            # MuJoCo's implicitfast integrates the velocity servo implicitly, but qacc of mj_forward is the
-            # explicit acceleration: Newton's law to round-off
-            assert data.qacc[model.joint(name).dofadr[0]] * m == pytest.approx(force, abs=1e-9)
+def test_the_model_has_only_the_four_force_motors():
+    """One force motor per plan input, by name, in input order; nothing else acts on the fingers (a
+    tracking replay's controller drives the same motors)."""
+    model = mjcf.compile_model(Task())
+    assert model.nu == 4 and mjcf.ACTUATOR_NAMES == tuple(mjcf.ACTUATOR_INPUT)
+    assert [model.actuator(a).name for a in range(model.nu)] == list(mjcf.ACTUATOR_INPUT)
+    assert list(mjcf.ctrl_columns(model, ("u1x", "u1y", "u2x", "u2y"))) == [0, 1, 2, 3]
+    u = np.array([[0.1, -0.2, 0.3, 0.4]])
+    assert mjcf.control_matrix(model, u).tolist() == u.tolist()
 
 
 # --- dynamics agreement -------------------------------------------------------------------------------
@@ -170,7 +154,7 @@ def _finger_qacc(model, data, finger):
 
 
 def _ctrl(model, u):
-    """ctrl from the plan's u, by actuator name (the servos idle)."""
+    """ctrl from the plan's u, by actuator name."""
     return mjcf.control_matrix(model, np.asarray(u)[None, :])[0]
 
 

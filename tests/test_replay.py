@@ -16,7 +16,6 @@ from graspgait.models.task import Task
 from graspgait.planner.ocp import Status
 from graspgait.planner.planfile import Plan, PlanFileError, save_plan, to_json_dict
 from graspgait.validate import metrics
-from graspgait.validate.control import Control, ControlError, resolve_control
 from graspgait.validate.replay import ReplayInputError, control_averages, liftoff_step_correction, replay
 from graspgait.validate.logs import write_logs
 from graspgait.validate.simulate import simulate
@@ -163,25 +162,18 @@ def test_tip_radius_zero_raises_replay_input_error(tmp_path):
 
 
 # --- tracking control -------------------------------------------------------------------------------
-def test_tracking_gains_derived_from_mass_bandwidth_damping():
-    task = Task(finger_mass_kg=(0.5, 2.0))
-    c = Control.for_task(task, bandwidth_rad_s=50.0, damping_ratio=0.8)
-    assert c.kp_N_per_m == pytest.approx((0.5 * 2500, 2.0 * 2500))
-    assert c.kd_N_s_per_m == pytest.approx((2 * 0.8 * 0.5 * 50, 2 * 0.8 * 2.0 * 50))
-    assert resolve_control("tracking", task).kp_N_per_m == pytest.approx((0.5e4, 2e4))
-    assert resolve_control(None, task).to_dict() == {"mode": "feedforward"}
-    with pytest.raises(ControlError):
-        resolve_control("pid", task)
-
-
-def test_zero_gain_tracking_is_the_feedforward_replay(default_plan):
-    """Servos with zero gain apply nothing: the same replay, to the bit, as feedforward."""
-    short = dataclasses.replace(default_plan)
-    ff = replay(short)
-    zero = replay(short, control=Control("tracking", 1.0, 1.0, (0.0, 0.0), (0.0, 0.0)))
-    np.testing.assert_array_equal(ff.x_sim, zero.x_sim)
-    assert ff.u_feedback is None and np.all(zero.u_feedback == 0)
-    assert ff.contact_events == zero.contact_events
+def test_tracking_replay_of_the_default_plan_in_the_nominal_model(default_plan):
+    """The bench controller in the nominal model (no sensor noise, the one-step loop delay): every
+    threshold, the planned events per finger, and the feedforward and feedback shares apart."""
+    r = simulate(default_plan, control="tracking")
+    assert r.passed, r.failed
+    assert r.metrics["n_spurious_contact_events"] == r.metrics["n_missing_contact_events"] == 0
+    assert r.metrics["final_angle_error_deg"] < 0.005
+    rep = r.replay
+    assert rep.u_feedback is not None and np.abs(rep.u_feedback).max() > 0
+    c = r.to_dict()["control"]
+    assert c["mode"] == "tracking" and c["gains"]["kp_N_per_m"] == pytest.approx([3196.55, 3196.55], rel=1e-4)
+    assert replay(default_plan).u_feedback is None  # open loop: no feedback share
 
 
 # --- the default plan's replay -----------------------------------------------------------------------

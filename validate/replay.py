@@ -1,13 +1,18 @@
-"""MuJoCo replay of a grasp-gait plan: open loop with its feedforward forces, or with feedback.
+"""MuJoCo replay of a grasp-gait plan: open loop with its feedforward forces, or with the bench's
+tracking controller in the loop.
 
-Control modes (`validate.control`): "feedforward" applies the plan's forces only; "tracking" adds
-MuJoCo's own position and velocity servos on each finger slide, fed the planned slide positions and
-velocities as ctrl, so the feedback runs inside the same rollout. A `Perturbation`
-(`validate.perturb`) builds the simulated model from a perturbed task and perturbed simulator settings,
-and adds force noise, a command delay and initial offsets; the plan and the controller stay nominal.
+Control modes (`validate.control`): "feedforward" applies the plan's forces only, the whole control
+sequence computed up front and the simulation run in C by one `mujoco.rollout` call; "tracking" runs
+the controller (`validate.tracking`) at its own rate on the bench's simulated sensors
+(`validate.bench`): the simulator advances one controller tick per `mujoco.rollout` call (its state
+and solver warm start carried over, so the steps are those of one long rollout), and between ticks
+the controller reads the tick's sensor rows and writes its command into the rows where it acts. A
+`Perturbation` (`validate.perturb`) builds the simulated model from a perturbed task, perturbed
+simulator settings and, by name, the disk's geometry error and the motors' lag (`validate.bench`),
+and adds the motors' force noise, the delays, initial offsets and the sensors' noise; the plan and
+the controller stay nominal.
 
-The whole control sequence is computed from the plan up front and the simulation runs in C through
-`mujoco.rollout`, which returns every step's sensor readings; all derived quantities (polar state,
+Every step's sensor readings (the true state) are recorded; all derived quantities (polar state,
 contact forces in the world frame, penetration, contact events) are computed afterwards with numpy.
 
 Sampling: sample k is the state at t_k = k·dt, read from the sensors MuJoCo evaluates at the start of
@@ -23,25 +28,23 @@ contact at a sample when its contact sensor found a tip–disk contact with dist
 contact set is the plan's initial one (a finger whose planned r at t = 0 is R + ρ touches), so the
 finger that leaves at t = 0 has a "break" event at the first sample it is not in contact.
 
-Initial state: the plan's state at t = 0, except that a finger that pushes at t = 0 (planned normal
-force > 0) starts at the penetration MuJoCo's soft contact needs to carry that force (a few
-nanometres to micrometres), so the replay neither starts with a contact transient nor reports a
-spurious break/make pair at t = 0.
+Initial state: the plan's state at t = 0 with the perturbation's offsets, each finger on the simulated
+rim (the planned one unless the disk's geometry is perturbed), except that a finger that pushes at
+t = 0 (planned normal force > 0) starts at the penetration MuJoCo's soft contact needs to carry that
+force (a few nanometres to micrometres), so the replay neither starts with a contact transient nor
+reports a spurious break/make pair at t = 0. Lagged motors start at their first command.
 
-Servo references (tracking): the planned tip position and velocity at the start of each step; after the
-plan's end the final planned position at rest. In contact the reference is the rim itself: the finger
-sits its penetration depth (nanometres) inside it, which the servo's Kp turns into ~2e-4 of the
-planned normal force (validate.control), so the feedback does not fight the contact.
-
-Commands: rows of ctrl (force motors, servo references) are computed for every step up front; a command
-delay of d steps shifts every row d steps later (the first row fills the gap); force noise is added to
-the force motors only. A duration that is not a whole number of steps is rounded up to the next step
-(the plan holds its final state beyond its end).
+Commands, feedforward: rows of ctrl are computed for every step up front; a command delay of d steps
+shifts every row d steps later (the first row fills the gap). Tracking (N simulator steps per tick,
+D = the loop delay in whole steps, at least one): tick j measures at step jN from the rows of steps
+jN − N + 1 … jN, and its command fills the rows [jN + D, jN + D + N); before the first command arrives
+the motors hold it (the loop ran before t = 0). In both modes the motors' force noise is a force on
+the slides (`qfrc_applied`) after their lag. A duration that is not a whole number of steps is
+rounded up to the next step (the plan holds its final state beyond its end).
 """
 
 from __future__ import annotations
 
-import copy
 import math
 import time
 from typing import Callable
@@ -51,28 +54,28 @@ import numpy as np
 from mujoco import rollout as mj_rollout
 
 from graspgait.models import mjcf
-from graspgait.models.dynamics import dynamics_function, landing_push_N
 from graspgait.models.limits import replay_steps
 from graspgait.models.sim_settings import SimSettings
 from graspgait.models.state import (FINGER, FINGERS, PHI, PHI_DOT, R_COLS, THETA_COLS, cartesian_to_polar,
-                                    normal_tangential, polar_to_cartesian, polar_to_world)
+                                    normal_tangential, polar_to_cartesian)
 from graspgait.models.task import Task
-from graspgait.planner.interp import hermite_sample, knot_interval, sample_knots
+from graspgait.planner.interp import sample_knots
 from graspgait.planner.planfile import Plan
+from graspgait.validate.bench import Sensors, build_model, place_on_rim, set_motor_lag_state
 from graspgait.validate.control import Control, resolve_control
-from graspgait.validate.perturb import Perturbation, perturbed_settings, perturbed_task
+from graspgait.validate.perturb import Perturbation, perturbed_task
+from graspgait.validate.plansample import (control_averages, hold_controls, liftoff_step_correction,  # noqa: F401
+                                           planned_mode, sample_plan_states)
+from graspgait.validate.tracking import Controller
 from graspgait.validate.types import ContactEvent, Replay
 
 Progress = Callable[[str], None] | None
 
 ROLLOUT_STATE = mujoco.mjtState.mjSTATE_FULLPHYSICS  # what rollout starts from (time, qpos, qvel, act, ...)
+CONTROL_SPEC = mujoco.mjtState.mjSTATE_CTRL.value | mujoco.mjtState.mjSTATE_QFRC_APPLIED.value
+"""A control row: the motors' ctrl, then the force noise on every dof (qfrc_applied)."""
 SEED_ITERATIONS = 4  # secant steps to find the initial penetration (force is affine in depth: 2 suffice)
 SETTLE_S = 0.1  # s simulated past the plan's end, holding the final grasp, so its last landing is seen
-REFERENCE_BLEND_S = 0.2
-"""Tracking references join the plan from the fingers' measured initial positions over this time. A
-smooth step's peak acceleration is 6·e0/T²; for the robustness study's initial offsets (3σ = 0.15 mm)
-moving a holding finger and the disk (≈ 2 kg at the default task) that costs 6·1.5e-4/0.2²·2 ≈ 0.045 N,
-within the 20 % friction reserve of a 0.5 N contact (0.1 N); a step would ask Kp·e0 ≈ 1.5 N at once."""
 
 
 class ReplayInputError(ValueError):
@@ -110,76 +113,6 @@ def _check_plan(plan: Plan, model: mujoco.MjModel | None, sim_task: Task | None 
                                        f"build the model from the plan's task (models.mjcf.compile_model)")
 
 
-def _knot_integral(tk: np.ndarray, v: np.ndarray, zoh: bool) -> Callable[[np.ndarray], np.ndarray]:
-    """tau -> ∫ from tk[0] to tau of the knot series v (K, m), piecewise linear (or constant, `zoh`)
-    between knots; at a repeated (switch) knot the later row applies from then on; beyond the last knot
-    v holds its last value."""
-    h = np.diff(tk)
-    seg = h[:, None] * (v[:-1] if zoh else 0.5 * (v[:-1] + v[1:]))
-    C = np.vstack([np.zeros((1, v.shape[1])), np.cumsum(seg, axis=0)])  # the integral at each knot
-
-    def integral(tau: np.ndarray) -> np.ndarray:
-        tc = np.clip(tau, tk[0], tk[-1])
-        k = np.clip(np.searchsorted(tk, tc, side="right") - 1, 0, len(tk) - 2)
-        w = (tc - tk[k])[:, None]
-        val = C[k] + w * v[k]
-        if not zoh:
-            hk = np.where(h[k] > 0, h[k], 1.0)[:, None]
-            val = val + 0.5 * w**2 / hk * (v[k + 1] - v[k])
-        beyond = np.maximum(tau - tk[-1], 0.0)[:, None]
-        return val + beyond * v[-1]
-
-    return integral
-
-
-def control_averages(plan: Plan, t0: np.ndarray, dt: float) -> np.ndarray:
-    """(n, 4) average of the plan's u(t) over each [t0_k, t0_k + dt], vectorised.
-
-    u(t) is piecewise linear ("linear") or piecewise constant ("zoh") between knots; at a repeated
-    (switch) knot the later row applies from then on; after the last knot u holds its last value.
-    """
-    integral = _knot_integral(np.asarray(plan.t, float), np.asarray(plan.u, float), plan.u_interpolation == "zoh")
-    return (integral(t0 + dt) - integral(t0)) / dt
-
-
-def liftoff_step_correction(plan: Plan, t0: np.ndarray, dt: float) -> np.ndarray:
-    """(n, 4) N to add to `control_averages` so the step holding a lift-off gives the lifting finger its
-    planned momentum change.
-
-    A MuJoCo contact cannot release part-way through a step: in the step [t_k, t_k + dt] that holds a
-    lift-off at t_s, the step's mean input still presses the finger in, so the contact carries it and
-    the finger leaves with none of the outward impulse the plan gives it after t_s (up to
-    a_out·dt, i.e. 17 µm/s at a 1 ms step on the default task: 45 µm after a 2.8 s flight). Over
-    [t_k, t_s] the finger in the plan feels its input plus the rim's reaction (−F, F the force it exerts
-    on the disk); that net force is what this step applies there, so the step's mean is the finger's
-    planned momentum change per dt and the contact force is zero from the step on. Zero where a lift-off
-    falls on a step boundary (t = 0, whole-step switch times).
-    """
-    task = plan.task
-    tk = np.asarray(plan.t, float)
-    F = _knot_integral(tk, np.asarray(plan.contact_force, float), False)
-    out = np.zeros((len(t0), len(plan.input_names)))
-    for j, ts in enumerate(np.asarray(plan.switch_times, float), start=1):
-        i = 3 - task.contact_finger(j)  # free after switch j: it held the disk until ts
-        k = int(np.searchsorted(t0, ts, side="right")) - 1
-        if k < 0 or not t0[k] < ts < t0[k] + dt:
-            continue
-        impulse = F(np.array([ts]))[0] - F(np.array([t0[k]]))[0]  # ∫ F from t_k to t_s (pre-switch rows)
-        f = FINGER[i]
-        out[k, [f.ux, f.uy]] -= impulse[[f.fx, f.fy]] / dt
-    return out
-
-
-def sample_plan_states(plan: Plan, t: np.ndarray) -> np.ndarray:
-    """(n, 10) planned state at times t: cubic Hermite per knot interval, using ẋ = f(x, u, F) of the
-    planner's dynamics at the knots as the end slopes (exact for Hermite–Simpson's cubic states, and
-    far closer than linear interpolation between coarse knots). At a switch the new phase applies."""
-    tk, x = np.asarray(plan.t, float), np.asarray(plan.x, float)
-    f = dynamics_function(plan.task).map(len(tk))
-    xd = np.asarray(f(x.T, np.asarray(plan.u, float).T, np.asarray(plan.contact_force, float).T)).T
-    return hermite_sample(tk, x, xd, t)
-
-
 def _set_plan_state(model, data, x0: np.ndarray) -> None:
     """MuJoCo state from a plan-convention state, through the joints' names."""
     pos, vel = polar_to_cartesian(x0)
@@ -211,6 +144,7 @@ def _seed_penetration(model, data, plan: Plan, x0: np.ndarray, u0: np.ndarray) -
             x[f.r] = r_touch - depth
             _set_plan_state(model, data, x)
             data.ctrl[:] = u0
+            set_motor_lag_state(model, data, u0)
             mujoco.mj_forward(model, data)
             block = data.sensordata[sl]
             return float(block[lay["force"]][0]) if block[lay["found"]][0] > 0 else 0.0
@@ -220,33 +154,13 @@ def _seed_penetration(model, data, plan: Plan, x0: np.ndarray, u0: np.ndarray) -
         for _ in range(SEED_ITERATIONS):
             if f1 == f0:
                 break
-            d0, d1, f0 = d1, d1 + (fn_plan - f1) * (d1 - d0) / (f1 - f0), f1
+            d_next = d1 + (fn_plan - f1) * (d1 - d0) / (f1 - f0)
+            if d_next <= 0:  # the force near zero depth is the applied push's reaction, not the spring's:
+                d_next = 0.5 * d1  # stay in contact (at depth 0 exactly no contact is found)
+            d0, d1, f0 = d1, d_next, f1
             f1 = normal_force(d1)
         x0[f.r] = r_touch - max(d1, 0.0)
     return x0
-
-
-def hold_controls(plan: Plan) -> np.ndarray:
-    """(4,) N, controls after the plan ends: each finger pushes min_normal_force_N toward the disk axis
-    from its planned final angle, the grasp a controller would hold (no torque on the disk); the finger
-    that lands at the end pushes at least its landing push (`models.dynamics.landing_push_N`, with the
-    plan's own `landing_push_s_inv`), as it would after a landing at a switch."""
-    task = plan.task
-    push_s_inv = plan.planner.landing_push_s_inv
-    last = 3 - task.contact_finger(task.n_switches)
-    u = np.zeros(len(plan.input_names))
-    for i in FINGERS:
-        f = FINGER[i]
-        push = task.min_normal_force_N
-        if i == last:
-            push = max(push, landing_push_N(push_s_inv, task.finger_mass_kg[i - 1], task.landing_speed_m_s))
-        u[f.ux], u[f.uy] = polar_to_world(plan.x[-1, f.theta], -push, 0.0)
-    return u
-
-
-def planned_mode(plan: Plan, t: np.ndarray) -> np.ndarray:
-    """(n,) planned phase index at each time (the new phase from a switch time on)."""
-    return np.asarray(plan.phase)[knot_interval(np.asarray(plan.t, float), t)].astype(int)
 
 
 def contact_events(t: np.ndarray, in_contact: np.ndarray, initial: np.ndarray) -> tuple[ContactEvent, ...]:
@@ -269,16 +183,6 @@ def _initial_offsets(x0: np.ndarray, p: Perturbation) -> np.ndarray:
     return x0
 
 
-def _blend_from_start(q_ref: np.ndarray, qd_ref: np.ndarray, q0: np.ndarray, t: np.ndarray):
-    """Servo references that start at the fingers' actual initial positions q0 (4,) and join the plan
-    smoothly over REFERENCE_BLEND_S (a smooth step), so an initial offset is not corrected by a step."""
-    e0 = q0 - q_ref[0]
-    x = np.clip(t / REFERENCE_BLEND_S, 0.0, 1.0)
-    w = 1 - x * x * (3 - 2 * x)  # 1 → 0, zero slope at both ends
-    wd = -6 * x * (1 - x) / REFERENCE_BLEND_S
-    return q_ref + w[:, None] * e0[None, :], qd_ref + wd[:, None] * e0[None, :]
-
-
 def _delayed(rows: np.ndarray, steps: int) -> np.ndarray:
     """rows shifted `steps` later in time, the first row filling the gap."""
     if steps <= 0:
@@ -286,24 +190,51 @@ def _delayed(rows: np.ndarray, steps: int) -> np.ndarray:
     return np.vstack([np.repeat(rows[:1], steps, axis=0), rows[:-steps]])
 
 
-def simulation_model(plan: Plan, control: Control, settings: SimSettings, perturbation: Perturbation | None,
+def simulation_model(plan: Plan, settings: SimSettings, perturbation: Perturbation | None,
                      model: mujoco.MjModel | None = None) -> mujoco.MjModel:
-    """The model a replay steps: `model` or one generated from the (perturbed) task and settings, with
-    the servo gains of `control` set (on a copy when `model` was given)."""
-    sim_task = plan.task if perturbation is None else perturbed_task(plan.task, perturbation)
+    """The model a replay steps: `model` (checked against the perturbed task) or one built from the
+    (perturbed) task and settings (`validate.bench.build_model`)."""
+    p = perturbation or Perturbation()
     if model is None:
-        sim_settings = settings if perturbation is None else perturbed_settings(settings, perturbation)
         try:
-            model = mjcf.compile_model(sim_task, sim_settings)
+            return build_model(plan.task, settings, p)
         except ValueError as e:  # the task cannot be a MuJoCo model (tip radius 0, ...)
             raise ReplayInputError(str(e)) from None
-    else:
-        _check_plan(plan, model, sim_task)
-        if control.tracking:
-            model = copy.deepcopy(model)
-    if control.tracking:
-        mjcf.set_servo_gains(model, control.kp_N_per_m, control.kd_N_s_per_m)
+    if p.geometry_changed or p.actuator_lag_s > 0:
+        raise ReplayInputError("a given model cannot take the perturbation's disk geometry or motor lag; "
+                               "leave model=None so the replay builds the perturbed model")
+    _check_plan(plan, model, perturbed_task(plan.task, p))
     return model
+
+
+def _initial_state(model, data, plan: Plan, p: Perturbation, ctrl0: np.ndarray) -> np.ndarray:
+    """The FULLPHYSICS state the replay starts from (module docstring), `data` left there after
+    `mj_forward`."""
+    x0 = _initial_offsets(np.asarray(plan.x[0], float), p)
+    if p.geometry_changed:  # on the real rim, read from the compiled geometry
+        _set_plan_state(model, data, x0)
+        mujoco.mj_forward(model, data)
+        x0 = place_on_rim(model, data, x0)
+    x0 = _seed_penetration(model, data, plan, x0, ctrl0)
+    _set_plan_state(model, data, x0)
+    data.ctrl[:] = ctrl0
+    set_motor_lag_state(model, data, ctrl0)
+    mujoco.mj_forward(model, data)
+    state0 = np.empty(mujoco.mj_stateSize(model, ROLLOUT_STATE))
+    mujoco.mj_getState(model, data, state0, ROLLOUT_STATE)
+    return state0
+
+
+def _motor_noise(plan: Plan, p: Perturbation, n: int, rng: np.random.Generator) -> np.ndarray | None:
+    """(n, 4) N of white force noise per step (σ = fraction × the plan's largest |u|), or None."""
+    if p.force_noise_fraction <= 0:
+        return None
+    return rng.normal(0.0, 1.0, (n, 4)) * (p.force_noise_fraction * float(np.max(np.abs(plan.u))))
+
+
+def _slide_dofs(model) -> np.ndarray:
+    """The dof of each slide in input order (finger1_x, finger1_y, finger2_x, finger2_y)."""
+    return np.array([model.joint(name).dofadr[0] for name in mjcf.SLIDE_NAMES])
 
 
 def replay(plan: Plan, *, model: mujoco.MjModel | None = None, control: Control | str | None = None,
@@ -314,66 +245,157 @@ def replay(plan: Plan, *, model: mujoco.MjModel | None = None, control: Control 
     Args:
         plan: the grasp-gait plan; its task defines the model unless `model` is given.
         model: a compiled model of the (perturbed) task, e.g. `models.mjcf.compile_model(plan.task)`;
-            default: generated from the task and `settings`.
-        control: "feedforward" (default), "tracking" (the derived gains) or a `Control`.
+            default: generated from the task and `settings` (required for a perturbed disk or motor lag).
+        control: "feedforward" (default), "tracking" (the bench controller, `validate.control`) or a
+            `Control`.
         settings: simulator settings of the generated model (default `SimSettings()`).
-        perturbation: model error, noise, delay and initial offsets (default: none).
+        perturbation: model error, noise, delays and initial offsets (default: none).
         progress: called with short status messages.
 
     Raises:
-        ReplayInputError: the plan cannot be represented by the model (e.g. tip radius 0).
+        ReplayInputError: the plan cannot be represented by the model (e.g. tip radius 0), or the
+            controller's tick is not a whole number of simulator steps.
         LimitError: the duration is not a whole number of steps, or beyond the memory budget.
         ReplayDivergedError: the simulation became non-finite or MuJoCo warned.
     """
     say = progress or (lambda msg: None)
     _check_plan(plan, None)
-    task: Task = plan.task
-    ctl = resolve_control(control, task)
+    ctl = resolve_control(control, plan)
     settings = settings or SimSettings()
-    model = simulation_model(plan, ctl, settings, perturbation, model)
-    pert = perturbation or Perturbation()
+    model = simulation_model(plan, settings, perturbation, model)
+    p = perturbation or Perturbation()
+    dt = float(model.opt.timestep)
+    n_steps = replay_steps(plan.task.duration_s, dt)  # whole steps, within the memory budget, before allocating
+    n_settle = int(round(SETTLE_S / dt))
+    say(f"replaying {n_steps} steps of {dt * 1e3:g} ms in MuJoCo {mujoco.__version__} ({ctl.mode})")
+    if ctl.tracking:
+        rep = _tracking(plan, model, ctl, p, n_steps, n_settle)
+    else:
+        rep = _feedforward(plan, model, p, n_steps, n_settle)
+    say(f"replay done: {n_steps / max(rep.wall_time_s, 1e-9):.3g} steps/s, {len(rep.contact_events)} contact events")
+    return rep
+
+
+def _feedforward(plan: Plan, model, p: Perturbation, n_steps: int, n_settle: int) -> Replay:
+    """The open-loop replay: every ctrl row computed up front, one rollout."""
     data = mujoco.MjData(model)
     dt = float(model.opt.timestep)
-    n_steps = replay_steps(task.duration_s, dt)  # whole steps, within the memory budget, before allocating
-    n_settle = int(round(SETTLE_S / dt))
     n_run = n_steps + 1 + n_settle
-    t_run = np.arange(n_run) * dt
-    t = t_run[: n_steps + 1]  # samples t_0 .. t_N; N+1 steps give N+1 sensor rows
-
+    t = np.arange(n_steps + 1) * dt  # samples t_0 .. t_N; N+1 steps give N+1 sensor rows
     ctrl = control_averages(plan, t, dt) + liftoff_step_correction(plan, t, dt)
     u_run = np.vstack([ctrl, np.repeat(hold_controls(plan)[None, :], n_settle, axis=0)])
-    x_plan_run = sample_plan_states(plan, t_run)
-    x_plan = x_plan_run[: n_steps + 1]
-    x0 = _initial_offsets(np.asarray(plan.x[0], float), pert)
-    q_ref = qd_ref = None
-    if ctl.tracking:
-        x_ref = x_plan_run.copy()
-        x_ref[n_steps + 1:, [PHI_DOT] + [FINGER[i].r_dot for i in FINGERS] + [FINGER[i].theta_dot for i in FINGERS]] = 0
-        pos_ref, vel_ref = polar_to_cartesian(x_ref)
-        q_ref, qd_ref = pos_ref.reshape(n_run, 4), vel_ref.reshape(n_run, 4)  # slide order = input order
-        q_ref, qd_ref = _blend_from_start(q_ref, qd_ref, polar_to_cartesian(x0)[0].reshape(4), t_run)
-    if pert.force_noise_fraction > 0:
-        sigma = pert.force_noise_fraction * float(np.max(np.abs(plan.u)))
-        u_run = u_run + np.random.default_rng(pert.noise_seed).normal(0.0, sigma, u_run.shape)
-    ctrl_run = _delayed(mjcf.control_matrix(model, u_run, q_ref, qd_ref), pert.control_delay_steps)
-    x0 = _seed_penetration(model, data, plan, x0, ctrl_run[0])
-    _set_plan_state(model, data, x0)
-    state0 = np.empty(mujoco.mj_stateSize(model, ROLLOUT_STATE))
-    mujoco.mj_getState(model, data, state0, ROLLOUT_STATE)
-
-    say(f"replaying {n_steps} steps of {dt * 1e3:g} ms in MuJoCo {mujoco.__version__} ({ctl.mode})")
+    ctrl_run = _delayed(mjcf.control_matrix(model, u_run), p.control_delay_steps)
+    state0 = _initial_state(model, data, plan, p, ctrl_run[0])
+    noise = _motor_noise(plan, p, n_run, np.random.default_rng(p.noise_seed))
+    if noise is None:
+        control, spec = ctrl_run, mujoco.mjtState.mjSTATE_CTRL.value
+    else:
+        control = np.zeros((n_run, model.nu + model.nv))
+        control[:, :model.nu] = ctrl_run
+        control[:, model.nu + _slide_dofs(model)] = noise
+        spec = CONTROL_SPEC
     wall0 = time.perf_counter()
-    _, sens_run = mj_rollout.rollout(model, data, state0[None, :], ctrl_run[None, :, :], nstep=n_run)
+    _, sens_run = mj_rollout.rollout(model, data, state0[None, :], control[None, :, :], control_spec=spec, nstep=n_run)
     wall = time.perf_counter() - wall0
-    sens_run = sens_run[0]
-    sens = sens_run[: n_steps + 1]
+    _check_finite(sens_run[0, : n_steps + 1], data)
+    motors = mjcf.motor_indices(model)
+    u_applied = np.zeros_like(ctrl)
+    u_applied[:, mjcf.ctrl_columns(model, plan.input_names)] = ctrl_run[: n_steps + 1][:, motors]
+    return _replay_from_rows(plan, model, sens_run[0], n_steps, u_applied, None, wall)
+
+
+def _check_finite(sens: np.ndarray, data) -> None:
     if not np.all(np.isfinite(sens)) or np.any(data.warning.number > 0):
         bad = [mujoco.mjtWarning(k).name for k in np.flatnonzero(data.warning.number)]
         raise ReplayDivergedError(f"MuJoCo replay diverged (non-finite state or warnings {bad})")
 
+
+def _tracking(plan: Plan, model, ctl: Control, p: Perturbation, n_steps: int, n_settle: int) -> Replay:
+    """The closed loop: the controller between ticks, the simulator one tick per rollout call."""
+    data = mujoco.MjData(model)
+    dt = float(model.opt.timestep)
+    n_run = n_steps + 1 + n_settle
+    N = int(round(ctl.spec.tick_s / dt))
+    if N < 1 or not math.isclose(N * dt, ctl.spec.tick_s, rel_tol=1e-9):
+        raise ReplayInputError(f"the controller's tick {ctl.spec.tick_s:g} s is not a whole number of "
+                               f"{dt:g} s simulator steps")
+    D = max(1, int(round(p.loop_delay_s / dt)) + int(p.control_delay_steps))
+    n_ticks = (n_run - 1) // N + 1
+    nu, nv = model.nu, model.nv
+    motors = mjcf.motor_indices(model)
+    if not (nu == 4 and np.array_equal(motors[mjcf.ctrl_columns(model, plan.input_names)], np.arange(4))):
+        raise ReplayInputError("the tracking replay needs the generated model's four force motors in input "
+                               "order (models/mjcf.py)")
+    # noise, in this order: the sensors' (validate.bench.Sensors), then the motors'
+    rng = np.random.default_rng(p.noise_seed)
+    sensors = Sensors(model, p, n_ticks, n_run, rng, ctl.gains.touch_threshold_N)
+    noise = _motor_noise(plan, p, n_run, rng)
+    controls = np.zeros((1, n_run + N + D + 1, nu + nv))
+    C = controls[0]
+    if noise is not None:
+        C[:n_run, nu + _slide_dofs(model)] = noise
+
+    ctrl0 = control_averages(plan, np.array([0.0]), dt)[0]
+    state = _initial_state(model, data, plan, p, ctrl0)[None, :]
+    controller = Controller(plan, ctl, SETTLE_S)
+    cmds: list = []
+    ffs: list = []
+    c, ff = controller.step(0, sensors.read(0, data.sensordata[None, :].copy(), 0))
+    cmds.append(c)
+    ffs.append(ff)
+    C[:, :4] = c  # the motors hold the first command until the next one acts
+    if model.na:  # ... and a lagged motor's filter starts there
+        mujoco.mj_setState(model, data, state[0], ROLLOUT_STATE)
+        set_motor_lag_state(model, data, np.asarray(c, float))
+        mujoco.mj_getState(model, data, state[0], ROLLOUT_STATE)
+    sens = np.empty((1, n_run, model.nsensordata))
+    states = np.empty((1, n_run, state.shape[1]))
+    warm = np.zeros((1, nv))
+    roll = mj_rollout.Rollout(nthread=0)
+    core = roll.rollout_.rollout
+    models, datas = [model], [data]
+    read, step = sensors.read, controller.step
+    S = sens[0]
+
+    wall0 = time.perf_counter()
+    end = min(N + 1, n_run)  # tick 0 also runs step 0
+    core(models, datas, end, CONTROL_SPEC, state, warm, controls[:, 0:end], states[:, 0:end], sens[:, 0:end], None)
+    state = states[:, end - 1]
+    warm[0] = data.qacc_warmstart
+    for j in range(1, n_ticks):
+        m = j * N
+        c, ff = step(j, read(j, S[m - N + 1: m + 1], m - N + 1))
+        cmds.append(c)
+        ffs.append(ff)
+        C[m + D: m + D + N, :4] = c
+        end = min(m + N + 1, n_run)
+        if end > m + 1:
+            core(models, datas, end - m - 1, CONTROL_SPEC, state, warm, controls[:, m + 1:end], states[:, m + 1:end],
+                 sens[:, m + 1:end], None)
+            state = states[:, end - 1]
+            warm[0] = data.qacc_warmstart
+    wall = time.perf_counter() - wall0
+    roll.close()
+    _check_finite(S[: n_steps + 1], data)
+    # each row's command: tick j's from row jN + D on, tick 0's before
+    rows = np.clip((np.arange(n_steps + 1) - D) // N, 0, len(cmds) - 1)
+    cmd, ffr = np.asarray(cmds, float)[rows], np.asarray(ffs, float)[rows]
+    return _replay_from_rows(plan, model, S, n_steps, ffr, cmd - ffr, wall)
+
+
+def _replay_from_rows(plan: Plan, model, sens_run: np.ndarray, n_steps: int, u: np.ndarray,
+                      u_feedback: np.ndarray | None, wall: float) -> Replay:
+    """The Replay from every step's sensor rows (the settling window included for the events)."""
+    task = plan.task
+    dt = float(model.opt.timestep)
+    t_run = np.arange(len(sens_run)) * dt
+    t = t_run[: n_steps + 1]
+    sens = sens_run[: n_steps + 1]
+
     def col(name):
         return sens[:, _sensor(model, name)]
 
+    x_plan = sample_plan_states(plan, t)
     phi, phi_dot = col("disk_angle")[:, 0], col("disk_rate")[:, 0]
     pos = np.stack([np.hstack([col(f"finger{i}_x_pos"), col(f"finger{i}_y_pos")]) for i in FINGERS], axis=1)
     vel = np.stack([np.hstack([col(f"finger{i}_x_vel"), col(f"finger{i}_y_vel")]) for i in FINGERS], axis=1)
@@ -393,11 +415,6 @@ def replay(plan: Plan, *, model: mujoco.MjModel | None = None, control: Control 
         force[:, FINGER[i].f] = np.where(found[:, None], fw[:, :2], 0.0)
         in_contact[:, k] = found & (dist < 0)
         penetration[:, k] = np.where(in_contact[:, k], -dist, 0.0)
-    u_feedback = None
-    if ctl.tracking:  # servo + damper force on each slide, slide order = input order
-        u_feedback = np.column_stack([
-            col(mjcf.FEEDBACK_SENSOR[f"{j}_servo"])[:, 0] + col(mjcf.FEEDBACK_SENSOR[f"{j}_damper"])[:, 0]
-            for j in mjcf.SLIDE_NAMES])
 
     initial = plan.x[0, R_COLS] <= task.contact_radius_m + 1e-9
     # events from the whole run, the settling window included (the plan's last landing is due at its
@@ -407,12 +424,8 @@ def replay(plan: Plan, *, model: mujoco.MjModel | None = None, control: Control 
         c = sens_run[:, _sensor(model, f"finger{i}_contact")]
         in_contact_run[:, k] = (c[:, lay["found"]][:, 0] > 0) & (c[:, lay["dist"]][:, 0] < 0)
     events = contact_events(t_run, in_contact_run, initial)
-    say(f"replay done: {n_steps / max(wall, 1e-9):.3g} steps/s, {len(events)} contact events")
-    motors = mjcf.motor_indices(model)
-    u_applied = np.zeros_like(ctrl)
-    u_applied[:, mjcf.ctrl_columns(model, plan.input_names)] = ctrl_run[: n_steps + 1][:, motors]
     return Replay(
-        t=t, x_sim=x_sim, x_plan=x_plan, finger_pos_sim=pos, finger_pos_plan=pos_plan, u=u_applied,
+        t=t, x_sim=x_sim, x_plan=x_plan, finger_pos_sim=pos, finger_pos_plan=pos_plan, u=u,
         contact_force_sim=force, contact_force_plan=sample_knots(plan.t, plan.contact_force, t),
         in_contact=in_contact, penetration_m=penetration, mode=planned_mode(plan, t),
         contact_events=events, timestep_s=dt, wall_time_s=wall, u_feedback=u_feedback)

@@ -28,7 +28,8 @@ def simulate(plan: Plan | str | os.PathLike, *, model: mujoco.MjModel | None = N
     Args:
         plan: a Plan, or the path of a plan.json (validated on reading).
         model: a compiled model of the plan's task; default: generated from the plan's task and `settings`.
-        control: "feedforward" (default), "tracking" (derived gains, `validate.control`) or a `Control`.
+        control: "feedforward" (default), "tracking" (the bench controller designed for this plan,
+            `validate.control`) or a `Control`.
         settings: simulator settings (default `SimSettings()`); recorded in report.json.
         perturbation: a model error for robustness trials (`validate.perturb`); default none.
         progress: called with short status lines (library code does not print).
@@ -54,7 +55,7 @@ def simulate(plan: Plan | str | os.PathLike, *, model: mujoco.MjModel | None = N
     if not plan.ok:
         raise ReplayInputError(f"plan status is {plan.status.value!r} ({plan.message or 'no message'}): only a "
                                f"solved plan can be replayed")
-    ctl = resolve_control(control, plan.task)
+    ctl = resolve_control(control, plan)
     settings = settings or SimSettings()
     say(f"plan: {len(plan.t)} knots, modes {'-'.join(plan.modes)}, "
         f"switches at {', '.join(f'{t:.3f}' for t in plan.switch_times) or 'none'} s")

@@ -18,7 +18,8 @@ class ContactEvent:
 
 @dataclasses.dataclass(frozen=True, eq=False)
 class Replay:
-    """Time series recorded by one open-loop replay of a plan, n samples at the simulator step.
+    """Time series recorded by one replay of a plan (open loop or tracking), n samples at the simulator
+    step; every sample is the simulator's true state (what the controller read is noisier).
 
     All arrays are plain numpy; the state columns follow planner.result.STATE_NAMES.
 
@@ -28,7 +29,9 @@ class Replay:
         x_plan: (n, 10) planned state sampled at t.
         finger_pos_sim: (n, 2, 2) m, world xy of each finger tip centre (finger index 0, 1).
         finger_pos_plan: (n, 2, 2) m, planned world xy of each finger tip centre.
-        u: (n, 4) N, the feedforward forces applied (u1x, u1y, u2x, u2y).
+        u: (n, 4) N, the feedforward forces commanded (u1x, u1y, u2x, u2y): open loop the plan's (delayed)
+            forces; tracking the feedforward share of each command (the plan's input at the time the
+            command acts).
         contact_force_sim: (n, 4) N, force each finger exerts on the disk, world frame (F1x, F1y, F2x, F2y).
         contact_force_plan: (n, 4) N, planned contact force sampled at t.
         in_contact: (n, 2) bool, finger i touches the disk (a MuJoCo contact with negative distance).
@@ -37,8 +40,9 @@ class Replay:
         contact_events: every observed make/break, in time order.
         timestep_s: the simulator step.
         wall_time_s: wall-clock seconds the stepping loop took.
-        u_feedback: (n, 4) N, the tracking servos' force on each slide (u1x, u1y, u2x, u2y order), kept
-            apart from the feedforward `u`; None for an open-loop (feedforward) replay.
+        u_feedback: (n, 4) N, the tracking controller's feedback share of each command (command − `u`,
+            u1x, u1y, u2x, u2y order); None for an open-loop (feedforward) replay. The motors' force noise
+            and lag act on top of u + u_feedback.
     """
 
     t: np.ndarray
