@@ -36,7 +36,10 @@ from graspgait.planner.planfile import to_json_dict  # noqa: E402
 SMALL_ELEMENTS = 6
 """The fewest elements per phase whose graded grid fits the default task's guarded-landing windows
 (`phase_grid` names this count for fewer)."""
-SMALL = PlannerOptions(elements=SMALL_ELEMENTS)
+SMALL = PlannerOptions(elements=SMALL_ELEMENTS, max_refinements=0)
+"""Small plans for tests of the machinery (reuse, files, processes): one solve on the coarse mesh, never
+refined (a 6-element plan's integration defect exceeds its tolerance; refining it would make every such
+test a different, larger structure). The refinement has tests of its own (test_defect)."""
 
 
 @pytest.fixture(scope="session")
