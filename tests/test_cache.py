@@ -67,6 +67,7 @@ def test_one_solver_serves_every_task_of_a_structure():
     _assert_same_plan(plan_grasp_gait(tasks[-1], SMALL), reused[-1])
 
 
+@pytest.mark.slow
 def test_compiled_uncompiled_and_cache_loaded_plans_are_identical(tmp_path, monkeypatch):
     """The three evaluation paths of the same NLP give the same plan (and the same plan.json)."""
     if cache.compiler() is None:
@@ -189,6 +190,7 @@ _SMALL_PROBLEM = textwrap.dedent("""
 """)
 
 
+@pytest.mark.slow
 def test_two_processes_fill_the_cache_at_once(tmp_path):
     """Two planners compiling the same structure into one empty cache both succeed and leave one
     complete library (atomic renames), which a third process loads."""
@@ -208,6 +210,7 @@ def test_two_processes_fill_the_cache_at_once(tmp_path):
     assert len({o.split()[2] for o, _ in outs} | {third.stdout.split()[2]}) == 1, "the same cost every time"
 
 
+@pytest.mark.slow
 def test_cache_info_and_clear_from_the_command_line(tmp_path):
     if cache.compiler() is None:
         pytest.skip("no C compiler here")

@@ -198,6 +198,7 @@ DAMAGE = {"snapshot bounds widened": _widen_bounds, "snapshot rows dropped": _dr
           "library without its record": _library_without_record, "library record damaged": _record_damaged}
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("damage", list(DAMAGE))
 def test_a_damaged_or_foreign_entry_is_rebuilt_with_one_warning_and_the_plan_is_right(damage, tmp_path, monkeypatch,
                                                                                        caplog, default_plan, compiled_cache):

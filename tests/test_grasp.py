@@ -353,7 +353,7 @@ one it solves fastest."""
 def test_augmented_lagrangian_reaches_ipopt_solution():
     """The paper's own solver, from the same initial guess, converges to IPOPT's plan of the same NLP:
     switch times within 10 ms, cost within 0.5 %, constraints met to IPOPT's tolerance."""
-    options = PlannerOptions(elements=AUGLAG_ELEMENTS)
+    options = PlannerOptions(elements=AUGLAG_ELEMENTS, max_refinements=0)  # one NLP: the two solvers compared on it
     ipopt = plan_grasp_gait(Task(), options)
     al = plan_grasp_gait(Task(), dataclasses.replace(options, solver="auglag"))
     assert ipopt.ok and al.ok, (ipopt.message, al.message)

@@ -152,6 +152,7 @@ def test_palette_is_the_one_in_the_model():
 
 # A video runs from 0 to the replay's end: its duration is that to within one frame (plus the
 # container's rounding of the last frame's length, well under a frame).
+@pytest.mark.slow
 def test_video_duration_and_rate(tmp_path):
     import imageio_ffmpeg
 
