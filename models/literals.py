@@ -48,3 +48,15 @@ def parse_integer(text: str) -> int:
     if len(text.lstrip("+-")) > MAX_INTEGER_DIGITS:
         raise ValueError(f"{text!r} has more than {MAX_INTEGER_DIGITS} digits")
     return int(text)
+
+
+def plural(n: int, word: str, many: str | None = None) -> str:
+    """``n`` and the word in the number it takes: ``plural(1, "switch", "switches")`` is "1 switch",
+    ``plural(2, "run")`` is "2 runs" (the plural is ``word + "s"`` unless `many` is given)."""
+    return f"{n} {word if n == 1 else (many or word + 's')}"
+
+
+def rate_text(per_s: float, unit: str) -> str:
+    """A rate as a person reads it: whole numbers with thousands separators ("52,341 steps/s"), three
+    significant figures below 100 ("12.5 frames/s")."""
+    return f"{per_s:,.0f} {unit}/s" if per_s >= 100 else f"{per_s:.3g} {unit}/s"

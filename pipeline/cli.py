@@ -18,6 +18,8 @@ import os
 import sys
 
 from graspgait.models.literals import parse_decimal, parse_integer
+from graspgait.models.literals import plural
+from graspgait.pipeline.progress import NULL, Display
 from graspgait.pipeline.signals import INTERRUPTED_LINE, SIGNALS, write_line
 
 EXIT_OK, EXIT_VALIDATION_FAILED, EXIT_BAD_INPUT, EXIT_NO_PLAN = 0, 1, 2, 3
@@ -204,28 +206,44 @@ def build_parser():
                                                         "prove it open loop in MuJoCo.")
     top.add_argument("--version", action="version", version=f"graspgait {_version()}")
     sub = top.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
-    p = sub.add_parser("plan", help="solve the variational problem and write plan.json")
+    p = _command_parser(sub, "plan", "solve the variational problem and write plan.json",
+                        "Solve the grasp gait's variational problem (Žefran & Kumar §3-4) for a task and write "
+                        "plan.json: the\nswitch times, the state, the driving and contact forces (docs/formats.md).",
+                        ("graspgait plan --alpha 15 --switches auto --out plan.json",
+                         "graspgait plan --alpha 25 --switches 1 --transcription trapezoid --elements 60"))
     _add_plan_options(p)
     p.add_argument("--out", type=Path, default=Path("plan.json"), metavar="PATH",
                    help="where to write the plan (default plan.json): absent or a regular file, not a symlink")
-    s = sub.add_parser("simulate", help="replay a plan open loop in MuJoCo; write report.json and logs")
+    s = _command_parser(sub, "simulate", "replay a plan open loop in MuJoCo; write report.json and logs",
+                        "Replay a plan in MuJoCo (its feedforward forces open loop, or --control tracking), score it "
+                        "against\nreport.json's thresholds and write report.json, sim.mcap, session.rrd and "
+                        "figure5.png into --out.\nExit status 1 when a threshold is missed.",
+                        ("graspgait simulate plan.json --out out",
+                         "graspgait simulate plan.json --control tracking --video --out out-tracking"))
     s.add_argument("plan", type=Path, metavar="PLAN.json")
     s.add_argument("--out", type=Path, default=Path("out"), metavar="DIR", help="output folder (default out)")
     s.add_argument("--spawn", action="store_true", help="open a Rerun viewer on the recording if possible")
     s.add_argument("--video", action="store_true", help=_VIDEO_HELP)
     _add_sim_options(s)
-    r = sub.add_parser("run", help="plan then simulate (no arguments: the paper's α = 15° task)")
+    r = _command_parser(sub, "run", "plan then simulate (no arguments: the paper's α = 15° task)",
+                        "Plan a task, replay the plan in MuJoCo and write plan.json with the replay's files into "
+                        "--out\n(nothing is written unless every step worked). With no arguments: the paper's "
+                        "α = 15° task.",
+                        ("graspgait run --out out",
+                         "graspgait run --alpha 20 --rotation 45 --switches auto --spawn"))
     _add_plan_options(r)
     r.add_argument("--out", type=Path, default=Path("out"), metavar="DIR", help="output folder (default out)")
     r.add_argument("--spawn", action="store_true", help="open a Rerun viewer on the recording if possible")
     r.add_argument("--video", action="store_true", help=_VIDEO_HELP)
     _add_sim_options(r)
-    m = sub.add_parser("robustness", help="Monte Carlo study of a plan under model error; robustness.json + "
-                                          "robustness.png (with --envelope: envelope.json + envelope.png)",
-                       description="Replay a plan in many perturbed MuJoCo models (docs/formats.md lists the "
-                                   "distributions) and score each trial by report.json's thresholds. With "
-                                   "--envelope, set one factor at a time to each given magnitude instead, the "
-                                   "rest drawn from the distribution.")
+    m = _command_parser(sub, "robustness", "Monte Carlo study of a plan under model error; robustness.json + "
+                                           "robustness.png (with --envelope: envelope.json + envelope.png)",
+                        "Replay a plan in many perturbed MuJoCo models (docs/formats.md lists the distributions) "
+                        "and score\neach trial by report.json's thresholds. With --envelope, set one factor at a "
+                        "time to each given\nmagnitude instead, the rest drawn from the distribution.",
+                        ("graspgait robustness plan.json --trials 200 --out robustness",
+                         "graspgait robustness plan.json --control tracking --distribution bench "
+                         "--envelope loop_delay_s=0.001,0.002,0.004"))
     m.add_argument("plan", type=Path, metavar="PLAN.json")
     m.add_argument("--trials", type=_count(), default=200, metavar="N",
                    help="number of trials (default 200); with --envelope, trials per value of each factor")
@@ -251,9 +269,12 @@ def build_parser():
     m.add_argument("--task-timeout", type=_number(" of seconds"), metavar="S",
                    help="record a trial that runs longer as failed (timed out)")
     _add_sim_options(m)
-    w = sub.add_parser("sweep", help="plan (and replay) every task of a grid; sweep.parquet + sweep.png",
-                       description="Plan every task of a grid of options, optionally replay each plan, on local "
-                                   "processes or a Ray cluster.")
+    w = _command_parser(sub, "sweep", "plan (and replay) every task of a grid; sweep.parquet + sweep.png",
+                        "Plan every task of a grid of options, optionally replay each plan, on local processes or a "
+                        "Ray\ncluster; the table (sweep.parquet) and its figure (sweep.png) go into --out.",
+                        ("graspgait sweep --grid alpha=15:30:5 --grid rotation=30,60 --grid switches=auto",
+                         "graspgait sweep --grid alpha=15,20 --grid friction=0.5,1 --simulate feedforward "
+                         "--workers 2 --out sweep"))
     w.add_argument("--grid", action="append", default=[], metavar="NAME=VALUES",
                    help="an axis: NAME=START:STOP:STEP (inclusive), NAME=V1,V2,... or switches=auto; NAME is a "
                         "plan option (alpha, rotation, duration, inertia, friction, min-normal-force, switches, "
@@ -271,7 +292,12 @@ def build_parser():
     _add_connect_timeout(w)
     w.add_argument("--task-timeout", type=_number(" of seconds"), metavar="S", help="record a task that runs longer as timed out")
     w.add_argument("--resume", action="store_true", help="keep the finished rows in --out and run only the rest")
-    b = sub.add_parser("bench", help="benchmark planning and replay; --json for machine-readable output")
+    b = _command_parser(sub, "bench", "benchmark planning and replay; --json for machine-readable output",
+                        "Time the planner, the replay, sweeps and studies on this machine (medians of --runs; "
+                        "docs/performance.md\nkeeps the measured history). --json prints one object "
+                        "(docs/formats.md) to compare versions.",
+                        ("graspgait bench --only plan,replay --runs 5",
+                         "graspgait bench --json --trials 0 > bench.json"))
     b.add_argument("--json", action="store_true", help="print one JSON object (docs/formats.md) instead of a table")
     b.add_argument("--runs", type=_count(), default=5,
                    help="solves per configuration, >= 5 for a median (default 5)")
@@ -284,12 +310,26 @@ def build_parser():
     b.add_argument("--only", metavar="PART,...",
                    help="run only these parts, comma-separated: plan, process, reuse, solvers, replay, sweep, "
                         "tracking, robustness (default: all)")
-    c = sub.add_parser("cache", help="the planner's compiled kernels and transcriptions on disk: info (default) or clear")
+    c = _command_parser(sub, "cache", "the planner's compiled kernels and transcriptions on disk: info (default) or "
+                                      "clear",
+                        "Show where the planner keeps its compiled kernels and transcription snapshots and what "
+                        "they hold,\nor remove them (GRASPGAIT_CACHE moves the folder).",
+                        ("graspgait cache info", "graspgait cache clear"))
     c.add_argument("action", nargs="?", choices=("info", "clear"), default="info",
                    help="info: where the cache is and what it holds; clear: remove every compiled library and "
                         "transcription snapshot (only names the cache makes: a folder holding anything else is "
                         "refused)")
+    for command in sub.choices.values():
+        command.add_argument("-q", "--quiet", action="store_true",
+                             help="no progress and no chatter on stderr (results and errors are still printed)")
     return top
+
+
+def _command_parser(sub, name: str, help: str, description: str, examples: tuple[str, ...]):
+    """A subcommand's parser: a one-line `help` (the command list), a `description` and examples (its --help)."""
+    return sub.add_parser(name, help=help, description=description,
+                          epilog="examples:\n" + "\n".join(f"  {e}" for e in examples),
+                          formatter_class=argparse.RawDescriptionHelpFormatter)
 
 
 # --- checking what was asked, before any work ---------------------------------------------------------------
@@ -359,8 +399,42 @@ def _replay_steps(duration_s: float, subject: str, timestep_s: float) -> None:
         raise CliError(f"{subject} {e.reason}", EXIT_BAD_INPUT) from None
 
 
-def _say(msg: str) -> None:
-    print(msg, file=sys.stderr, flush=True)
+_DISPLAY = NULL
+"""The running command's progress display (`_dispatch` opens it; -q makes it silent)."""
+
+
+def _say(msg: str, expected_s: float | None = None) -> None:
+    """Chatter on stderr (off with -q), with a heartbeat until the next line or result."""
+    _DISPLAY.say(msg, expected_s)
+
+
+def _out(text: str) -> None:
+    """A result on stdout (printed with -q too); the progress line ends first."""
+    _DISPLAY.idle()
+    print(text)
+
+
+def _plan_progress(m: str) -> None:
+    """The planner's status lines: each switch count "auto" tried, a first compile (with its usual time)."""
+    if m[:1].isdigit():
+        _say(f"  tried {m}")
+    elif m.startswith("compiling"):
+        _say(m, _compile_expected_s())
+    else:
+        _say(m)
+
+
+def _compile_expected_s() -> float | None:
+    """The median compile time the cache recorded for its libraries, s (None if it holds none)."""
+    import statistics
+
+    from graspgait.planner import cache
+
+    try:
+        times = [e["compile_s"] for e in cache.info()["libraries"] if e.get("compile_s")]
+    except Exception:  # an estimate only: never a reason to fail
+        return None
+    return statistics.median(times) if times else None
 
 
 def _lstat(path):
@@ -492,14 +566,15 @@ def _plan(a, task, options):
 
     switches = task.n_switches if a.switches is None else a.switches
     _say(f"planning: alpha = {math.degrees(task.workspace_half_angle_rad):g}°, rotation "
-         f"{math.degrees(task.rotation_rad):g}°, {switches} switches, "
+         f"{math.degrees(task.rotation_rad):g}°, "
+         f"{switches + ' switches' if switches == 'auto' else plural(switches, 'switch', 'switches')}, "
          f"{options.transcription} × {options.elements} elements/phase, {options.solver} ...")
     if options.solver == "auglag":
         _say("augmented Lagrangian with Newton steps: about 10 s on the default task ...")
     try:
         # "auto" reports each switch count it tried; a first compile says what it does
         p = plan(task, options, switches=a.switches if a.switches == "auto" else None,
-                 progress=lambda m: _say(f"  tried {m}" if m[:1].isdigit() else m))
+                 progress=_plan_progress)
     except InfeasibleTaskError as e:
         raise CliError(f"infeasible: {e}", EXIT_NO_PLAN) from None
     SIGNALS.check()
@@ -507,7 +582,7 @@ def _plan(a, task, options):
         raise CliError(f"no plan: {p.message} (try more --elements, another --transcription, or "
                        f"--switches auto)", EXIT_NO_PLAN)
     if a.switches == "auto":
-        _say(f"auto: chose {p.task.n_switches} switches")
+        _say(f"auto: chose {plural(p.task.n_switches, 'switch', 'switches')}")
     if p.defect and p.defect.get("within_tolerance") is False:
         _say(f"warning: the plan may not execute open loop as planned: {p.message}")
     return p
@@ -535,9 +610,25 @@ def _plan_line(p, out_path) -> str:
             f"max violation {p.max_violation:.1e}{_defect_text(p)}"
             + (f" -> {out_path}" if out_path is not None else ""))
     if p.sensitivity:
-        line += "\nsensitivity dJ/d(task field), N²s per unit: " + ", ".join(
-            f"{k} {v:+.4g}" for k, v in p.sensitivity.items())
+        line += "\n" + _sensitivity_text(p.sensitivity)
     return line
+
+
+def _sensitivity_text(sensitivity: dict[str, float]) -> str:
+    """The cost's sensitivities per unit of each option as the command line takes it (per degree for the
+    angles; the plan keeps dJ/d(field) in SI units)."""
+    from graspgait.planner.options import OPTION_OF_FIELD
+
+    parts = []
+    for field, v in sensitivity.items():
+        o = OPTION_OF_FIELD.get(field)
+        if o is None:
+            parts.append(f"{field} {v:+.4g} per SI unit")
+            continue
+        per_unit = o.to_field(1.0) - o.to_field(0.0)  # field units per option unit (the converters are linear)
+        unit = {"deg": "degree"}.get(o.unit, o.unit)
+        parts.append(f"{o.flag} {v * per_unit:+.4g}{f' per {unit}' if unit else ''}")
+    return "sensitivity of the cost, N²s per unit of each option: " + ", ".join(parts)
 
 
 def do_plan(a, out_path):
@@ -556,7 +647,7 @@ def do_plan(a, out_path):
     p = _plan(a, task, options)
     if out_path is not None:
         save_plan(p, out_path)
-    print(_plan_line(p, out_path))
+    _out(_plan_line(p, out_path))
     return p
 
 
@@ -629,12 +720,6 @@ def _check_video() -> None:
         raise CliError(str(e), EXIT_BAD_INPUT) from None
 
 
-def _video_progress(done: int, total: int) -> None:
-    if done == total or done % 30 == 0:
-        end = "\n" if done == total else ""
-        print(f"\rvideo: {done}/{total} frames", end=end, file=sys.stderr, flush=True)
-
-
 def _write_outputs(report, out_dir, spawn: bool, plan_line: str | None = None, video: bool = False) -> int:
     """Write the command's files into out_dir as one set (`models.files.OutputSet`): staged, then moved
     into place together once every one is written; on an error or an interrupt nothing of them remains and
@@ -660,21 +745,21 @@ def _write_outputs(report, out_dir, spawn: bool, plan_line: str | None = None, v
             from graspgait.validate.video import VideoError, write_video
 
             try:
-                staged["video"] = write_video(report, stage / VIDEO_NAME, progress=_video_progress)
+                staged["video"] = write_video(report, stage / VIDEO_NAME, progress=_DISPLAY.counter("video frames"))
             except VideoError as e:
                 raise CliError(str(e), EXIT_BAD_INPUT) from None
         SIGNALS.check()
     paths = {k: Path(out_dir) / v.name for k, v in staged.items()}
     if plan_line is not None:
-        print(plan_line)
-    print(summary_table(report))
-    print(f"report: {paths['report']}")
-    for line in open_instructions(paths):
-        print(line)
+        _out(plan_line)
+    _out(summary_table(report))
+    _out(f"report: {paths['report']}")
+    for line in open_instructions(paths):  # a command to copy: `python`, not this interpreter's absolute path
+        _out(line.replace(f"{sys.executable} -m ", "python -m "))
     if spawn:
         from graspgait.validate.rerun_log import spawn_viewer
 
-        print(spawn_viewer(paths["rrd"]))
+        _out(spawn_viewer(paths["rrd"]))
     return EXIT_OK if report.passed else EXIT_VALIDATION_FAILED
 
 
@@ -742,12 +827,12 @@ def do_bench(a) -> int:
         if bad or not sections:
             raise CliError(f"--only {a.only!r}: unknown part {', '.join(bad) or '(none given)'}; "
                            f"allowed: {','.join(BENCH_SECTIONS)}", EXIT_BAD_INPUT)
-    res = run_bench(runs=a.runs, elements=tuple(a.elements), progress=None if a.json else _say, trials=a.trials,
+    res = run_bench(runs=a.runs, elements=tuple(a.elements), progress=_say, trials=a.trials,
                     workers=a.workers, sections=sections)
     if a.json:
-        print(json.dumps(res, indent=1))
+        _out(json.dumps(res, indent=1))
     else:
-        print(format_table(res))
+        _out(format_table(res))
     return EXIT_OK
 
 
@@ -759,20 +844,20 @@ def do_cache(a) -> int:
         if a.action == "clear":
             n, snaps = cache.clear()
             also = f" and {snaps} transcription snapshot{'' if snaps == 1 else 's'}" if snaps else ""
-            print(f"removed {n} compiled kernel librar{'y' if n == 1 else 'ies'}{also} from {cache.cache_dir()}")
+            _out(f"removed {n} compiled kernel librar{'y' if n == 1 else 'ies'}{also} from {cache.cache_dir()}")
             return EXIT_OK
         d = cache.info()
     except cache.CacheError as e:
         raise CliError(str(e), EXIT_BAD_INPUT) from None
-    print(f"folder: {d['folder']}  (set GRASPGAIT_CACHE to move it)")
+    _out(f"folder: {d['folder']}  (set GRASPGAIT_CACHE to move it)")
     if not d["used"]:
-        print(f"not used: {d['problem']} (the planner plans without it)")
-    print(f"compiler: {d['compiler'] or 'none found (the planner uses its uncompiled kernels)'}; "
+        _out(f"not used: {d['problem']} (the planner plans without it)")
+    _out(f"compiler: {d['compiler'] or 'none found (the planner uses its uncompiled kernels)'}; "
           f"compiling {'on' if d['compile_enabled'] else 'off (GRASPGAIT_COMPILE)'}")
-    print(f"{len(d['libraries'])} librar{'y' if len(d['libraries']) == 1 else 'ies'}, {d['transcriptions']} "
+    _out(f"{len(d['libraries'])} librar{'y' if len(d['libraries']) == 1 else 'ies'}, {d['transcriptions']} "
           f"transcription snapshot{'' if d['transcriptions'] == 1 else 's'}, {d['bytes'] / 1e6:.1f} MB")
     if d["foreign"]:
-        print(f"{len(d['foreign'])} other entr{'y' if len(d['foreign']) == 1 else 'ies'} the cache did not write "
+        _out(f"{len(d['foreign'])} other entr{'y' if len(d['foreign']) == 1 else 'ies'} the cache did not write "
               f"(never read; `cache clear` refuses this folder): {', '.join(d['foreign'][:5])}"
               f"{' ...' if len(d['foreign']) > 5 else ''}")
     for e in d["libraries"]:
@@ -780,37 +865,9 @@ def do_cache(a) -> int:
         what = (f"{'-'.join(st.get('phases', []))} {st.get('transcription', '?')} x "
                 f"{st.get('elements_per_phase', ['?'])[0]} elements/phase, {st.get('n_variables', '?')} variables")
         stale = "" if e["current"] else "  (from another graspgait version: unused)"
-        print(f"  {e['key']}  {e['bytes'] / 1e6:5.1f} MB  compiled in {e['compile_s'] or float('nan'):.1f} s  "
+        _out(f"  {e['key']}  {e['bytes'] / 1e6:5.1f} MB  compiled in {e['compile_s'] or float('nan'):.1f} s  "
               f"{what}{stale}")
     return EXIT_OK
-
-
-def progress_bar(label: str, stream=None):
-    """A (done, total) callback drawing `label  12/48 [######------] 25%  ETA 0:42` on stderr: redrawn in
-    place on a terminal, a line every tenth of the way otherwise (logs stay short)."""
-    import time
-
-    stream = stream or sys.stderr
-    t0 = time.monotonic()
-    tty = stream.isatty()
-    last = [-1]
-
-    def draw(done: int, total: int) -> None:
-        frac = done / total if total else 1.0
-        if not tty and done < total and int(frac * 10) == last[0]:
-            return
-        last[0] = int(frac * 10)
-        elapsed = time.monotonic() - t0
-        eta = elapsed / done * (total - done) if done else float("nan")
-        eta_txt = "--:--" if eta != eta else f"{int(eta // 60)}:{int(eta % 60):02d}"
-        bar = "#" * int(frac * 24) + "-" * (24 - int(frac * 24))
-        line = f"{label} {done:>{len(str(total))}}/{total} [{bar}] {frac:4.0%}  ETA {eta_txt}"
-        stream.write(("\r" + line) if tty else line + "\n")
-        if tty and done >= total:
-            stream.write("\n")
-        stream.flush()
-
-    return draw
 
 
 def do_sweep(a) -> int:
@@ -847,12 +904,12 @@ def do_sweep(a) -> int:
         executor = make_executor(a.executor, workers=a.workers, address=a.address, connect_timeout_s=a.connect_timeout)
     except (GridError, SweepError, ExecutorError) as e:
         raise CliError(str(e), EXIT_BAD_INPUT) from None
-    _say(f"sweep: {grid.size} tasks ({' × '.join(f'{n} {len(v)}' for n, v in grid.axes)}), "
+    _say(f"sweep: {plural(grid.size, 'task')} ({' × '.join(f'{n} {len(v)}' for n, v in grid.axes)}), "
          f"replay: {', '.join(simulate) or 'none'}; executor {executor.describe()}")
     try:
         from graspgait.planner.grasp import plan
 
-        res = run_sweep(spec, a.out, executor, planner=plan, resume=a.resume, progress=progress_bar("sweep"),
+        res = run_sweep(spec, a.out, executor, planner=plan, resume=a.resume, progress=_DISPLAY.counter("sweep tasks"),
                         critical=SIGNALS.deferred)
     except SweepError as e:  # the folder changed since it was checked
         raise CliError(str(e), EXIT_BAD_INPUT) from None
@@ -861,9 +918,10 @@ def do_sweep(a) -> int:
     solved = sum(r.get("status") == "solved" for r in res.rows)
     retried = sum(bool(r.get("retried")) for r in res.rows)
     errors = sum(r.get("status") == "error" for r in res.rows)
-    print(f"sweep: {len(res.rows)} tasks ({res.n_run} run now), {solved} solved, {errors} errors, {retried} retried"
+    _out(f"sweep: {plural(len(res.rows), 'task')} ({res.n_run} run now), {solved} solved, {plural(errors, 'error')}, "
+         f"{retried} retried"
           f" -> {res.table}")
-    print(f"figure: {res.figure}")
+    _out(f"figure: {res.figure}")
     return EXIT_OK
 
 
@@ -940,14 +998,14 @@ def do_robustness(a) -> int:
     try:
         if factors:
             n = a.trials * sum(len(v) for v in factors.values())
-            _say(f"envelope: {len(factors)} factor{'s' if len(factors) != 1 else ''}, {a.trials} trials per value "
-                 f"({n} trials) of {a.plan.name} ({a.control}, {a.distribution} distribution), seed {a.seed}; "
+            _say(f"envelope: {plural(len(factors), 'factor')}, {plural(a.trials, 'trial')} per value "
+                 f"({plural(n, 'trial')}) of {a.plan.name} ({a.control}, {a.distribution} distribution), seed {a.seed}; "
                  f"executor {what}")
-            env = run_envelope(plan, factors=factors, trials=a.trials, progress=progress_bar("trials"), **common)
+            env = run_envelope(plan, factors=factors, trials=a.trials, progress=_DISPLAY.counter("trials"), **common)
         else:
-            _say(f"robustness: {a.trials} trials of {a.plan.name} ({a.control}, {a.distribution} distribution), "
+            _say(f"robustness: {plural(a.trials, 'trial')} of {a.plan.name} ({a.control}, {a.distribution} distribution), "
                  f"seed {a.seed}; executor {what}")
-            study = run_study(plan, trials=a.trials, progress=progress_bar("trials"), **common)
+            study = run_study(plan, trials=a.trials, progress=_DISPLAY.counter("trials"), **common)
     except ExecutorError as e:
         raise CliError(str(e), EXIT_BAD_INPUT) from None
     SIGNALS.check()
@@ -959,11 +1017,11 @@ def do_robustness(a) -> int:
         staged = write_envelope(env, stage) if factors else write_study(study, stage)
     paths = {k: Path(a.out) / v.name for k, v in staged.items()}
     if factors:
-        print(envelope_summary(env))
-        print(f"envelope: {paths['json']}  (figure: {paths['figure']}); {env.wall_time_s:.1f} s, executor {what}")
+        _out(envelope_summary(env))
+        _out(f"envelope: {paths['json']}  (figure: {paths['figure']}); {env.wall_time_s:.1f} s, executor {what}")
         return EXIT_OK
-    print(summary_text(study))
-    print(f"study: {paths['json']}  (figure: {paths['figure']}); {study.wall_time_s:.1f} s, executor {what}")
+    _out(summary_text(study))
+    _out(f"study: {paths['json']}  (figure: {paths['figure']}); {study.wall_time_s:.1f} s, executor {what}")
     return EXIT_OK
 
 
@@ -1012,6 +1070,16 @@ def _dispatch(argv: list[str] | None) -> int:
     if a.command is None:
         parser.print_help()
         return EXIT_BAD_INPUT
+    global _DISPLAY
+    with Display(enabled=not getattr(a, "quiet", False)) as _DISPLAY:
+        try:
+            return _command(a)
+        finally:
+            _DISPLAY = NULL
+
+
+def _command(a) -> int:
+    """Run the parsed command (inside the command's progress display)."""
     if a.command == "plan":
         do_plan(a, a.out)
         return EXIT_OK

@@ -35,6 +35,7 @@ import numpy as np
 
 from graspgait.models.dynamics import finger_disk_rhs, landing_push_N, sticking_contact_force
 from graspgait.models.limits import check_planner_size, max_elements_per_phase
+from graspgait.models.literals import plural
 from graspgait.models.limits import check_force_scale as _check_force_scale
 from graspgait.models.sim_settings import CONTACT_DAMPRATIO, CONTACT_TIMECONST_S
 from graspgait.models.state import (CONE_AXIS_RAD, CONTACT_FORCE_NAMES, FINGER, FINGERS, INPUT_NAMES, NX, PHI,
@@ -1140,18 +1141,18 @@ def plan(task: Task = Task(), options: PlannerOptions | None = None, *, switches
             f"no switch count up to {MAX_SWITCHES} can turn the disk {math.degrees(task.rotation_rad):g}° with "
             f"alpha = {math.degrees(task.workspace_half_angle_rad):g}°; widen alpha or turn less")
     for n in range(first):
-        tried.append(f"{n} switches: out of reach (at most {math.degrees(planned.max_rotation_rad(n)):.1f}°)")
+        tried.append(f"{plural(n, 'switch', 'switches')}: out of reach (at most {math.degrees(planned.max_rotation_rad(n)):.1f}°)")
         say(tried[-1])
     result = None
     for n in range(first, min(first + AUTO_EXTRA_COUNTS, MAX_SWITCHES) + 1):
         try:
             candidate = plan_grasp_gait(task.replace(n_switches=n), options, progress=progress)
         except InfeasibleTaskError as e:  # e.g. phases too short for the landing windows
-            tried.append(f"{n} switches: {e}")
+            tried.append(f"{plural(n, 'switch', 'switches')}: {e}")
             say(tried[-1])
             break  # more switches only make the phases shorter
         result = candidate
-        tried.append(f"{n} switches: {'solved' if result.ok else result.message}")
+        tried.append(f"{plural(n, 'switch', 'switches')}: {'solved' if result.ok else result.message}")
         say(tried[-1])
         if result.ok:
             break

@@ -88,12 +88,40 @@ class Plan:
     def modes(self) -> tuple[str, ...]:
         return self.task.modes
 
+    @property
+    def column_names(self) -> tuple[str, ...]:
+        """Every name `column` takes: "t", "phase", the states, the inputs, the contact forces."""
+        return ("t", "phase", *STATE_NAMES, *INPUT_NAMES, *CONTACT_FORCE_NAMES)
+
     def column(self, name: str) -> np.ndarray:
-        """(K,) knot values of a state, input or contact-force column, by name."""
+        """(K,) knot values of a column by name: "t" (s), "phase", a state, an input or a contact force
+        (`plan.column("u1x")`, N)."""
+        if name == "t":
+            return self.t
+        if name == "phase":
+            return self.phase
         for names, arr in ((STATE_NAMES, self.x), (INPUT_NAMES, self.u), (CONTACT_FORCE_NAMES, self.contact_force)):
             if name in names:
                 return arr[:, names.index(name)]
-        raise KeyError(f"unknown column {name!r}; known: {STATE_NAMES + INPUT_NAMES + CONTACT_FORCE_NAMES}")
+        raise KeyError(f"unknown column {name!r}; known: {', '.join(self.column_names)}")
+
+    def to_pandas(self):
+        """The knots as a pandas DataFrame, one column per name of `column_names` (needs pandas)."""
+        pd = import_pandas("Plan.to_pandas")
+        return pd.DataFrame({n: self.column(n) for n in self.column_names})
+
+    def __repr__(self) -> str:
+        sw = ", ".join(f"{v:.3f}" for v in self.switch_times) or "none"
+        return (f"Plan({self.status.value}, modes {'-'.join(self.modes)}, switch times [{sw}] s, "
+                f"cost {self.cost:.6g} N²s, {len(self.t)} knots)")
+
+    def _repr_html_(self) -> str:
+        sw = ", ".join(f"{v:.3f} s" for v in self.switch_times) or "none"
+        rows = (("status", self.status.value + (f" ({self.message})" if not self.ok and self.message else "")),
+                ("modes", "–".join(self.modes)), ("switch times", sw), ("cost", f"{self.cost:.6g} N²s"),
+                ("max violation", f"{self.max_violation:.1e}"), ("knots", str(len(self.t))),
+                ("solver", f"{self.solver.get('name', '?')}, {self.solver.get('iterations', '?')} iterations"))
+        return html_table("Plan", rows)
 
     def sample(self, name: str, t: np.ndarray | float) -> np.ndarray:
         """Value of a named column at time(s) t, s: states and contact forces piecewise linear,
@@ -105,6 +133,24 @@ class Plan:
         if not isinstance(other, Plan):
             return NotImplemented
         return to_json_dict(self) == to_json_dict(other)
+
+
+def import_pandas(what: str):
+    """pandas, or an ImportError that says in one line what needs it and how to get it."""
+    try:
+        import pandas
+    except ImportError:
+        raise ImportError(f"{what} needs pandas, which is not installed: pip install pandas") from None
+    return pandas
+
+
+def html_table(title: str, rows: tuple[tuple[str, str], ...]) -> str:
+    """A notebook's view of a result: a small two-column table under its title (values escaped)."""
+    import html
+
+    body = "".join(f"<tr><th style='text-align:left'>{html.escape(k)}</th><td style='text-align:left'>"
+                   f"{html.escape(v)}</td></tr>" for k, v in rows)
+    return f"<table><caption style='text-align:left'><b>{html.escape(title)}</b></caption>{body}</table>"
 
 
 def to_json_dict(plan: Plan) -> dict[str, Any]:

@@ -51,7 +51,7 @@ def test_auto_switches_chooses_two(tmp_path, capsys):
     out = tmp_path / "p.json"
     assert main(["plan", "--switches", "auto", "--out", str(out)]) == EXIT_OK
     err = capsys.readouterr().err
-    assert "tried 1 switches: out of reach" in err and "chose 2 switches" in err
+    assert "tried 1 switch: out of reach" in err and "chose 2 switches" in err
     assert len(json.loads(out.read_text())["switch_times"]) == 2
 
 

@@ -65,6 +65,8 @@ def test_wheel_holds_only_graspgait(tmp_path):
     for sub in ("models", "planner", "validate", "pipeline"):
         assert f"graspgait/{sub}/__init__.py" in names
     assert "graspgait/models/two_finger_disk.xml" in names
+    assert "graspgait/py.typed" in names  # type checkers read the package's annotations (PEP 561)
+    assert "graspgait/__main__.py" in names
 
 
 @pytest.mark.slow
@@ -98,6 +100,9 @@ def test_version_from_python_and_command_line(tmp_path):
     assert r.stdout.strip() == graspgait.__version__  # one source: pyproject reads it from __init__.py
     exe = Path(sys.executable).with_name("graspgait")
     r = subprocess.run([str(exe), "--version"], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0 and r.stdout.strip() == f"graspgait {graspgait.__version__}"
+    r = subprocess.run([sys.executable, "-m", "graspgait", "--version"], capture_output=True, text=True, timeout=60,
+                       cwd=tmp_path)
     assert r.returncode == 0 and r.stdout.strip() == f"graspgait {graspgait.__version__}"
 
 

@@ -30,6 +30,7 @@ import dataclasses
 import multiprocessing as mp
 import os
 import signal
+import sys
 import threading
 import time
 import traceback
@@ -48,6 +49,9 @@ POLL_S = 0.5
 CONNECT_TIMEOUT_S = 10.0
 """How long joining a Ray cluster at an address may take (`--connect-timeout`): a head on the same network
 answers in well under a second, and Ray itself would retry for minutes."""
+EXIT_MAIN_REIMPORTED = 97
+"""A local worker's exit status when the caller's script, which every spawned worker imports again,
+starts a batch itself as it is imported (its call is not under `if __name__ == "__main__":`)."""
 LOCAL_START_TIMEOUT_S = 180.0
 """How long starting a private local Ray instance may take (15 s measured on a loaded 2-core machine)."""
 
@@ -59,6 +63,39 @@ sets wins), set in the worker's environment before it starts: the libraries read
 
 class ExecutorError(RuntimeError):
     """The engine cannot be used as asked (e.g. Ray is not installed or the cluster is unreachable)."""
+
+
+class _Engine:
+    """What both engines share: use as a context manager (`with make_executor(...) as ex:`), closed on exit."""
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def close(self) -> None:  # pragma: no cover - each engine has its own
+        raise NotImplementedError
+
+
+def _importing_main() -> bool:
+    """This process is a spawned worker still importing the caller's main module (multiprocessing's
+    bootstrap): a batch started now would start workers that import it again, without end."""
+    return bool(getattr(mp.current_process(), "_inheriting", False))
+
+
+def _main_script() -> str:
+    """The caller's main module as a person knows it: its file name, or how Python was started."""
+    main = sys.modules.get("__main__")
+    path = getattr(main, "__file__", None)
+    return os.path.basename(path) if path else "the main module"
+
+
+def main_reimported_error() -> ExecutorError:
+    """The one-line error of a script whose batch is not under `if __name__ == "__main__":`."""
+    return ExecutorError(f"{_main_script()} starts a batch when it is imported, and every local worker process "
+                         f"imports it again: put the call under `if __name__ == \"__main__\":` (or use "
+                         f"executor=\"ray\")")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -154,7 +191,7 @@ class _Worker:
     started: float = 0.0
 
 
-class LocalExecutor:
+class LocalExecutor(_Engine):
     """K worker processes on this machine (spawned, so nothing of the parent's threads is inherited)."""
 
     name = "local"
@@ -205,7 +242,14 @@ class LocalExecutor:
 
     def map(self, fn: Callable[[Any], Any], items: Sequence[Any], *, on_result: OnResult = None,
             progress: Progress = None, task_timeout_s: float | None = None) -> list[TaskResult]:
-        """Run fn(item) for every item; results in input order (see the module docstring)."""
+        """Run fn(item) for every item; results in input order (see the module docstring).
+
+        Raises:
+            ExecutorError: the workers cannot start: the caller's script starts this batch as it is imported
+                (`main_reimported_error`).
+        """
+        if _importing_main():  # a worker importing the caller's script: end it with a status the parent reads
+            raise SystemExit(EXIT_MAIN_REIMPORTED)
         n = len(items)
         retried = [False] * n
         pending = deque(range(n))
@@ -219,6 +263,8 @@ class LocalExecutor:
                     if w.index is None and pending:
                         if not w.process.is_alive():  # died while idle: nothing of the batch was lost
                             self._stop(w, kill=True)
+                            if w.process.exitcode == EXIT_MAIN_REIMPORTED:
+                                raise main_reimported_error()
                             w = workers[k] = self._start()
                         i = pending.popleft()
                         try:
@@ -241,8 +287,10 @@ class LocalExecutor:
                             finish(TaskResult(idx, val if ok else None, None if ok else val, retried[idx], secs))
                             continue
                     if w.process.sentinel in ready or not w.process.is_alive():
-                        code = w.process.exitcode
                         self._stop(w, kill=True)
+                        code = w.process.exitcode  # known once the process is joined
+                        if code == EXIT_MAIN_REIMPORTED:
+                            raise main_reimported_error()
                         workers[workers.index(w)] = self._start()
                         if retried[i]:
                             finish(TaskResult(i, None, f"worker died twice (exit code {code})", True, now - w.started))
@@ -281,7 +329,7 @@ def _ray_call_once(fn: Callable[[Any], Any], item: Any) -> tuple[bool, Any, floa
     return list(_ray_call(fn, item))[-1]
 
 
-class RayExecutor:
+class RayExecutor(_Engine):
     """Ray Core tasks: each input is one task on the cluster (a worker process serves many tasks).
 
     Args:
@@ -502,7 +550,12 @@ def _init_ray(ray, kwargs: dict, address: str | None, timeout_s: float) -> None:
 
 def make_executor(kind: str = "local", *, workers: int | None = None, address: str | None = None,
                   connect_timeout_s: float = CONNECT_TIMEOUT_S):
-    """The engine called `kind` ("local" or "ray"); `connect_timeout_s` bounds joining a Ray cluster."""
+    """The engine called `kind` ("local" or "ray"); `connect_timeout_s` bounds joining a Ray cluster.
+
+    An engine is a context manager: `with make_executor("local", workers=2) as ex: ex.map(...)` closes it.
+    """
+    if _importing_main():  # a local worker importing the caller's script (`LocalExecutor.map`)
+        raise SystemExit(EXIT_MAIN_REIMPORTED)
     if kind == "local":
         if address is not None:
             raise ExecutorError("--address is for --executor ray")

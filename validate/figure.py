@@ -49,32 +49,58 @@ def write_figure5(plan: Plan, replay: Replay, path: str | os.PathLike) -> None:
     matplotlib.use("Agg", force=False)
     from matplotlib.figure import Figure  # no pyplot: no global state, no GUI backend
 
-    path = Path(path)
+    fig = Figure(figsize=(8.0, 7.0), dpi=110)
+    figure5(plan, replay, ax=fig.subplots(2, 1, sharex=True))
+    fig.suptitle(f"Figure 5: α = {np.degrees(plan.task.workspace_half_angle_rad):.0f}°, modes "
+                 f"{'–'.join(plan.modes)}, solid = plan, dashed = MuJoCo replay", fontsize=10)
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png")
+    atomic_write_bytes(Path(path), buf.getvalue())
+
+
+def figure5(plan: Plan, report=None, ax=None):
+    """Draw the paper's Figure 5 for `plan` (solid) and, if given, its replay (dashed) into Matplotlib axes.
+
+    Args:
+        plan: the plan.
+        report: a `Report` of a replay of this plan, or a `Replay` (None: the plan alone).
+        ax: two Axes (angles, then velocities), e.g. `fig.subplots(2, 1, sharex=True)`; None: a new
+            figure (through pyplot, so a notebook shows it).
+
+    Returns:
+        The two Axes drawn into.
+    """
+    if ax is None:
+        import matplotlib.pyplot as plt
+
+        _, ax = plt.subplots(2, 1, sharex=True, figsize=(8.0, 7.0))
+    ax_a, ax_b = ax
+    replay = getattr(report, "replay", report)
     task = plan.task
     T = task.duration_s
     sw = np.asarray(plan.switch_times, float)
     n = sw.size
-    # plan at its own knots (exact piecewise-linear curves), replay decimated to ≤ 2000 points
-    s_plan = time_to_s(plan.t, sw, T)
-    step = max(1, replay.t.size // 2000)
-    idx = np.arange(0, replay.t.size, step)
-    if idx[-1] != replay.t.size - 1:
-        idx = np.append(idx, replay.t.size - 1)
-    s_sim = time_to_s(replay.t[idx], sw, T)
-    xs = replay.x_sim[idx]
+    s_plan = time_to_s(plan.t, sw, T)  # the plan at its own knots: exact piecewise-linear curves
     xp = plan.x
-
-    fig = Figure(figsize=(8.0, 7.0), dpi=110)
-    ax_a, ax_b = fig.subplots(2, 1, sharex=True)
     f1, f2 = FINGER[1], FINGER[2]
     angle_cols = ((PHI, r"$\varphi$", 0.0), (f1.theta, r"$\theta_1$", 0.0), (f2.theta, r"$\theta_2-\pi$", np.pi))
     rate_cols = ((PHI_DOT, r"$\dot\varphi$"), (f1.theta_dot, r"$\dot\theta_1$"), (f2.theta_dot, r"$\dot\theta_2$"))
+    if replay is not None:  # decimated to ≤ 2000 points
+        step = max(1, replay.t.size // 2000)
+        idx = np.arange(0, replay.t.size, step)
+        if idx[-1] != replay.t.size - 1:
+            idx = np.append(idx, replay.t.size - 1)
+        s_sim = time_to_s(replay.t[idx], sw, T)
+        xs = replay.x_sim[idx]
     for (j, label, off), c in zip(angle_cols, _COLOURS):
         ax_a.plot(s_plan, np.degrees(xp[:, j] - off), color=c, lw=1.8, label=f"{label} plan")
-        ax_a.plot(s_sim, np.degrees(xs[:, j] - off), color=c, lw=1.4, ls="--", label=f"{label} MuJoCo")
+        if replay is not None:
+            ax_a.plot(s_sim, np.degrees(xs[:, j] - off), color=c, lw=1.4, ls="--", label=f"{label} MuJoCo")
     for (j, label), c in zip(rate_cols, _COLOURS):
         ax_b.plot(s_plan, np.degrees(xp[:, j]), color=c, lw=1.8, label=f"{label} plan")
-        ax_b.plot(s_sim, np.degrees(xs[:, j]), color=c, lw=1.4, ls="--", label=f"{label} MuJoCo")
+        if replay is not None:
+            ax_b.plot(s_sim, np.degrees(xs[:, j]), color=c, lw=1.4, ls="--", label=f"{label} MuJoCo")
     a_deg = np.degrees(task.workspace_half_angle_rad)
     for ax in (ax_a, ax_b):
         for i in range(1, n + 1):
@@ -94,11 +120,4 @@ def write_figure5(plan: Plan, replay: Replay, path: str | os.PathLike) -> None:
     ax_b.set_xlabel(f"s (phase-wise scaled time; switches at s = i/{n + 1})")
     ax_a.legend(fontsize=7, ncol=3, loc="lower right", framealpha=0.85)
     ax_b.legend(fontsize=7, ncol=3, loc="lower right", framealpha=0.85)
-    modes = "–".join(plan.modes)
-    fig.suptitle(f"Figure 5: α = {a_deg:.0f}°, modes {modes}, solid = plan, dashed = MuJoCo replay",
-                 fontsize=10)
-    fig.tight_layout()
-
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png")
-    atomic_write_bytes(path, buf.getvalue())
+    return ax_a, ax_b

@@ -184,6 +184,24 @@ class SweepSpec:
         return hashlib.sha256(json.dumps(self.rows_record(), sort_keys=True).encode()).hexdigest()[:16]
 
 
+def grid_axes(grid: dict[str, Any], where: str = "grid") -> list[tuple[str, tuple]]:
+    """The axes of a mapping {option name: values}, in its order (a TOML [grid] table, or a Python dict).
+
+    Each value is a string in the `--grid` syntax ("10:45:5", "30,60", "auto"), a list of values, or a
+    mapping {start, stop, step}; names are the command line's (`min-normal-force` or `min_normal_force`).
+
+    Raises:
+        GridError: a name that is not a sweepable option, or values that are not valid for it.
+    """
+    axes = []
+    for name, spec in grid.items():
+        key = str(name).replace("_", "-")
+        if key not in AXES:
+            raise GridError(f"{where}: {name!r} is not a sweepable option; use one of {', '.join(AXES)}")
+        axes.append((key, _values(AXES[key], spec)))
+    return axes
+
+
 def load_toml(path: str | Path) -> tuple[list[tuple[str, tuple]], dict[str, Any]]:
     """The axes and the [sweep] table of a sweep TOML file."""
     path = Path(path)
@@ -196,13 +214,7 @@ def load_toml(path: str | Path) -> tuple[list[tuple[str, tuple]], dict[str, Any]
     grid = data.get("grid")
     if not isinstance(grid, dict) or not grid:
         raise GridError(f"sweep file {str(path)!r} needs a [grid] table with at least one axis")
-    axes = []
-    for name, spec in grid.items():
-        key = name.replace("_", "-")
-        if key not in AXES:
-            raise GridError(f"sweep file {str(path)!r}: {name!r} is not a sweepable option; use one of "
-                            f"{', '.join(AXES)}")
-        axes.append((key, _values(AXES[key], spec)))
+    axes = grid_axes(grid, f"sweep file {str(path)!r}")
     extra = data.get("sweep", {})
     if not isinstance(extra, dict):
         raise GridError(f"sweep file {str(path)!r}: [sweep] must be a table")

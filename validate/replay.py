@@ -55,6 +55,7 @@ from mujoco import rollout as mj_rollout
 
 from graspgait.models import mjcf
 from graspgait.models.limits import replay_steps
+from graspgait.models.literals import plural, rate_text
 from graspgait.models.sim_settings import SimSettings
 from graspgait.models.state import (FINGER, FINGERS, PHI, PHI_DOT, R_COLS, THETA_COLS, cartesian_to_polar,
                                     normal_tangential, polar_to_cartesian)
@@ -272,7 +273,8 @@ def replay(plan: Plan, *, model: mujoco.MjModel | None = None, control: Control 
         rep = _tracking(plan, model, ctl, p, n_steps, n_settle)
     else:
         rep = _feedforward(plan, model, p, n_steps, n_settle)
-    say(f"replay done: {n_steps / max(rep.wall_time_s, 1e-9):.3g} steps/s, {len(rep.contact_events)} contact events")
+    say(f"replay done: {rate_text(n_steps / max(rep.wall_time_s, 1e-9), 'steps')}, "
+        f"{plural(len(rep.contact_events), 'contact event')}")
     return rep
 
 

@@ -212,17 +212,40 @@ ERROR_PANELS = (("final_angle_error_deg", "final angle error (°)"),
                 ("finger_position_error_max_mm", "max finger position error (mm)"))
 
 
-def _badness(r: dict[str, Any]) -> float:
-    """How far a trial is from passing: the largest metric/limit ratio (an error counts as infinite)."""
-    if "error" in r:
-        return math.inf
-    worst = 0.0
+def severity(r: dict[str, Any]) -> tuple[float, str | None]:
+    """How far a trial is from passing, and by which metric: the largest metric/limit ratio, a count
+    metric (limit 0: any event fails) scored by its count; 0 when nothing is measurable.
+
+    A metric that could not be measured (None, or not finite) does not count: the severity stays finite,
+    so trials that missed the same kind of threshold are ranked by how far they missed it.
+
+    Returns:
+        (severity, metric name or None): a ratio (> 1 for a missed threshold), or the count.
+    """
+    worst, which = 0.0, None
     for name, limit in THRESHOLDS.items():
-        v = r["metrics"].get(name)
-        if v is None:
-            return math.inf
-        worst = max(worst, v / limit if limit > 0 else (math.inf if v > 0 else 0.0))
-    return worst
+        v = r.get("metrics", {}).get(name)
+        if v is None or not math.isfinite(v):
+            continue
+        score = v / limit if limit > 0 else float(v)
+        if score > worst:
+            worst, which = score, name
+    return worst, which
+
+
+def _rank(r: dict[str, Any]) -> tuple:
+    """Sort key of a failed trial, worst first: an error (no result at all), then by severity, then index."""
+    return (0 if r.get("error") else 1, -severity(r)[0], r["index"])
+
+
+def severity_text(r: dict[str, Any]) -> str:
+    """A failed trial's severity in words: "error", "4 × n_spurious_contact_events", "3.2 × limit of ..."."""
+    if r.get("error"):
+        return "error"
+    score, name = severity(r)
+    if name is None:
+        return "not measurable"
+    return f"{score:g} {name}" if THRESHOLDS[name] == 0 else f"{score:.3g}× the {name} limit"
 
 
 def trial_text(p: dict[str, Any]) -> str:
@@ -243,9 +266,32 @@ def trial_text(p: dict[str, Any]) -> str:
 
 
 def worst_trials(study: Study, n: int = WORST_SHOWN) -> list[dict[str, Any]]:
-    """The n failed trials furthest from passing (largest metric/limit ratio first)."""
+    """The n failed trials furthest from passing: errors first, then by `severity` (the same order in
+    the command's summary and in robustness.png)."""
     failed = [r for r in study.results if not r["passed"]]
-    return sorted(failed, key=lambda r: (-_badness(r), r["index"]))[:n]
+    return sorted(failed, key=_rank)[:n]
+
+
+FAILURE_TEXT_CHARS = 200
+"""Characters per line of robustness.png's failure text (16 in of 8.5 pt monospace hold about 215)."""
+
+
+def _failure_lines(study: Study, worst: list[dict[str, Any]]) -> list[str]:
+    """robustness.png's failure text, wrapped to FAILURE_TEXT_CHARS (nothing is cut at the figure's edge)."""
+    import textwrap
+
+    causes = study.failure_causes()
+    head = ("Failure causes (trials missing each threshold): " +
+            (", ".join(f"{k} {c}" for k, c in causes) if causes else "none"))
+    lines = textwrap.wrap(head, FAILURE_TEXT_CHARS, subsequent_indent="  ")
+    lines.append(f"Worst trials (errors, then the largest metric / threshold; a count for a limit of 0), "
+                 f"{len(worst)} shown:" if worst else "No trial failed.")
+    for r in worst:
+        what = r.get("error") or ", ".join(r["failed"])
+        lines += textwrap.wrap(f"trial {r['index']:>4} ({severity_text(r)}): {what}", FAILURE_TEXT_CHARS,
+                               initial_indent="  ", subsequent_indent=" " * 14)
+        lines.append(f"              [{trial_text(r['perturbation'])}]")
+    return lines
 
 
 def write_figure(study: Study, path: str | os.PathLike) -> None:
@@ -263,7 +309,8 @@ def write_figure(study: Study, path: str | os.PathLike) -> None:
     ncol = 4
     nrow_f = max(1, math.ceil(len(varied) / ncol))
     worst = worst_trials(study)
-    n_lines = 2 + 2 * len(worst)
+    lines = _failure_lines(study, worst)
+    n_lines = len(lines)
     # inches: a row of panels each, the failure text as tall as its lines; a title band and a foot
     heights = [2.5] * (nrow_f + 1) + [max(0.45, 0.155 * n_lines)]
     gap = 0.55 * 2.5
@@ -287,15 +334,18 @@ def write_figure(study: Study, path: str | os.PathLike) -> None:
         mids = 0.5 * (edges[:-1] + edges[1:])
         rate = np.array([passed[idx == b].mean() if np.any(idx == b) else np.nan for b in range(len(mids))])
         count = np.array([np.sum(idx == b) for b in range(len(mids))])
-        ax.bar(mids, 100 * np.nan_to_num(rate), width=0.85 * np.diff(edges), color="#4c72b0", alpha=0.8)
-        ax.scatter(v[~passed], np.full((~passed).sum(), 2.0), marker="x", color="#c44e52", s=18, zorder=3,
-                   label="failed trial")
-        for x, c in zip(mids, count):
+        full = count > 0  # a bin no trial fell in has no pass rate: no bar (a 0 % bar would claim one)
+        ax.bar(mids[full], 100 * rate[full], width=0.85 * np.diff(edges)[full], color="#4c72b0", alpha=0.8)
+        if not passed.all():
+            ax.scatter(v[~passed], np.full((~passed).sum(), 2.0), marker="x", color="#c44e52", s=18, zorder=3,
+                       label="failed trial")
+        for x, c in zip(mids[full], count[full]):
             ax.text(x, 102, str(c), ha="center", va="bottom", fontsize=7, color="0.4")
         ax.set_ylim(0, 112)
         ax.set_xlabel(FACTOR_LABELS[key])
-        ax.set_ylabel("pass rate (%)")
-        if n == 0:
+        if n % ncol == 0:
+            ax.set_ylabel("pass rate (%)")
+        if n == 0 and not passed.all():
             ax.legend(loc="lower left", fontsize=7)
     row = nrow_f
     for n, (name, label) in enumerate(ERROR_PANELS):
@@ -312,16 +362,6 @@ def write_figure(study: Study, path: str | os.PathLike) -> None:
         ax.legend(fontsize=7)
     ax = fig.add_subplot(gs[row + 1, :])
     ax.axis("off")
-    causes = study.failure_causes()
-    lines = ["Failure causes (trials missing each threshold): " +
-             (", ".join(f"{k} {c}" for k, c in causes) if causes else "none")]
-    lines.append(f"Worst trials (largest metric / threshold), {len(worst)} shown:" if worst else "No trial failed.")
-    for r in worst:
-        p = r["perturbation"]
-        desc = trial_text(p)
-        what = r.get("error") or ", ".join(r["failed"])
-        lines.append(f"  trial {r['index']:>4}: {what[:150]}")
-        lines.append(f"              [{desc}]")
     ax.text(0.0, 1.0, "\n".join(lines), va="top", ha="left", family="monospace", fontsize=8.5,
             transform=ax.transAxes)
     with atomic_path(path) as tmp:
@@ -350,7 +390,7 @@ def summary_text(study: Study) -> str:
     if causes:
         lines.append("failure causes: " + ", ".join(f"{k} ({c})" for k, c in causes))
     for r in worst_trials(study, 3):
-        lines.append(f"  worst: trial {r['index']}: {r.get('error') or ', '.join(r['failed'])}")
+        lines.append(f"  worst: trial {r['index']} ({severity_text(r)}): {r.get('error') or ', '.join(r['failed'])}")
     return "\n".join(lines)
 
 

@@ -444,8 +444,10 @@ def write_figure(rows: list[dict[str, Any]], spec: SweepSpec, path: Path) -> Non
         m0 = panels[0].pcolormesh(xe, ye, np.ma.masked_invalid(nsw), cmap=cmap,
                                   norm=BoundaryNorm(np.arange(-0.5, top + 1.5), cmap.N))
         fig.colorbar(m0, ax=panels[0], ticks=range(top + 1), label="switches")
-        panels[0].set_title("fewest switches with a plan (blank: none);\n dashed: the most n switches can reach",
-                            fontsize=9)
+        auto = "switches" in spec.grid.names and "auto" in spec.grid.values("switches")
+        what = "fewest switches with a plan" if auto else "switches of the plan (as the grid sets them)"
+        bound = ";\n dashed: the most n switches can reach" if {xa, ya} == {"alpha", "rotation"} else ""
+        panels[0].set_title(f"{what} (blank: no plan){bound}", fontsize=9)
         if nsw.size <= ANNOTATE_MAX_CELLS:
             for (iy, ix), v in np.ndenumerate(nsw):
                 if np.isfinite(v):
@@ -465,8 +467,10 @@ def write_figure(rows: list[dict[str, Any]], spec: SweepSpec, path: Path) -> Non
             ax.set_xlabel(label[xa])
             _draw_reach_bound(ax, rows, xa, ya, xe, ye)
         panels[0].set_ylabel(label[ya])
-        if others:
-            fig.suptitle(f"over {', '.join(others)}: fewest switches, median cost, share passing", fontsize=9)
+        varied = f"{xa} × {ya}" + (f", over {', '.join(others)}" if others else "")
+        summary = ("fewest switches" if auto else "switches") + (", median cost" if others else ", cost")
+        summary += ", share of replays passing" if spec.simulate else ""
+        fig.suptitle(f"sweep of {varied}: {summary} ({len(rows)} tasks)", fontsize=10)
     fig.tight_layout()
     buf = io.BytesIO()
     fig.savefig(buf, format="png")
@@ -500,3 +504,85 @@ def _draw_reach_bound(ax, rows, xa: str, ya: str, xe: np.ndarray, ye: np.ndarray
             last_label = where
     ax.set_xlim(xe[0], xe[-1])
     ax.set_ylim(ye[0], ye[-1])
+
+
+# --- the Python face's sweep -----------------------------------------------------------------------
+@dataclasses.dataclass(frozen=True)
+class SweepTable:
+    """A finished sweep as Python reads it when pandas is not installed (with pandas: a DataFrame).
+
+    Attributes:
+        path: sweep.parquet (pyarrow reads it: `pyarrow.parquet.read_table(path)`).
+        figure: sweep.png.
+        rows: one dict per grid point, in grid order (the table's columns, docs/formats.md).
+    """
+
+    path: Path
+    figure: Path
+    rows: tuple[dict[str, Any], ...]
+
+    def __len__(self) -> int:
+        return len(self.rows)
+
+    def __repr__(self) -> str:
+        solved = sum(r.get("status") == "solved" for r in self.rows)
+        return f"SweepTable({len(self.rows)} rows, {solved} solved, path={str(self.path)!r})"
+
+
+def sweep_table(grid: dict[str, Any], *, planner: Callable, simulate: str | tuple[str, ...] | list[str] = (),
+                executor: Any = "local", workers: int | None = None, out: str | os.PathLike | None = None,
+                axes: tuple[str, str] | None = None, task_timeout_s: float | None = None, resume: bool = False,
+                progress: Callable[[int, int], None] | None = None):
+    """`graspgait.sweep`: plan (and replay) every task of `grid`; the table as a DataFrame if pandas is here.
+
+    Args:
+        grid: {option name: values}, in the `--grid` and TOML forms (`validate.grid.grid_axes`), e.g.
+            {"alpha": "15:30:5", "rotation": [30, 60], "switches": "auto"}.
+        planner: `plan(task, options, switches=...) -> Plan`, picklable (the face passes the grasp planner).
+        simulate: control modes to replay each plan with ("feedforward", "tracking", or both).
+        executor: "local", "ray", or an engine of `validate.executor` (left open for the caller to close).
+        workers: worker processes of an engine made here (default: the core count).
+        out: the folder for sweep.parquet and sweep.png (default: a new temporary folder).
+        axes: the two axes of sweep.png (default: the first two numeric ones).
+        task_timeout_s: record a point that runs longer as timed out, s.
+        resume: keep the finished rows of an interrupted sweep in `out` and run only the rest.
+        progress: called with (done, total) over the points run now.
+
+    Returns:
+        A pandas DataFrame read from sweep.parquet (`df.attrs["path"]`, `df.attrs["figure"]`), or a
+        `SweepTable` without pandas.
+
+    Raises:
+        GridError: a grid, control mode or axis that cannot be swept (the message says what would).
+        SweepError: `out` already holds another sweep (and `resume` is not set).
+        ExecutorError: the engine cannot be used, or the caller's script starts the sweep as it is imported
+            (its call is not under `if __name__ == "__main__":`, which spawned workers need).
+    """
+    import tempfile
+
+    from graspgait.validate.executor import make_executor
+    from graspgait.validate.grid import Grid, GridError, grid_axes
+
+    modes = (simulate,) if isinstance(simulate, str) else tuple(simulate)
+    modes = tuple(m.strip() for part in modes for m in part.split(",") if m.strip())
+    bad = [m for m in modes if m not in CONTROLS]
+    if bad or len(set(modes)) != len(modes):
+        raise GridError(f"simulate={simulate!r}: give distinct control modes of {', '.join(CONTROLS)}")
+    g = Grid(tuple(grid_axes(dict(grid))))
+    if axes is not None and (len(axes) != 2 or any(n not in g.names for n in axes)):
+        raise GridError(f"axes={axes!r}: give two of the grid's axes ({', '.join(g.names)})")
+    spec = SweepSpec(g, modes, tuple(axes) if axes else None, task_timeout_s)
+    out_dir = Path(out) if out is not None else Path(tempfile.mkdtemp(prefix="graspgait-sweep-"))
+    engine = make_executor(executor, workers=workers) if isinstance(executor, str) else executor
+    try:
+        res = run_sweep(spec, out_dir, engine, planner=planner, resume=resume, progress=progress)
+    finally:
+        if engine is not executor:
+            engine.close()
+    try:
+        import pandas as pd
+    except ImportError:
+        return SweepTable(res.table, res.figure, res.rows)
+    df = pd.read_parquet(res.table)
+    df.attrs.update(path=str(res.table), figure=str(res.figure))
+    return df
