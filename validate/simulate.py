@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import contextlib
+import logging
 import os
 from pathlib import Path
 from typing import Callable
@@ -14,6 +16,23 @@ from graspgait.validate.control import Control, resolve_control
 from graspgait.validate.metrics import Report, compute_report
 from graspgait.validate.perturb import Perturbation
 from graspgait.validate.replay import ReplayInputError, replay
+
+
+log = logging.getLogger(__name__)
+
+
+@contextlib.contextmanager
+def _mujoco_warnings_logged():
+    """MuJoCo's warnings go to this module's logger for the call, not to MUJOCO_LOG.TXT in the working
+    folder (MuJoCo's default); a handler the caller installed (the command line's) is left in place."""
+    if mujoco.get_mju_user_warning() is not None:
+        yield
+        return
+    mujoco.set_mju_user_warning(lambda msg: log.warning("MuJoCo: %s", " ".join(str(msg).split())))
+    try:
+        yield
+    finally:
+        mujoco.set_mju_user_warning(None)
 
 
 def simulate(plan: Plan | str | os.PathLike, *, model: mujoco.MjModel | None = None,
@@ -59,7 +78,9 @@ def simulate(plan: Plan | str | os.PathLike, *, model: mujoco.MjModel | None = N
     settings = settings or SimSettings()
     say(f"plan: {len(plan.t)} knots, modes {'-'.join(plan.modes)}, "
         f"switches at {', '.join(f'{t:.3f}' for t in plan.switch_times) or 'none'} s")
-    rep = replay(plan, model=model, control=ctl, settings=settings, perturbation=perturbation, progress=progress)
+    with _mujoco_warnings_logged():
+        rep = replay(plan, model=model, control=ctl, settings=settings, perturbation=perturbation,
+                     progress=progress)
     simulator = settings.to_dict() if model is None else {"model": "given", "timestep_s": rep.timestep_s}
     return compute_report(plan, rep, plan_name=plan_name, control=ctl.to_dict(), simulator=simulator,
                           perturbation=None if perturbation is None else perturbation.to_dict())
