@@ -143,6 +143,19 @@ def contact_components(force: np.ndarray, theta: np.ndarray) -> tuple[np.ndarray
     return normal_tangential(np.asarray(theta, float), force[:, 0::2], force[:, 1::2])
 
 
+def finger_magnitudes(pairs: np.ndarray) -> np.ndarray:
+    """Each finger's vector length in a table of (x1, y1, x2, y2) rows (inputs u1x..u2y, forces F1x..F2y).
+
+    Args:
+        pairs: (n, 4) world-frame components, in any one unit.
+
+    Returns:
+        (n, 2) the length of finger 1's and finger 2's vector, same unit.
+    """
+    pairs = np.asarray(pairs, float)
+    return np.hypot(pairs[:, 0::2], pairs[:, 1::2])
+
+
 def polar_to_cartesian(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Finger tip positions and velocities in the world frame.
 

@@ -72,7 +72,11 @@ def _flatten(arr: pa.Array, name: str = "") -> list[tuple[str, np.ndarray]]:
     if pa.types.is_fixed_size_list(t):
         return out + _flatten(arr.flatten(), f"{name}[{t.list_size}]")
     if pa.types.is_struct(t):
-        for field, child in zip(t, arr.flatten()):
+        # flatten() merges the struct's nulls into each child, which Arrow refuses for a union child (a
+        # union has no validity buffer; a blueprint's time range holds one): those take the raw field
+        unions = any(pa.types.is_union(f.type) for f in t)
+        children = [arr.field(k) for k in range(t.num_fields)] if unions else arr.flatten()
+        for field, child in zip(t, children):
             out += _flatten(child, f"{name}.{field.name}")
         return out
     if pa.types.is_null(t):

@@ -18,7 +18,7 @@ from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
 
 from graspgait.models.state import PHI
-from graspgait.validate import mcap_log
+from graspgait.validate import mcap_log, scene
 from graspgait.validate.figure import time_to_s
 from graspgait.validate.logs import open_instructions, write_logs
 from graspgait.validate.rerun_log import spawn_viewer, write_rrd
@@ -74,14 +74,16 @@ def test_mcap_topics_schemas_and_counts(out, data):
     counts = {t: 0 for t in mcap_log.TOPICS}
     for topic, *_ in msgs:
         counts[topic] += 1
-    k = mcap_log.decimation_step(replay.timestep_s, mcap_log.LOG_RATE_HZ)
+    k = scene.decimation_step(replay.timestep_s, mcap_log.LOG_RATE_HZ)
     assert k == 10  # 1 ms replay, 100 Hz
-    n_num = math.ceil(replay.t.size / k)
-    for t in mcap_log.NUMERIC_TOPICS:
-        assert counts[t] == n_num, t
-    n_sc = math.ceil(replay.t.size / mcap_log.decimation_step(replay.timestep_s, mcap_log.SCENE_RATE_HZ))
+    for t, table in mcap_log.numeric_tables(plan, replay).items():  # the regular samples and the envelope
+        assert counts[t] == len(scene.logged_indices(replay, mcap_log.LOG_RATE_HZ, table)) >= math.ceil(
+            replay.t.size / k), t
+    k_sc = scene.decimation_step(replay.timestep_s, mcap_log.SCENE_RATE_HZ)
+    n_sc = len(set(range(0, replay.t.size, k_sc)) | {replay.t.size - 1})  # every k-th sample and the last
     for t in mcap_log.SCENE_TOPICS:
         assert counts[t] == n_sc, t
+    assert counts["/plan/mode"] == len(plan.modes) + 1  # each phase's start and the end
     for t in mcap_log.STATIC_TOPICS:
         assert counts[t] == 1, t
     n_switch = len(data[2].switch_events)
@@ -97,7 +99,7 @@ def test_mcap_times_are_sim_time(out, data):
     assert times.min() == 0 and times.max() <= end_ns
     assert all(m[2] == m[3] for m in msgs)  # publish_time = log_time
     assert np.all(np.diff(times) >= 0)  # written in time order
-    idx = mcap_log.logged_indices(replay)
+    idx = _kept(plan, replay, "/sim/state")
     state_times = [m[2] for m in msgs if m[0] == "/sim/state"]
     assert state_times == mcap_log.time_ns(replay.t[idx]).tolist()
     # Foxglove header stamps equal the log time
@@ -108,10 +110,15 @@ def test_mcap_times_are_sim_time(out, data):
             assert proto.timestamp.ToNanoseconds() == lt
 
 
+def _kept(plan, replay, topic):
+    """The replay samples sim.mcap keeps on a numeric topic."""
+    return scene.logged_indices(replay, mcap_log.LOG_RATE_HZ, mcap_log.numeric_tables(plan, replay)[topic])
+
+
 def test_mcap_values_equal_replay(out, data):
     plan, replay, _ = data
     msgs, _ = _read(out["mcap"])
-    idx = mcap_log.logged_indices(replay)
+    idx = _kept(plan, replay, "/sim/state")
 
     def table(topic, fields):
         rows = [m[4] for m in msgs if m[0] == topic]
@@ -119,25 +126,30 @@ def test_mcap_values_equal_replay(out, data):
 
     names = list(mcap_log.STATE_FIELDS[:10])
     np.testing.assert_array_equal(table("/sim/state", names), replay.x_sim[idx])
-    np.testing.assert_array_equal(table("/plan/state", names), replay.x_plan[idx])
+    np.testing.assert_array_equal(table("/plan/state", names), replay.x_plan[_kept(plan, replay, "/plan/state")])
     np.testing.assert_allclose(table("/sim/state", ["phi_deg"])[:, 0], np.degrees(replay.x_sim[idx, 0]))
     np.testing.assert_allclose(table("/sim/state", ["theta2_minus_pi_deg"])[:, 0],
                                np.degrees(replay.x_sim[idx, 7] - math.pi))
     np.testing.assert_array_equal(table("/sim/state", ["phase"])[:, 0], replay.mode[idx])
-    np.testing.assert_allclose(table("/tracking_error", names), replay.x_sim[idx] - replay.x_plan[idx])
+    ie, ic = _kept(plan, replay, "/tracking_error"), _kept(plan, replay, "/sim/contact")
+    np.testing.assert_allclose(table("/tracking_error", names), replay.x_sim[ie] - replay.x_plan[ie])
     F = ["F1x", "F1y", "F2x", "F2y"]
-    np.testing.assert_array_equal(table("/sim/contact", F), replay.contact_force_sim[idx])
-    np.testing.assert_array_equal(table("/plan/contact", F), replay.contact_force_plan[idx])
+    np.testing.assert_array_equal(table("/sim/contact", F), replay.contact_force_sim[ic])
+    np.testing.assert_array_equal(table("/plan/contact", F),
+                                  replay.contact_force_plan[_kept(plan, replay, "/plan/contact")])
     np.testing.assert_array_equal(table("/sim/contact", ["finger1_in_contact", "finger2_in_contact"]),
-                                  replay.in_contact[idx].astype(float))
-    np.testing.assert_array_equal(table("/input", list(mcap_log.INPUT_FIELDS)), replay.u[idx])
+                                  replay.in_contact[ic].astype(float))
+    np.testing.assert_array_equal(table("/input", list(mcap_log.INPUT_FIELDS)), replay.u[_kept(plan, replay, "/input")])
+    # open loop: /feedback carries zero feedback and the feedforward's magnitude
+    fb = table("/feedback", list(mcap_log.FEEDBACK_FIELDS))
+    assert not fb[:, :6].any() and fb[:, 6:].max() > 0
     # the friction-cone columns: μ·normal, |tangential| from the force and the finger angle
     nrm = table("/sim/contact", ["finger2_normal_N"])[:, 0]
-    th2 = replay.x_sim[idx, 7]
-    f2 = replay.contact_force_sim[idx, 2:]
+    th2 = replay.x_sim[ic, 7]
+    f2 = replay.contact_force_sim[ic, 2:]
     np.testing.assert_allclose(nrm, -(f2[:, 0] * np.cos(th2) + f2[:, 1] * np.sin(th2)), atol=1e-12)
     # the disk frame turns with the simulated φ
-    isc = mcap_log.logged_indices(replay, mcap_log.SCENE_RATE_HZ)
+    isc = scene.logged_indices(replay, mcap_log.SCENE_RATE_HZ)
     tf = [m[4] for m in msgs if m[0] == "/tf"]
     yaw = np.array([2 * math.atan2(p.transforms[0].rotation.z, p.transforms[0].rotation.w) for p in tf])
     assert tf[0].transforms[0].child_frame_id == "disk" and tf[0].transforms[1].child_frame_id == "disk_plan"
@@ -245,7 +257,8 @@ def test_rrd_verify_and_entities(out):
                  "dφ/dt", "sim_time"):
         assert view in v.stdout, view
     assert "φ̇" not in v.stdout and "θ̇" not in v.stdout  # combining dots: Rerun's font cannot draw them
-    assert "1001 rows" in text  # plots at 100 Hz over 10 s
+    rows_ns = read_rrd_content(out["rrd"]).stores["recording"][("/plots/angles", "Scalars:scalars", False)].index[0]
+    assert set(range(0, 10_000_000_001, 10_000_000)) <= set(rows_ns.tolist())  # every 100 Hz sample (+ envelope)
 
 
 def test_rrd_content_is_reproducible(tmp_path, data):
@@ -383,14 +396,16 @@ def test_feedback_force_is_drawn_when_present(tmp_path, data):
     mcap_log.write_mcap(plan, rep, p, report=report)
     msgs, _ = _read(p)
     got = [m[4] for m in msgs if m[0] == "/feedback"]
-    assert len(got) == len(mcap_log.logged_indices(replay))
-    assert got[-1].u1x == pytest.approx(fb[mcap_log.logged_indices(replay)[-1], 0])
+    kept = _kept(plan, rep, "/feedback")
+    assert len(got) == len(kept)
+    assert [g.u1x for g in got] == pytest.approx(fb[kept, 0])
+    assert [g.finger1_feedback_N for g in got] == pytest.approx(np.abs(fb[kept, 0]))
     dyn = [m[4] for m in msgs if m[0] == "/scene/dynamic"]
     assert "feedback_forces" in {e.id for e in dyn[len(dyn) // 2].entities}
     rrd = tmp_path / "fb.rrd"
     write_rrd(plan, rep, report, rrd)
     text = subprocess.run([_rerun(), "rrd", "print", str(rrd)], capture_output=True, text=True, timeout=60).stdout
-    assert "/scene/forces/feedback" in text and "/plots/feedback" in text
+    assert "/scene/forces/feedback" in text and "/plots/feedback/finger1" in text and "/plots/feedback/finger2" in text
 
 
 def test_figure_png(out):
@@ -504,4 +519,4 @@ def test_real_pipeline_logs(default_plan, tmp_path):
         assert r.returncode == 0, r.stdout + r.stderr
     msgs, _ = _read(paths["mcap"])
     n = sum(1 for m in msgs if m[0] == "/sim/state")
-    assert n == len(mcap_log.logged_indices(rep))
+    assert n == len(_kept(plan, rep, "/sim/state"))

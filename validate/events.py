@@ -5,7 +5,7 @@ from __future__ import annotations
 import dataclasses
 
 from graspgait.planner.planfile import Plan
-from graspgait.validate.metrics import Report
+from graspgait.validate.metrics import EVENT_MATCH_WINDOW_S, Report, match_events, planned_events
 from graspgait.validate.types import Replay
 
 INFO, WARNING, ERROR = "info", "warning", "error"
@@ -23,6 +23,10 @@ class LogEntry:
 def event_log(plan: Plan, replay: Replay, report: Report | None) -> list[LogEntry]:
     """Phase starts (planned), observed contact makes/breaks, each planned event's timing, the verdict.
 
+    An observed make/break that matches a planned one (`metrics.match_events`) is INFO; a spurious one
+    (no planned event of its finger and kind within EVENT_MATCH_WINDOW_S) is WARNING, as is a planned
+    event never observed; a failed verdict is ERROR.
+
     Entries are in time order; at equal times phases come first, then observations, then timings. The
     verdict is logged after everything it judges (the plan's last landing may be observed after T).
     """
@@ -32,9 +36,14 @@ def event_log(plan: Plan, replay: Replay, report: Report | None) -> list[LogEntr
         t0 = 0.0 if i == 0 else float(plan.switch_times[i - 1])
         what = "start" if i == 0 else f"planned switch t{i} = {t0:.3f} s"
         out.append((t0, 0, f"phase {i}: mode {mode}, finger {task.contact_finger(i)} holds the disk ({what})", INFO))
-    for ev in replay.contact_events:
-        out.append((float(ev.time_s), 1, f"contact {ev.kind}: finger {ev.finger} at {ev.time_s:.4f} s (observed)",
-                    INFO))
+    spurious = set(match_events(planned_events(plan), replay.contact_events)[1])
+    for j, ev in enumerate(replay.contact_events):
+        if j in spurious:
+            out.append((float(ev.time_s), 1, f"contact {ev.kind}: finger {ev.finger} at {ev.time_s:.4f} s (observed; "
+                        f"spurious: no planned {ev.kind} within {EVENT_MATCH_WINDOW_S:g} s)", WARNING))
+        else:
+            out.append((float(ev.time_s), 1, f"contact {ev.kind}: finger {ev.finger} at {ev.time_s:.4f} s (observed)",
+                        INFO))
     if report is not None:
         for sev in report.switch_events:
             obs, err = sev["observed_time_s"], sev["error_ms"]

@@ -15,6 +15,9 @@ Topics (t = simulated time since the start of the run; log_time = publish_time =
     /tracking_error             graspgait.TrackingError  LOG_RATE_HZ    sim − plan per state, finger position error
     /plan/contact, /sim/contact graspgait.Contact        LOG_RATE_HZ    F1x..F2y, normal, |tangential|, μ·normal, ...
     /input                      graspgait.Input          LOG_RATE_HZ    feedforward forces u1x..u2y
+    /feedback                   graspgait.Feedback       LOG_RATE_HZ    feedback forces u1x..u2y, |feedback| and
+                                                                        |feedforward| per finger (0 open loop)
+    /plan/mode                  graspgait.Mode           at each phase  planned mode ("D1") and label, and at the end
     /tf                         foxglove.FrameTransforms SCENE_RATE_HZ  world→disk (simulated φ), world→disk_plan
     /scene/dynamic              foxglove.SceneUpdate     SCENE_RATE_HZ  fingers (sim, plan ghost), force arrows
     /points/fingers             foxglove.PointCloud      SCENE_RATE_HZ  the four finger tips as points
@@ -23,7 +26,10 @@ Topics (t = simulated time since the start of the run; log_time = publish_time =
     /events                     foxglove.Log             at each event  contact make/break, phase changes, verdict
 
 The numeric topics carry one message per logged sample: every k-th replay sample with
-k = round(1 / (rate_hz · timestep_s)) (10 for the 1 ms replay at 100 Hz), starting with the first.
+k = round(1 / (rate_hz · timestep_s)) (100 for the 0.1 ms replay at 100 Hz), starting with the first,
+the last sample, and each topic's envelope: in every interval of k samples the samples where each of
+its fields is least and greatest (`scene.logged_indices`), so no peak between two regular samples is
+lost (a feedback spike at a landing lasts a few ms).
 Speed: numeric messages are encoded with numpy in one pass (fixed-layout double fields) instead of
 building a Protobuf object per message; the scene messages reuse one mutable Protobuf template per
 topic; the file is assembled by `validate.mcap_writer`. The output is a standard indexed, chunked,
@@ -51,7 +57,8 @@ from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
 
 from graspgait.models import geometry, palette
 from graspgait.models.files import atomic_write_bytes
-from graspgait.models.state import FINGER, FINGERS, PHI, PHI_DOT, STATE_NAMES, THETA_COLS, contact_components
+from graspgait.models.state import (FINGER, FINGERS, PHI, PHI_DOT, STATE_NAMES, THETA_COLS, contact_components,
+                                    finger_magnitudes)
 from graspgait.planner.planfile import Plan
 from graspgait.validate import scene
 from graspgait.validate.events import ERROR, INFO, WARNING, event_log
@@ -74,20 +81,24 @@ CONTACT_FIELDS = ("F1x", "F1y", "F2x", "F2y") + tuple(
     for q in ("normal_N", "tangential_N", "tangential_abs_N", "mu_normal_N", "friction_limit_N", "in_contact",
               "penetration_mm"))
 INPUT_FIELDS = ("u1x", "u1y", "u2x", "u2y")
+FEEDBACK_FIELDS = INPUT_FIELDS + tuple(f"finger{i}_{what}_N" for what in ("feedback", "feedforward") for i in FINGERS)
+MODE_FIELDS = ("mode", "label")
 
 NUMERIC_SCHEMAS = {"graspgait.State": STATE_FIELDS, "graspgait.TrackingError": ERROR_FIELDS,
-                   "graspgait.Contact": CONTACT_FIELDS, "graspgait.Input": INPUT_FIELDS}
+                   "graspgait.Contact": CONTACT_FIELDS, "graspgait.Input": INPUT_FIELDS,
+                   "graspgait.Feedback": FEEDBACK_FIELDS}
+STRING_SCHEMAS = {"graspgait.Mode": MODE_FIELDS}
 NUMERIC_TOPICS = {"/plan/state": "graspgait.State", "/sim/state": "graspgait.State",
                   "/tracking_error": "graspgait.TrackingError", "/plan/contact": "graspgait.Contact",
-                  "/sim/contact": "graspgait.Contact", "/input": "graspgait.Input"}
+                  "/sim/contact": "graspgait.Contact", "/input": "graspgait.Input",
+                  "/feedback": "graspgait.Feedback"}
 SCENE_TOPICS = {"/tf": "foxglove.FrameTransforms", "/scene/dynamic": "foxglove.SceneUpdate",
                 "/points/fingers": "foxglove.PointCloud", "/points/disk": "foxglove.PointCloud",
                 "/points/disk_plan": "foxglove.PointCloud"}
 STATIC_TOPICS = {"/scene/static": "foxglove.SceneUpdate", "/points/workspace": "foxglove.PointCloud"}
-FEEDBACK_TOPICS = {"/feedback": "graspgait.Input"}
-"""Only when the replay has a feedback-force series (`replay.u_feedback`, not all zero)."""
+MODE_TOPICS = {"/plan/mode": "graspgait.Mode"}
 EVENT_TOPICS = {"/events": "foxglove.Log"}
-TOPICS = {**NUMERIC_TOPICS, **SCENE_TOPICS, **STATIC_TOPICS, **EVENT_TOPICS}
+TOPICS = {**NUMERIC_TOPICS, **SCENE_TOPICS, **STATIC_TOPICS, **MODE_TOPICS, **EVENT_TOPICS}
 
 def _numeric_file_descriptor() -> descriptor_pb2.FileDescriptorProto:
     fdp = descriptor_pb2.FileDescriptorProto(name="graspgait/telemetry.proto", package="graspgait",
@@ -96,6 +107,11 @@ def _numeric_file_descriptor() -> descriptor_pb2.FileDescriptorProto:
         msg = fdp.message_type.add(name=full.split(".", 1)[1])
         for number, name in enumerate(fields, start=1):
             msg.field.add(name=name, number=number, type=descriptor_pb2.FieldDescriptorProto.TYPE_DOUBLE,
+                          label=descriptor_pb2.FieldDescriptorProto.LABEL_OPTIONAL)
+    for full, fields in STRING_SCHEMAS.items():
+        msg = fdp.message_type.add(name=full.split(".", 1)[1])
+        for number, name in enumerate(fields, start=1):
+            msg.field.add(name=name, number=number, type=descriptor_pb2.FieldDescriptorProto.TYPE_STRING,
                           label=descriptor_pb2.FieldDescriptorProto.LABEL_OPTIONAL)
     return fdp
 
@@ -106,7 +122,7 @@ _POOL.Add(_NUMERIC_FDP)
 
 
 def numeric_message_class(schema_name: str):
-    """The Protobuf class of one graspgait.* numeric schema (for readers and tests)."""
+    """The Protobuf class of one graspgait.* schema (numeric or string; for readers and tests)."""
     return message_factory.GetMessageClass(_POOL.FindMessageTypeByName(schema_name))
 
 
@@ -150,16 +166,6 @@ def encode_doubles(values: np.ndarray) -> list[bytes]:
 
 
 # --- shared derived quantities ----------------------------------------------------------------------
-def decimation_step(timestep_s: float, rate_hz: float) -> int:
-    """Replay samples per logged sample: k = round(1 / (rate_hz · timestep_s)), at least 1."""
-    return max(1, int(round(1.0 / (rate_hz * timestep_s))))
-
-
-def logged_indices(replay: Replay, rate_hz: float = LOG_RATE_HZ) -> np.ndarray:
-    """Indices of the replay samples logged at `rate_hz`: every k-th sample from the first."""
-    return np.arange(0, replay.t.size, decimation_step(replay.timestep_s, rate_hz))
-
-
 def time_ns(t: np.ndarray) -> np.ndarray:
     """Simulated time, s → integer ns (rounded), clipped at 0."""
     return np.maximum(np.rint(np.asarray(t, float) * 1e9), 0).astype(np.int64)
@@ -183,31 +189,43 @@ def _contact_table(force: np.ndarray, theta: np.ndarray, in_contact: np.ndarray,
     return np.hstack(cols)
 
 
-def numeric_tables(plan: Plan, replay: Replay, idx: np.ndarray) -> dict[str, np.ndarray]:
-    """The value table (n_logged, n_fields) written on each numeric topic, in field order."""
+def numeric_tables(plan: Plan, replay: Replay) -> dict[str, np.ndarray]:
+    """The value table (n, n_fields) of each numeric topic at every replay sample, in field order (the
+    logger keeps `scene.logged_indices` of each)."""
     task = plan.task
-    xs, xp = replay.x_sim[idx], replay.x_plan[idx]
-    mode = np.asarray(replay.mode)[idx]
+    xs, xp = replay.x_sim, replay.x_plan
+    mode = np.asarray(replay.mode)
+    n = mode.size
     holder = np.array([task.contact_finger(j) for j in range(task.n_switches + 1)])[mode]
     planned_contact = np.stack([holder == i for i in FINGERS], 1)
     err = xs - xp
-    fe_mm = 1e3 * np.linalg.norm(replay.finger_pos_sim[idx] - replay.finger_pos_plan[idx], axis=-1)
+    fe_mm = 1e3 * finger_magnitudes(replay.finger_pos_sim.reshape(n, 4) - replay.finger_pos_plan.reshape(n, 4))
     mu = task.friction_coefficient
     limit = scene.friction_limit_coefficient(plan)
-    out = {
+    u = np.asarray(replay.u, float)
+    fb = np.zeros_like(u) if replay.u_feedback is None else np.asarray(replay.u_feedback, float)
+    return {
         "/plan/state": _state_table(xp, mode),
         "/sim/state": _state_table(xs, mode),
         "/tracking_error": np.column_stack([err, np.degrees(err[:, [PHI] + THETA_COLS]), fe_mm]),
-        "/plan/contact": _contact_table(replay.contact_force_plan[idx], xp[:, THETA_COLS], planned_contact,
-                                        np.zeros((idx.size, 2)), mu, limit),
-        "/sim/contact": _contact_table(replay.contact_force_sim[idx], xs[:, THETA_COLS], replay.in_contact[idx],
-                                       replay.penetration_m[idx], mu, limit),
-        "/input": np.asarray(replay.u, float)[idx],
+        "/plan/contact": _contact_table(replay.contact_force_plan, xp[:, THETA_COLS], planned_contact,
+                                        np.zeros((n, 2)), mu, limit),
+        "/sim/contact": _contact_table(replay.contact_force_sim, xs[:, THETA_COLS], replay.in_contact,
+                                       replay.penetration_m, mu, limit),
+        "/input": u,
+        "/feedback": np.column_stack([fb, finger_magnitudes(fb), finger_magnitudes(u)]),
     }
-    fb = scene.feedback_force(replay)
-    if fb is not None:
-        out["/feedback"] = fb[idx]
-    return out
+
+
+def _mode_payloads(plan: Plan) -> tuple[np.ndarray, list[bytes]]:
+    """/plan/mode: the planned mode at each phase start and once more at the end (a lane needs its end)."""
+    task = plan.task
+    cls = numeric_message_class("graspgait.Mode")
+    starts = [0.0] + [float(v) for v in plan.switch_times]
+    phases = list(range(len(starts))) + [len(starts) - 1]
+    times = starts + [float(task.duration_s)]
+    data = [cls(mode=task.modes[j], label=scene.mode_label(task, j)).SerializeToString() for j in phases]
+    return time_ns(np.array(times)), data
 
 
 # --- scene ----------------------------------------------------------------------------------------
@@ -472,9 +490,7 @@ def write_mcap(plan: Plan, replay: Replay, path: str | os.PathLike, *, rate_hz: 
         report: the replay's Report; when given, its switch events and verdict go to /events.
     """
     path = Path(path)
-    idx_num = logged_indices(replay, rate_hz)
-    idx_sc = logged_indices(replay, scene_rate_hz)
-    t_num = time_ns(replay.t[idx_num])
+    idx_sc = scene.logged_indices(replay, scene_rate_hz)
     t_sc = time_ns(replay.t[idx_sc])
 
     payloads: dict[str, tuple[np.ndarray, list[bytes]]] = {}
@@ -484,26 +500,27 @@ def write_mcap(plan: Plan, replay: Replay, path: str | os.PathLike, *, rate_hz: 
         payloads[topic] = (np.zeros(1, np.int64), [pc.SerializeToString()])
     for topic, data in _scene_payloads(plan, replay, idx_sc, t_sc).items():
         payloads[topic] = (t_sc, data)
-    for topic, table in numeric_tables(plan, replay, idx_num).items():
-        payloads[topic] = (t_num, encode_doubles(table))
+    for topic, table in numeric_tables(plan, replay).items():
+        idx = scene.logged_indices(replay, rate_hz, table)  # the envelope: every peak of every field kept
+        payloads[topic] = (time_ns(replay.t[idx]), encode_doubles(table[idx]))
+    payloads["/plan/mode"] = _mode_payloads(plan)
     logs = _event_logs(plan, replay, report)
     payloads["/events"] = (np.array([ns for ns, _ in logs], np.int64), [lg.SerializeToString() for _, lg in logs])
 
     topics = dict(TOPICS)
-    if "/feedback" in payloads:
-        topics.update(FEEDBACK_TOPICS)
     schemas: dict[str, bytes] = {}
     numeric_data = _numeric_schema_data()
     fox = {"foxglove.FrameTransforms": FrameTransforms, "foxglove.SceneUpdate": SceneUpdate,
            "foxglove.PointCloud": PointCloud, "foxglove.Log": Log}
     for name in sorted(set(topics.values())):
-        schemas[name] = numeric_data if name in NUMERIC_SCHEMAS else \
+        schemas[name] = numeric_data if name in NUMERIC_SCHEMAS or name in STRING_SCHEMAS else \
             build_file_descriptor_set(fox[name]).SerializeToString()
     task = plan.task
     metadata = {
         "time": "log_time = publish_time = simulated time since the start of the run, ns",
-        "numeric_rate_hz": f"{1.0 / (decimation_step(replay.timestep_s, rate_hz) * replay.timestep_s):g}",
-        "scene_rate_hz": f"{1.0 / (decimation_step(replay.timestep_s, scene_rate_hz) * replay.timestep_s):g}",
+        "numeric_rate_hz": f"{1.0 / (scene.decimation_step(replay.timestep_s, rate_hz) * replay.timestep_s):g}",
+        "numeric_decimation": "every k-th sample, the last, and each field's min and max per interval of k",
+        "scene_rate_hz": f"{1.0 / (scene.decimation_step(replay.timestep_s, scene_rate_hz) * replay.timestep_s):g}",
         "replay_timestep_s": f"{replay.timestep_s:g}",
         "modes": ",".join(task.modes),
         "switch_times_s": ",".join(f"{v:.6f}" for v in plan.switch_times),

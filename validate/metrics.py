@@ -31,8 +31,8 @@ from typing import Any
 import numpy as np
 
 from graspgait.models.files import atomic_write_text, json_text
-from graspgait.models.state import (FINGER, FINGERS, PHI, PHI_DOT, contact_components, other, polar_to_cartesian,
-                                    slip_velocity)
+from graspgait.models.state import (FINGER, FINGERS, PHI, PHI_DOT, contact_components, finger_magnitudes, other,
+                                    polar_to_cartesian, slip_velocity)
 from graspgait.planner.planfile import Plan
 from graspgait.validate.types import ContactEvent, Replay
 
@@ -121,6 +121,29 @@ def _num(v: float | None) -> float | None:
     return None if v is None or not math.isfinite(v) else float(v)
 
 
+# --- feedback effort ---------------------------------------------------------------------------------
+def feedback_effort(replay: Replay) -> dict[str, float]:
+    """How hard the tracking controller worked: its feedback force against the feedforward.
+
+    Per finger i: the peak of |u_feedback_i| (the length of its 2-vector, every replay sample) and when,
+    its RMS, the RMS of the feedforward |u_i|; over both fingers, RMS feedback over RMS feedforward. An
+    open-loop replay has no feedback: every feedback value is 0 (its peak time 0 s).
+    """
+    t = replay.t
+    ff = finger_magnitudes(replay.u)
+    fb = np.zeros_like(ff) if replay.u_feedback is None else finger_magnitudes(replay.u_feedback)
+    out: dict[str, float] = {}
+    rms = lambda a: float(np.sqrt(np.mean(np.square(a))))  # noqa: E731
+    for k, i in enumerate(FINGERS):
+        out[f"feedback_force_peak_finger{i}_N"] = float(fb[:, k].max())
+        out[f"feedback_force_peak_time_finger{i}_s"] = float(t[np.argmax(fb[:, k])])
+        out[f"feedback_force_rms_finger{i}_N"] = rms(fb[:, k])
+        out[f"feedforward_force_rms_finger{i}_N"] = rms(ff[:, k])
+    ff_rms = rms(ff)
+    out["feedback_feedforward_rms_ratio"] = rms(fb) / ff_rms if ff_rms > 0 else 0.0
+    return out
+
+
 # --- the report ---------------------------------------------------------------------------------------
 @dataclasses.dataclass(frozen=True, eq=False)
 class Report:
@@ -195,6 +218,7 @@ def compute_report(plan: Plan, replay: Replay, plan_name: str = "plan.json",
     ang = np.degrees(np.abs(xs[:, PHI] - xp[:, PHI]))
     m["final_angle_error_deg"] = float(ang[-1])
     m["max_angle_error_deg"] = float(ang.max())
+    m["max_angle_error_time_s"] = float(t[np.argmax(ang)])
     m["max_angle_rate_error_deg_per_s"] = float(np.degrees(np.abs(xs[:, PHI_DOT] - xp[:, PHI_DOT])).max())
     m["final_angle_deg"] = float(np.degrees(xs[-1, PHI]))
 
@@ -202,6 +226,10 @@ def compute_report(plan: Plan, replay: Replay, plan_name: str = "plan.json",
     pe = np.linalg.norm(replay.finger_pos_sim - replay.finger_pos_plan, axis=2) * 1e3  # (n, 2) mm
     m["finger_position_error_rms_mm"] = float(np.sqrt(np.mean(pe**2)))
     m["finger_position_error_max_mm"] = float(pe.max())
+    m["finger_position_error_max_time_s"] = float(t[np.unravel_index(np.argmax(pe), pe.shape)[0]])
+    for k, i in enumerate(FINGERS):
+        m[f"finger{i}_position_error_max_mm"] = float(pe[:, k].max())
+        m[f"finger{i}_position_error_max_time_s"] = float(t[np.argmax(pe[:, k])])
     ve = np.linalg.norm(polar_to_cartesian(xs)[1] - polar_to_cartesian(xp)[1], axis=2) * 1e3
     m["finger_velocity_error_rms_mm_per_s"] = float(np.sqrt(np.mean(ve**2)))
     m["finger_velocity_error_max_mm_per_s"] = float(ve.max())
@@ -250,9 +278,10 @@ def compute_report(plan: Plan, replay: Replay, plan_name: str = "plan.json",
     ok = replay.in_contact & (fn >= fmin)
     usage = np.abs(ft[ok]) / fn[ok]
     m["max_friction_usage_ratio"] = _max_or_zero(usage)
-    fe = np.linalg.norm((replay.contact_force_sim - replay.contact_force_plan).reshape(len(t), 2, 2), axis=2)
+    fe = finger_magnitudes(replay.contact_force_sim - replay.contact_force_plan)
     m["contact_force_error_rms_N"] = float(np.sqrt(np.mean(fe**2)))
     m["contact_force_error_max_N"] = float(fe.max())
+    m.update(feedback_effort(replay))
     m["timestep_ms"] = float(dt * 1e3)
     m["n_steps"] = int(len(t) - 1)
 

@@ -1,7 +1,8 @@
 """session.rrd: the replay as a Rerun recording with a default blueprint.
 
 Everything time-varying is sent with `send_columns` on the duration timeline `sim_time` (simulated
-time since the start of the run): plots at mcap_log.LOG_RATE_HZ, the scene at mcap_log.SCENE_RATE_HZ.
+time since the start of the run): plots at mcap_log.LOG_RATE_HZ with each plot's envelope (every peak
+of every curve, `scene.logged_indices`), the scene at mcap_log.SCENE_RATE_HZ.
 The same replay gives a file of the same content as Rerun's reader reads it back (entities, components,
 values, timelines, static data and the blueprint): the recording id is derived from the logged data,
 view and container ids from their place in the layout, and no wall-clock start time is sent. The bytes
@@ -23,7 +24,8 @@ Entity tree (the blueprint's views are rooted at these):
     plots/tracking_error/position  finger position errors (mm)
     plots/contact/finger1, plots/contact/finger2   normal, |tangential| (N), plan and MuJoCo, and the
                           friction limit the planner used (margin × μ × planned normal)
-    plots/feedback        |feedforward| and |feedback| force per finger (N), only when the replay has feedback
+    plots/feedback/finger1, plots/feedback/finger2   |feedforward| and |feedback| force of each finger (N),
+                          only when the replay has feedback
     modes/planned         StateChange lane of the planned mode (D1/D2, which finger holds the disk)
     modes/contact/finger1, modes/contact/finger2   the observed contact of each finger
     events                TextLog: contact make/break, planned switches, switch-timing errors, verdict
@@ -46,11 +48,12 @@ import rerun as rr  # imported with the module: its slow import is not part of w
 
 from graspgait.models import geometry, palette
 from graspgait.models.files import atomic_path
-from graspgait.models.state import FINGER, FINGERS, PHI, PHI_DOT, THETA_COLS, contact_components
+from graspgait.models.state import FINGER, FINGERS, PHI, PHI_DOT, THETA_COLS, contact_components, finger_magnitudes
 from graspgait.planner.planfile import Plan
 from graspgait.validate import scene
 from graspgait.validate.events import ERROR, INFO, WARNING, event_log
-from graspgait.validate.mcap_log import LOG_RATE_HZ, SCENE_RATE_HZ, logged_indices
+from graspgait.validate.mcap_log import LOG_RATE_HZ, SCENE_RATE_HZ
+from graspgait.validate.scene import logged_indices
 from graspgait.validate.metrics import Report
 from graspgait.validate.types import Replay
 
@@ -70,25 +73,34 @@ LEGEND_ROW_PX = 22.5
 LEGEND_CHAR_PX = 7.0
 LEGEND_PAD_PX = 44.0
 LAYOUT_PX = (1920, 990)  # the viewport at 1080p below the top bar, above the collapsed time panel
-LEFT_COLUMN_SHARE = 0.4  # scene, lanes and event log left; a 2 x 3 grid of plots right
+LEFT_COLUMN_SHARE = 0.4  # scene, lanes and event log left; a 2 x 3 grid of plots right (2 x 4 with feedback)
 PLOT_FRAME_PX = (60.0, 52.0)  # a plot view's y-axis labels (width) and title bar + time axis (height)
+TIME_AXIS_PAD_PX = 28.0  # room beyond each end of the run for half a time label ("+10s")
+SPIKE_QUANTILE = 0.99
+"""A contact-force plot's axis fits the plan and this quantile of every sample: an impact spike at a
+landing (under 1 % of the run) would otherwise squash the curves to a line; its peak is named instead."""
 
 
-def _plot_px() -> tuple[float, float]:
+def _plot_px(rows: int) -> tuple[float, float]:
+    """A plot's drawing area (px) in the default layout with `rows` rows of two plots."""
     w = LAYOUT_PX[0] * (1 - LEFT_COLUMN_SHARE) / 2 - PLOT_FRAME_PX[0]
-    h = LAYOUT_PX[1] / 3 - PLOT_FRAME_PX[1]
+    h = LAYOUT_PX[1] / rows - PLOT_FRAME_PX[1]
     return w, h
 
 
-def _y_range(t: np.ndarray, values: np.ndarray, names: list[str], floor_zero: bool = False):
-    """(lo, hi) showing every value with the legend's top corner free of curves, and that corner."""
+def _y_range(t: np.ndarray, values: np.ndarray, names: list[str], floor_zero: bool = False, rows: int = 3,
+             top: float | None = None):
+    """(lo, hi) showing every value (those above `top` drawn off scale) with the legend's top corner free
+    of curves, and that corner."""
     v = np.asarray(values, float).reshape(len(t), -1)
+    if top is not None:
+        v = np.minimum(v, top)
     lo, hi = float(np.nanmin(v)), float(np.nanmax(v))
     if floor_zero:
         lo = min(lo, 0.0)
     span = max(hi - lo, 1e-9)
     lo, hi = lo - 0.04 * span, hi + 0.06 * span
-    w_px, h_px = _plot_px()
+    w_px, h_px = _plot_px(rows)
     h_frac = min(0.7, (len(names) * LEGEND_ROW_PX + 10.0) / h_px)
     w_frac = min(1.0, (max(map(len, names)) * LEGEND_CHAR_PX + LEGEND_PAD_PX) / w_px)
     t0, t1 = float(t[0]), float(t[-1])
@@ -124,12 +136,22 @@ def _recording_id(plan: Plan, replay: Replay) -> str:
     return str(uuid.UUID(bytes=h.digest()[:16], version=5))
 
 
-def _blueprint(ranges: dict[str, tuple[float, float, str]], feedback: bool):
+def _time_axis(duration_s: float):
+    """The whole run, with TIME_AXIS_PAD_PX either side so the end labels ("+0s", "+10s") are not cut."""
+    import rerun.blueprint as rrb
+
+    pad_s = duration_s * TIME_AXIS_PAD_PX / _plot_px(3)[0]
+    return rrb.TimeAxis(view_range=rr.TimeRange(start=rr.TimeRangeBoundary.absolute(seconds=-pad_s),
+                                                end=rr.TimeRangeBoundary.absolute(seconds=duration_s + pad_s)))
+
+
+def _blueprint(ranges: dict[str, tuple[float, float, str, str]], feedback: bool, duration_s: float):
     import rerun.blueprint as rrb
 
     def ts(origin: str, name: str):
-        lo, hi, corner = ranges[origin]
-        return rrb.TimeSeriesView(origin=origin, name=name, axis_y=rrb.ScalarAxis(range=(lo, hi)),
+        lo, hi, corner, note = ranges[origin]
+        return rrb.TimeSeriesView(origin=origin, name=name + note, axis_y=rrb.ScalarAxis(range=(lo, hi)),
+                                  axis_x=_time_axis(duration_s),
                                   plot_legend=rrb.PlotLegend(getattr(rrb.Corner2D, corner), visible=True))
 
     scene_view = rrb.Spatial3DView(
@@ -141,12 +163,13 @@ def _blueprint(ranges: dict[str, tuple[float, float, str]], feedback: bool):
             ts("plots/velocities", "Fig. 5(b): dφ/dt, dθ1/dt, dθ2/dt (deg/s)"),
             ts("plots/tracking_error/angles", "Tracking error, angles (deg): MuJoCo − plan"),
             ts("plots/tracking_error/position", "Tracking error, finger positions (mm)"), *contact]
-    if feedback:
-        grid.append(ts("plots/feedback", "Force per finger, feedforward and feedback (N)"))
+    if feedback:  # eight panels: the 2 x 4 grid is full
+        grid += [ts(f"plots/feedback/finger{i}", f"Finger {i} force: feedforward and feedback (N)") for i in FINGERS]
     right = rrb.Grid(*grid, grid_columns=2)
     left = rrb.Vertical(
         scene_view,
-        rrb.StateTimelineView(origin="modes", name="Planned mode (which finger holds) and observed contacts"),
+        rrb.StateTimelineView(origin="modes", name="Planned mode (which finger holds) and observed contacts",
+                              time_view=_time_axis(duration_s)),
         rrb.Tabs(rrb.TextLogView(origin="events", name="Contact events"),
                  rrb.TextDocumentView(origin="report", name="Report")),
         row_shares=[6.0, 1.7, 2.3],
@@ -204,7 +227,8 @@ def write_rrd(plan: Plan, replay: Replay, report: Report | None, path: str | os.
     with atomic_path(path) as tmp:
         rec = rr.RecordingStream(APPLICATION_ID, recording_id=rec_id, send_properties=False)
         ranges = _log_all(rec, plan, replay, report, dry_run=True)
-        rec.save(str(tmp), default_blueprint=_blueprint(ranges, scene.feedback_force(replay) is not None))
+        rec.save(str(tmp), default_blueprint=_blueprint(ranges, scene.feedback_force(replay) is not None,
+                                                               float(plan.task.duration_s)))
         rec.send_recording_name(f"graspgait replay: modes {'-'.join(plan.modes)}, "
                                 f"α = {math.degrees(plan.task.workspace_half_angle_rad):g}°")
         _log_all(rec, plan, replay, report)
@@ -252,16 +276,23 @@ def _log_all(rec, plan: Plan, replay: Replay, report: Report | None, dry_run: bo
     ranges: dict[str, tuple[float, float]] = {}
     fb = scene.feedback_force(replay)
 
-    ip = logged_indices(replay, LOG_RATE_HZ)
-    tp = replay.t[ip]
-    xp, xs = replay.x_plan[ip], replay.x_sim[ip]
+    xp, xs = replay.x_plan, replay.x_sim
     f1, f2 = FINGER[1], FINGER[2]
 
-    # --- plots at LOG_RATE_HZ ---------------------------------------------------------------------------
-    def plot(path, vals, names, colors, widths, floor_zero=False):
-        ranges[path] = _y_range(tp, vals, names, floor_zero)
+    # --- plots: each series at every replay sample, logged as its envelope at LOG_RATE_HZ ----------------
+    def plot(path, vals, names, colors, widths, floor_zero=False, body_cols=None):
+        """Log one plot; with body_cols, its axis fits those columns and the others' bulk (a spike
+        shorter than SPIKE_QUANTILE of the run goes off scale, and the title says where)."""
+        keep = logged_indices(replay, LOG_RATE_HZ, vals)
+        top = None
+        if body_cols is not None:
+            top = max(float(np.nanmax(vals[:, body_cols])), float(np.nanquantile(vals, SPIKE_QUANTILE)))
+        lo, hi, corner = _y_range(replay.t[keep], vals[keep], names, floor_zero, rows=3 if fb is None else 4, top=top)
+        peak, at = float(np.nanmax(vals)), int(np.nanargmax(np.nanmax(vals, axis=1)))
+        note = f"; peak {peak:.3g} at {replay.t[at]:.3f} s off scale" if peak > hi else ""
+        ranges[path] = (lo, hi, corner, note)
         if not dry_run:
-            _series(rec, path, tp, vals, names, colors, widths)
+            _series(rec, path, replay.t[keep], vals[keep], names, colors, widths)
 
     ang = lambda x: deg(np.column_stack([x[:, PHI], x[:, f1.theta], x[:, f2.theta] - math.pi]))  # noqa: E731
     vel = lambda x: deg(x[:, [PHI_DOT, f1.theta_dot, f2.theta_dot]])  # noqa: E731
@@ -277,11 +308,12 @@ def _log_all(rec, plan: Plan, replay: Replay, report: Report | None, dry_run: bo
                                xs[:, f2.theta] - xp[:, f2.theta]]))
     plot("plots/tracking_error/angles", err, ["φ error", "θ1 error", "θ2 error"],
          [_rgb(c) for c in curve_colours], [1.5] * 3)
-    fe_mm = 1e3 * np.linalg.norm(replay.finger_pos_sim[ip] - replay.finger_pos_plan[ip], axis=-1)
+    n = replay.t.size
+    fe_mm = 1e3 * finger_magnitudes(replay.finger_pos_sim.reshape(n, 4) - replay.finger_pos_plan.reshape(n, 4))
     plot("plots/tracking_error/position", fe_mm, ["finger 1", "finger 2"],
          [_rgb(palette.FINGER[i]) for i in FINGERS], [1.5] * 2, floor_zero=True)
-    n_s, t_s = contact_components(replay.contact_force_sim[ip], xs[:, THETA_COLS])
-    n_p, t_p = contact_components(replay.contact_force_plan[ip], xp[:, THETA_COLS])
+    n_s, t_s = contact_components(replay.contact_force_sim, xs[:, THETA_COLS])
+    n_p, t_p = contact_components(replay.contact_force_plan, xp[:, THETA_COLS])
     limit = scene.friction_limit_coefficient(plan)
     for i in (0, 1):
         cols = [n_p[:, i], n_s[:, i], np.abs(t_p[:, i]), np.abs(t_s[:, i])]
@@ -295,14 +327,14 @@ def _log_all(rec, plan: Plan, replay: Replay, report: Report | None, dry_run: bo
             names.append(f"limit {margin:g}·μ·normal (planner)")
             colors.append(_rgb(palette.LIMIT))
             widths.append(1.2)
-        plot(f"plots/contact/finger{i + 1}", np.column_stack(cols), names, colors, widths, floor_zero=True)
-    if fb is not None:  # each finger's |feedforward| beside its |feedback| force
-        mag = np.linalg.norm(fb[ip].reshape(-1, 2, 2), axis=-1)
-        ff = np.linalg.norm(np.asarray(replay.u, float)[ip].reshape(-1, 2, 2), axis=-1)
-        plot("plots/feedback", np.column_stack([ff[:, 0], mag[:, 0], ff[:, 1], mag[:, 1]]),
-             ["finger 1 feedforward", "finger 1 feedback", "finger 2 feedforward", "finger 2 feedback"],
-             [_rgb(palette.FINGER[1]), _rgb(palette.FEEDBACK_FORCE), _rgb(palette.FINGER[2]),
-              _light(palette.FEEDBACK_FORCE, 0.5)], [_PLAN_W, 1.5, _PLAN_W, 1.5], floor_zero=True)
+        plot(f"plots/contact/finger{i + 1}", np.column_stack(cols), names, colors, widths, floor_zero=True,
+             body_cols=[0, 2] + ([4] if limit is not None else []))  # the plan's curves and its limit
+    if fb is not None:  # each finger's |feedforward| beside its |feedback| force, one panel per finger
+        mag, ff = finger_magnitudes(fb), finger_magnitudes(replay.u)
+        for k, i in enumerate(FINGERS):
+            plot(f"plots/feedback/finger{i}", np.column_stack([ff[:, k], mag[:, k]]),
+                 [f"finger {i} feedforward", f"finger {i} feedback"],
+                 [_rgb(palette.FINGER[i]), _rgb(palette.FEEDBACK_FORCE)], [_PLAN_W, 1.5], floor_zero=True)
     if dry_run:
         return ranges
 

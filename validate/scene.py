@@ -76,3 +76,43 @@ def feedback_force(replay) -> np.ndarray | None:
     if fb.shape != (np.asarray(replay.t).size, 4) or not np.any(fb != 0):
         return None
     return fb
+
+
+# --- decimation: what the loggers keep of a series -----------------------------------------------------
+def decimation_step(timestep_s: float, rate_hz: float) -> int:
+    """Replay samples per logged interval: k = round(1 / (rate_hz · timestep_s)), at least 1."""
+    return max(1, int(round(1.0 / (rate_hz * timestep_s))))
+
+
+def logged_indices(replay: Replay, rate_hz: float, values: np.ndarray | None = None) -> np.ndarray:
+    """Indices of the replay samples a logger keeps at `rate_hz`, in time order.
+
+    Always every k-th sample from the first (k = `decimation_step`) and the last sample. With `values`,
+    also the envelope: in each interval of k samples, the sample where each column is least and the
+    one where it is greatest (the "M4" decimation: first, last, min, max per interval), so a line
+    through the kept samples reaches every peak and trough of every column and no spike is lost.
+
+    Args:
+        replay: the replay (its `t` and `timestep_s` are used).
+        rate_hz: the regular rate, Hz.
+        values: (n, m) the series as logged, one row per replay sample; non-finite entries are ignored.
+
+    Returns:
+        (n_kept,) int64 sample indices, increasing, without repeats.
+    """
+    n = np.asarray(replay.t).size
+    k = decimation_step(replay.timestep_s, rate_hz)
+    grid = np.arange(0, n, k)
+    if values is None:
+        return np.union1d(grid, [n - 1]).astype(np.int64)
+    v = np.asarray(values, float).reshape(n, -1)
+    n_int = -(-n // k)
+    pad = n_int * k - n
+    keep = [grid, np.array([n - 1])]
+    for fill, pick in ((np.inf, np.argmin), (-np.inf, np.argmax)):
+        w = np.where(np.isfinite(v), v, fill)
+        w = np.concatenate([w, np.full((pad, w.shape[1]), fill)]).reshape(n_int, k, -1)
+        j = pick(w, axis=1)  # (n_int, m): position inside each interval (0 where a column is all fill)
+        keep.append((j + (np.arange(n_int) * k)[:, None]).ravel())
+    idx = np.unique(np.concatenate(keep))
+    return idx[idx < n].astype(np.int64)
