@@ -208,7 +208,7 @@ def test_report_format_and_finite(default_report):
     report = report.to_dict()
     assert report["format"] == "graspgait.report/1" and report["duration_s"] == plan.task.duration_s
     for name, v in report["metrics"].items():
-        assert name.startswith("n_") or name.endswith(("_deg", "_mm", "_ms", "_N", "_ratio", "_per_s")), name
+        assert name.startswith("n_") or name.endswith(("_deg", "_mm", "_ms", "_s", "_N", "_ratio", "_per_s")), name
         assert v is None or (isinstance(v, (int, float)) and math.isfinite(v)), name
     assert set(report["passed"]) == set(report["thresholds"]) == set(metrics.THRESHOLDS)
     assert report["ok"] == all(report["passed"].values())

@@ -1,6 +1,6 @@
 """Metrics of one replay against its plan: the `Report` and its file, report.json (docs/formats.md).
 
-Every metric name ends in its unit (`_deg`, `_mm`, `_mm_per_s`, `_deg_per_s`, `_ms`, `_N`, `_ratio` for
+Every metric name ends in its unit (`_deg`, `_mm`, `_mm_per_s`, `_deg_per_s`, `_ms`, `_s`, `_N`, `_ratio` for
 a dimensionless ratio) or starts with `n_` for a count. All are computed vectorised from the `Replay`.
 
 Contact events. The planned events are derived from the mode sequence:
