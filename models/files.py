@@ -7,6 +7,7 @@ from __future__ import annotations
 import contextlib
 import errno
 import hashlib
+import io
 import json as _json
 import math
 import numbers
@@ -16,6 +17,7 @@ import secrets
 import shutil
 import socket
 import time
+import zipfile
 from pathlib import Path
 from typing import Any, Callable, ContextManager, Iterator, Mapping, Sequence
 
@@ -73,6 +75,23 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
 def atomic_write_text(path: str | os.PathLike, text: str) -> None:
     """Write `text` (UTF-8) to `path` atomically."""
     atomic_write_bytes(path, text.encode("utf-8"))
+
+
+_ZIP_TIME = (1980, 1, 1, 0, 0, 0)  # every member's timestamp: an archive's bytes depend on its arrays only
+
+
+def npz_bytes(arrays: Mapping[str, Any]) -> bytes:
+    """An .npz archive of the arrays (uncompressed, fixed order and timestamps: the same bytes for the
+    same arrays), every one written without pickle."""
+    import numpy as np  # here: most writers of this module need no numpy
+
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w", compression=zipfile.ZIP_STORED) as z:
+        for name in sorted(arrays):
+            member = io.BytesIO()
+            np.lib.format.write_array(member, np.ascontiguousarray(arrays[name]), allow_pickle=False)
+            z.writestr(zipfile.ZipInfo(f"{name}.npy", date_time=_ZIP_TIME), member.getvalue())
+    return buf.getvalue()
 
 
 # --- a command's files as one set ------------------------------------------------------------------------------

@@ -92,6 +92,16 @@ def _f(x: float) -> str:
     return s[:-2] if s.endswith(".0") else s
 
 
+_CONE_COMMENT = {
+    "elliptic": ("       elliptic cone: |F_t| <= mu F_n exactly as in the planner's friction constraint.\n"
+                 "       impratio {impratio}: friction stiffer than the normal direction, suppresses tangential creep "
+                 "(slip).\n"),
+    "pyramidal": ("       pyramidal cone: |F_t| <= mu F_n along each tangent axis, mu F_n / sqrt(2) on the diagonals.\n"
+                  "       impratio {impratio}: a pyramid's edges carry the normal force too, so a ratio > 1 would stiffen\n"
+                  "       the normal contact and the fingers chatter (models/sim_settings.py).\n"),
+}
+"""The option comment of each friction cone (the model explains its own settings)."""
+
 _TEMPLATE = """\
 <!-- Two point-mass fingers rotating a disk about its axis in a horizontal plane
      (Zefran & Kumar, "A variational calculus framework for motion planning", section 4).
@@ -104,9 +114,7 @@ _TEMPLATE = """\
        less stored penetration to push a lifting finger off late and too fast.
        gravity 0: the motion is planar and horizontal; gravity would act only along the hinge axis.
        {integrator}: stable with stiff contacts, cost of Euler for this model.
-       elliptic cone: |F_t| <= mu F_n exactly as in the planner's friction constraint.
-       impratio {impratio}: friction stiffer than the normal direction, suppresses tangential creep (slip).
-       tolerance {tolerance}: tight Newton convergence so replays are reproducible to round-off. -->
+{cone_comment}       tolerance {tolerance}: tight Newton convergence so replays are reproducible to round-off. -->
   <option timestep="{timestep}" gravity="0 0 0" integrator="{integrator}" cone="{cone}" impratio="{impratio}"
           iterations="{iterations}" tolerance="{tolerance}"/>
 
@@ -350,7 +358,7 @@ def model_xml(task: Task = Task(), settings: SimSettings | None = None) -> str:
     m1, m2 = task.finger_mass_kg
     dmin = st.contact_solimp[0]
     return _TEMPLATE.format(
-        timestep=_f(st.timestep_s), timeconst=_f(st.contact_timeconst_s), dampratio=_f(st.contact_dampratio),
+        cone_comment=_CONE_COMMENT[st.cone].format(impratio=_f(st.impratio)), timestep=_f(st.timestep_s), timeconst=_f(st.contact_timeconst_s), dampratio=_f(st.contact_dampratio),
         integrator=st.integrator, cone=st.cone, impratio=_f(st.impratio), iterations=st.solver_iterations,
         tolerance=_f(st.solver_tolerance), dmin=_f(dmin),
         solimp=" ".join(_f(v) for v in st.contact_solimp),
@@ -405,6 +413,12 @@ def build_spec(task: Task = Task(), settings: SimSettings | None = None) -> mujo
 def compile_model(task: Task = Task(), settings: SimSettings | None = None) -> mujoco.MjModel:
     """The compiled `mujoco.MjModel` for `task` under `settings` (default `SimSettings()`)."""
     return build_spec(task, settings).compile()
+
+
+def sensor_slice(model: mujoco.MjModel, name: str) -> slice:
+    """The rows of sensordata that hold the sensor `name`."""
+    s = model.sensor(name)
+    return slice(int(s.adr[0]), int(s.adr[0] + s.dim[0]))
 
 
 def contact_sensor_layout() -> dict[str, slice]:

@@ -38,12 +38,22 @@ INTEGRATOR = "implicitfast"
 as cheap as Euler for this model (no damping/actuator dynamics, so it matches semi-implicit Euler)."""
 
 CONE = "elliptic"
-"""Elliptic friction cone: |F_t| <= μ F_n exactly as the planner's friction constraint (a pyramidal cone
-would let the diagonal friction exceed μ F_n and bias the tangential force direction)."""
+"""Elliptic friction cone: |F_t| <= μ F_n exactly as the planner's friction constraint (MuJoCo's pyramid
+is inscribed in that cone: μ F_n along each tangent axis but only μ F_n / √2 on the diagonals, so it
+biases the tangential force direction; "pyramidal" gets its own impratio, `PYRAMIDAL_IMPRATIO`)."""
 
 IMPRATIO = 10.0
-"""Ratio of frictional to normal constraint impedance. > 1 makes friction stiffer than the normal
-direction, which suppresses the tangential creep of soft contacts (the planner's sticking contact)."""
+"""Ratio of frictional to normal constraint impedance, elliptic cone. > 1 makes friction stiffer than the
+normal direction, which suppresses the tangential creep of soft contacts (the planner's sticking contact)."""
+
+PYRAMIDAL_IMPRATIO = 1.0
+"""The ratio a pyramidal cone gets, and the largest it accepts. A pyramid's edges each combine the normal
+and a frictional direction, so a ratio > 1 stiffens the normal response too: the contact rings, a
+pushing finger chatters on and off the rim (measured: impratio 10, pyramidal, the default plan open loop:
+about 2600 spurious contact events; impratio 1: none; docs/physics.md, "The simulator settings")."""
+
+CONE_IMPRATIO = {"elliptic": IMPRATIO, "pyramidal": PYRAMIDAL_IMPRATIO}
+"""The impratio each friction cone gets when none is given."""
 
 SOLVER_ITERATIONS = 100
 SOLVER_TOLERANCE = 1e-10
@@ -61,7 +71,8 @@ class SimSettings:
         contact_timeconst_s: solref[0] of the finger–disk pairs (MuJoCo raises it to 2 steps).
         contact_dampratio: solref[1] (1: critically damped; > 1 over-damped).
         contact_solimp: solimp (dmin, dmax, width_m, midpoint, power).
-        impratio: frictional to normal constraint impedance ratio.
+        impratio: frictional to normal constraint impedance ratio; None (the default): the cone's own
+            (`CONE_IMPRATIO`: 10 elliptic, 1 pyramidal). A pyramidal cone refuses more than 1.
         integrator: MuJoCo integrator name.
         cone: "elliptic" or "pyramidal".
         solver_iterations, solver_tolerance: the constraint solver's Newton iterations and tolerance.
@@ -71,7 +82,7 @@ class SimSettings:
     contact_timeconst_s: float = CONTACT_TIMECONST_S
     contact_dampratio: float = CONTACT_DAMPRATIO
     contact_solimp: tuple[float, float, float, float, float] = CONTACT_SOLIMP
-    impratio: float = IMPRATIO
+    impratio: float | None = None
     integrator: str = INTEGRATOR
     cone: str = CONE
     solver_iterations: int = SOLVER_ITERATIONS
@@ -79,6 +90,10 @@ class SimSettings:
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "contact_solimp", tuple(float(v) for v in self.contact_solimp))
+        if self.cone not in ("elliptic", "pyramidal"):
+            raise ValueError(f"simulator setting cone={self.cone!r} is invalid: allowed elliptic or pyramidal")
+        if self.impratio is None:
+            object.__setattr__(self, "impratio", CONE_IMPRATIO[self.cone])
         for name in ("timestep_s", "contact_timeconst_s", "contact_dampratio", "impratio", "solver_tolerance"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and v > 0):
@@ -88,8 +103,11 @@ class SimSettings:
         if self.integrator not in ("Euler", "RK4", "implicit", "implicitfast"):
             raise ValueError(f"simulator setting integrator={self.integrator!r} is invalid: allowed Euler, RK4, "
                              f"implicit, implicitfast")
-        if self.cone not in ("elliptic", "pyramidal"):
-            raise ValueError(f"simulator setting cone={self.cone!r} is invalid: allowed elliptic or pyramidal")
+        if self.cone == "pyramidal" and self.impratio > PYRAMIDAL_IMPRATIO:
+            raise ValueError(f"simulator setting impratio={self.impratio!r} is invalid with cone='pyramidal': a "
+                             f"pyramid's edges mix the normal direction into the friction, so a ratio > "
+                             f"{PYRAMIDAL_IMPRATIO:g} stiffens the normal contact and the fingers chatter; allowed "
+                             f"impratio <= {PYRAMIDAL_IMPRATIO:g} (the pyramid's default), or cone='elliptic'")
         if not (isinstance(self.solver_iterations, int) and self.solver_iterations >= 1):
             raise ValueError(f"simulator setting solver_iterations={self.solver_iterations!r} is invalid: "
                              f"allowed an integer >= 1")
@@ -100,6 +118,10 @@ class SimSettings:
         return max(self.contact_timeconst_s, 2 * self.timestep_s)
 
     def replace(self, **changes: Any) -> "SimSettings":
+        """A copy with `changes`; a new cone brings its own impratio unless one is given or this one's
+        was not its cone's default."""
+        if "cone" in changes and "impratio" not in changes and self.impratio == CONE_IMPRATIO[self.cone]:
+            changes["impratio"] = None
         return dataclasses.replace(self, **changes)
 
     def to_dict(self) -> dict[str, Any]:

@@ -156,7 +156,7 @@ def _metavar(o) -> str:
 
 
 def _add_sim_options(p) -> None:
-    from graspgait.models.sim_settings import SimSettings
+    from graspgait.models.sim_settings import CONE_IMPRATIO as CONES, SimSettings
     from graspgait.validate.control import CONTROL_MODES
 
     d = SimSettings()
@@ -172,6 +172,9 @@ def _add_sim_options(p) -> None:
                         f"to 2 timesteps)")
     g.add_argument("--contact-dampratio", type=_number(""), default=d.contact_dampratio, metavar="X",
                    help=f"contact solref damping ratio (default {d.contact_dampratio:g}; 1 is critical damping)")
+    g.add_argument("--cone", choices=CONES, default=d.cone,
+                   help=f"friction cone (default {d.cone}); each gets its own impratio (elliptic 10, pyramidal 1; "
+                        f"docs/physics.md)")
 
 
 def _settings_from_args(a):
@@ -179,7 +182,7 @@ def _settings_from_args(a):
 
     try:
         return SimSettings(timestep_s=a.timestep, contact_timeconst_s=a.contact_timeconst,
-                           contact_dampratio=a.contact_dampratio)
+                           contact_dampratio=a.contact_dampratio, cone=getattr(a, "cone", SimSettings().cone))
     except ValueError as e:
         option = {"timestep_s": "--timestep", "contact_timeconst_s": "--contact-timeconst",
                   "contact_dampratio": "--contact-dampratio"}
@@ -195,6 +198,60 @@ def _add_connect_timeout(p) -> None:
     p.add_argument("--connect-timeout", type=_number(" of seconds"), default=CONNECT_TIMEOUT_S, metavar="S",
                    help=f"with --executor ray --address: give up joining the cluster after S seconds "
                         f"(default {CONNECT_TIMEOUT_S:g})")
+
+
+def _add_controls_parser(sub) -> None:
+    """`graspgait controls`: the plan's replay recipe for anyone's fixed-step simulator."""
+    from pathlib import Path
+
+    from graspgait.models.sim_settings import SimSettings
+
+    d = SimSettings()
+    c = sub.add_parser("controls", help="write a plan's per-step inputs and initial state for your own simulator "
+                                        "(CSV or NPZ)",
+                       description="The recipe graspgait's own replay applies, for any fixed-step simulator: each "
+                                   "step's motor forces by actuator name (the plan's u averaged over the step, the "
+                                   "lift-off steps), then the final grasp held 0.1 s; the initial state by joint "
+                                   "name with the initial penetration (docs/formats.md, \"Executing a plan in your "
+                                   "own simulator\").")
+    c.add_argument("plan", type=Path, metavar="PLAN.json")
+    c.add_argument("--timestep", type=_number(" of seconds"), required=True, metavar="S",
+                   help="your simulator's step, s; the plan's duration must be a whole number of steps")
+    c.add_argument("--out", type=Path, default=Path("controls.csv"), metavar="FILE",
+                   help="where to write the recipe (default controls.csv): FILE.csv or FILE.npz")
+    c.add_argument("--contact-timeconst", type=_number(" of seconds"), default=d.contact_timeconst_s, metavar="S",
+                   help=f"your contact's solref time constant, s, which sets the initial penetration (default "
+                        f"{d.contact_timeconst_s:g}, raised to 2 timesteps as MuJoCo does)")
+    c.add_argument("--contact-dampratio", type=_number(""), default=d.contact_dampratio, metavar="X",
+                   help=f"your contact's solref damping ratio (default {d.contact_dampratio:g})")
+
+
+def do_controls(a) -> int:
+    """Check the plan, the step and --out; write the plan's replay recipe (`Plan.controls`)."""
+    from graspgait.planner.controls import CONTROLS_SUFFIXES, write_controls
+    from graspgait.planner.planfile import PlanFileError, load_plan
+
+    if a.out.suffix.lower() not in CONTROLS_SUFFIXES:
+        raise CliError(f"--out {str(a.out)!r}: a controls file ends in .csv or .npz (e.g. controls.csv)",
+                       EXIT_BAD_INPUT)
+    _check_out_file(a.out)
+    settings = _settings_from_args(a)
+    try:
+        plan = load_plan(a.plan)
+    except PlanFileError as e:
+        raise CliError(str(e), EXIT_BAD_INPUT) from None
+    _replayable(plan, settings)
+    try:
+        c = plan.controls(settings.timestep_s, settings)
+    except ValueError as e:  # a task the MuJoCo model cannot be (tip radius 0)
+        raise CliError(str(e), EXIT_BAD_INPUT) from None
+    write_controls(c, a.out)
+    lifts = ", ".join(f"finger {int(c.liftoff_finger[k])} at {c.time_s[k]:.4f} s"
+                      for k in c.liftoff_finger.nonzero()[0]) or "none"
+    print(f"controls: {len(c.time_s)} steps of {c.timestep_s:g} s (plan {c.duration_s:g} s, then the grasp held); "
+          f"lift-off steps {lifts}; initial penetration "
+          + ", ".join(f"{d * 1e6:.3g} µm" for d in c.initial_penetration_m) + f" -> {a.out}")
+    return EXIT_OK
 
 
 def build_parser():
@@ -214,6 +271,7 @@ def build_parser():
     s.add_argument("--spawn", action="store_true", help="open a Rerun viewer on the recording if possible")
     s.add_argument("--video", action="store_true", help=_VIDEO_HELP)
     _add_sim_options(s)
+    _add_controls_parser(sub)
     r = sub.add_parser("run", help="plan then simulate (no arguments: the paper's α = 15° task)")
     _add_plan_options(r)
     r.add_argument("--out", type=Path, default=Path("out"), metavar="DIR", help="output folder (default out)")
@@ -1019,6 +1077,8 @@ def _dispatch(argv: list[str] | None) -> int:
         return do_simulate(a.plan, a.out, a.spawn, a.video, a)
     if a.command == "run":
         return do_run(a)
+    if a.command == "controls":
+        return do_controls(a)
     if a.command == "cache":
         return do_cache(a)
     if a.command == "sweep":

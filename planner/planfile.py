@@ -101,6 +101,29 @@ class Plan:
         zoh = name in INPUT_NAMES and self.u_interpolation == "zoh"
         return sample_knots(self.t, self.column(name), t, zoh=zoh)
 
+    def controls(self, timestep_s: float, settings: Any = None) -> Any:
+        """The recipe that executes this plan open loop in a fixed-step simulator of step `timestep_s`:
+        each step's inputs by actuator name (the plan's u averaged over the step; the lift-off steps), the
+        initial state by joint name (with the initial penetration that carries the planned contact force)
+        — exactly what graspgait's own replay applies (`planner.controls`; docs/formats.md, "Executing a
+        plan in your own simulator").
+
+        Args:
+            timestep_s: the simulator's step, s; the duration must be a whole number of steps.
+            settings: the `SimSettings` whose contact softness the initial penetration is found under
+                (default `SimSettings()`; its timestep is replaced by `timestep_s`).
+
+        Returns:
+            a frozen `planner.controls.Controls`.
+
+        Raises:
+            LimitError: the duration is not a whole number of steps, or beyond the memory budget.
+            ValueError: the task cannot be a MuJoCo model (tip radius 0).
+        """
+        from graspgait.planner.controls import plan_controls
+
+        return plan_controls(self, timestep_s, settings)
+
     def __eq__(self, other: object) -> bool:
         if not isinstance(other, Plan):
             return NotImplemented

@@ -17,11 +17,11 @@ from __future__ import annotations
 
 import io
 import json
-import zipfile
 from typing import Callable
 
 import numpy as np
 
+from graspgait.models.files import npz_bytes
 from graspgait.planner.problem import Problem
 from graspgait.planner.status import Transcription
 from graspgait.planner.transcription import NLP
@@ -31,19 +31,6 @@ SNAPSHOT_FORMAT = "graspgait.nlp-snapshot/3"
 _DOC = "document"
 _ARRAYS = {"widx": np.int64, "c": np.float64, "keep": np.bool_, "eq": np.bool_, "tau": np.float64,
            "points": np.int64}
-_ZIP_TIME = (1980, 1, 1, 0, 0, 0)
-
-
-def _npz_bytes(arrays: dict[str, np.ndarray]) -> bytes:
-    """An .npz archive of the arrays (uncompressed, fixed order and timestamps: the same bytes for the
-    same arrays), every one written without pickle."""
-    buf = io.BytesIO()
-    with zipfile.ZipFile(buf, "w", compression=zipfile.ZIP_STORED) as z:
-        for name in sorted(arrays):
-            member = io.BytesIO()
-            np.lib.format.write_array(member, np.ascontiguousarray(arrays[name]), allow_pickle=False)
-            z.writestr(zipfile.ZipInfo(f"{name}.npy", date_time=_ZIP_TIME), member.getvalue())
-    return buf.getvalue()
 
 
 def snapshot(nlp: NLP) -> bytes:
@@ -65,7 +52,7 @@ def snapshot(nlp: NLP) -> bytes:
            "ng": int(nlp.ng), "np": int(nlp.np), "npts": [int(n) for n in nlp.npts],
            "free_final_time": bool(nlp.Tf_idx.size), "groups": groups}
     arrays[_DOC] = np.frombuffer(json.dumps(doc, sort_keys=True).encode(), np.uint8)
-    return _npz_bytes(arrays)
+    return npz_bytes(arrays)
 
 
 def _document(arrays: dict[str, np.ndarray]) -> dict:

@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from graspgait.models import mjcf
+from graspgait.models.mjstate import set_plan_state
 from graspgait.models.sim_settings import SimSettings
 from graspgait.models.task import Task
 from graspgait.validate import bench
@@ -20,7 +21,8 @@ from graspgait.validate.control import (BenchSpec, Control, ControlError, Margin
 from graspgait.validate.metrics import compute_report, planned_events
 from graspgait.validate.perturb import (BENCH, DISTRIBUTIONS, NOMINAL, Distribution, Perturbation, PerturbationError,
                                         resolve_distribution)
-from graspgait.validate.replay import CONTROL_SPEC, ROLLOUT_STATE, _initial_state, control_averages, replay
+from graspgait.planner.controls import control_averages
+from graspgait.validate.replay import CONTROL_SPEC, ROLLOUT_STATE, _initial_state, replay
 
 
 # --- the perturbation and its distributions ---------------------------------------------------------------
@@ -161,8 +163,7 @@ def test_bench_model_is_edited_by_name():
     # the fingers put on the real rim touch it
     data = mujoco.MjData(m)
     x0 = np.asarray([0.0, 0.0, 1.0, 0.3, 0.0, 0.0, 1.0, math.pi + 0.2, 0.0, 0.0])
-    from graspgait.validate.replay import _set_plan_state
-    _set_plan_state(m, data, x0)
+    set_plan_state(m, data, x0)
     mujoco.mj_forward(m, data)
     x = bench.place_on_rim(m, data, x0)
     centre = data.geom("disk").xpos[:2]

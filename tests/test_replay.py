@@ -17,7 +17,8 @@ from graspgait.planner.ocp import Status
 from graspgait.planner.options import PlannerRecord
 from graspgait.planner.planfile import Plan, PlanFileError, save_plan, to_json_dict
 from graspgait.validate import metrics
-from graspgait.validate.replay import ReplayInputError, control_averages, liftoff_step_correction, replay
+from graspgait.planner.controls import control_averages, liftoff_step_correction
+from graspgait.validate.replay import ReplayInputError, replay
 from graspgait.validate.logs import write_logs
 from graspgait.validate.simulate import simulate
 

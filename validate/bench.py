@@ -69,15 +69,6 @@ def place_on_rim(model: mujoco.MjModel, data: mujoco.MjData, x0: np.ndarray) -> 
     return x0
 
 
-def set_motor_lag_state(model: mujoco.MjModel, data: mujoco.MjData, ctrl: np.ndarray) -> None:
-    """Each lagged motor's filter state = its ctrl: the command was held before t = 0, so the replay does
-    not start with a lag transient."""
-    for a in range(model.nu):
-        adr = model.actuator_actadr[a]
-        if adr >= 0:
-            data.act[adr] = ctrl[a]
-
-
 class Readings(NamedTuple):
     """What the controller receives at one tick (noisy; world frame; SI; plain floats).
 

@@ -61,11 +61,12 @@ from graspgait.models.state import (FINGER, FINGERS, PHI, PHI_DOT, R_COLS, THETA
 from graspgait.models.task import Task
 from graspgait.planner.interp import sample_knots
 from graspgait.planner.planfile import Plan
-from graspgait.validate.bench import Sensors, build_model, place_on_rim, set_motor_lag_state
+from graspgait.models.mjstate import seed_penetration, set_motor_lag_state, set_plan_state
+from graspgait.planner.controls import SETTLE_S, control_averages, settle_steps, step_inputs
+from graspgait.validate.bench import Sensors, build_model, place_on_rim
 from graspgait.validate.control import Control, resolve_control
 from graspgait.validate.perturb import Perturbation, perturbed_task
-from graspgait.validate.plansample import (control_averages, hold_controls, liftoff_step_correction,  # noqa: F401
-                                           planned_mode, sample_plan_states)
+from graspgait.validate.plansample import planned_mode, sample_plan_states
 from graspgait.validate.tracking import Controller
 from graspgait.validate.types import ContactEvent, Replay
 
@@ -74,8 +75,6 @@ Progress = Callable[[str], None] | None
 ROLLOUT_STATE = mujoco.mjtState.mjSTATE_FULLPHYSICS  # what rollout starts from (time, qpos, qvel, act, ...)
 CONTROL_SPEC = mujoco.mjtState.mjSTATE_CTRL.value | mujoco.mjtState.mjSTATE_QFRC_APPLIED.value
 """A control row: the motors' ctrl, then the force noise on every dof (qfrc_applied)."""
-SEED_ITERATIONS = 4  # secant steps to find the initial penetration (force is affine in depth: 2 suffice)
-SETTLE_S = 0.1  # s simulated past the plan's end, holding the final grasp, so its last landing is seen
 
 
 class ReplayInputError(ValueError):
@@ -87,11 +86,6 @@ class ReplayDivergedError(RuntimeError):
 
 
 # --- small helpers --------------------------------------------------------------------------------------
-def _sensor(model: mujoco.MjModel, name: str) -> slice:
-    s = model.sensor(name)
-    return slice(int(s.adr[0]), int(s.adr[0] + s.dim[0]))
-
-
 def _check_plan(plan: Plan, model: mujoco.MjModel | None, sim_task: Task | None = None) -> None:
     task = plan.task
     if task.tip_radius_m <= 0:
@@ -111,56 +105,6 @@ def _check_plan(plan: Plan, model: mujoco.MjModel | None, sim_task: Task | None 
             if not math.isclose(got, want_v, rel_tol=1e-9, abs_tol=1e-12):
                 raise ReplayInputError(f"the given model has {name}={got:g} but the plan's task has {want_v:g}; "
                                        f"build the model from the plan's task (models.mjcf.compile_model)")
-
-
-def _set_plan_state(model, data, x0: np.ndarray) -> None:
-    """MuJoCo state from a plan-convention state, through the joints' names."""
-    pos, vel = polar_to_cartesian(x0)
-    mujoco.mj_resetData(model, data)
-    jnt = model.joint("disk_hinge")
-    data.qpos[jnt.qposadr[0]], data.qvel[jnt.dofadr[0]] = x0[PHI], x0[PHI_DOT]
-    for k, i in enumerate(FINGERS):
-        for axis, name in enumerate(("x", "y")):
-            jnt = model.joint(f"finger{i}_{name}")
-            data.qpos[jnt.qposadr[0]], data.qvel[jnt.dofadr[0]] = pos[k, axis], vel[k, axis]
-
-
-def _seed_penetration(model, data, plan: Plan, x0: np.ndarray, u0: np.ndarray) -> np.ndarray:
-    """x0 with each initially pushing finger moved radially in to the depth that carries its planned
-    normal force in MuJoCo's soft contact (secant on depth; the force is affine in depth there)."""
-    x0 = x0.copy()
-    F0 = np.asarray(plan.contact_force[0], float)
-    for i in FINGERS:
-        f = FINGER[i]
-        fn_plan = normal_tangential(x0[f.theta], F0[f.fx], F0[f.fy])[0]
-        if fn_plan <= 0:
-            continue
-        sl = _sensor(model, f"finger{i}_contact")
-        lay = mjcf.contact_sensor_layout()
-        r_touch = x0[f.r]
-
-        def normal_force(depth: float) -> float:
-            x = x0.copy()
-            x[f.r] = r_touch - depth
-            _set_plan_state(model, data, x)
-            data.ctrl[:] = u0
-            set_motor_lag_state(model, data, u0)
-            mujoco.mj_forward(model, data)
-            block = data.sensordata[sl]
-            return float(block[lay["force"]][0]) if block[lay["found"]][0] > 0 else 0.0
-
-        d0, d1 = 0.0, 1e-7
-        f0, f1 = normal_force(d0), normal_force(d1)
-        for _ in range(SEED_ITERATIONS):
-            if f1 == f0:
-                break
-            d_next = d1 + (fn_plan - f1) * (d1 - d0) / (f1 - f0)
-            if d_next <= 0:  # the force near zero depth is the applied push's reaction, not the spring's:
-                d_next = 0.5 * d1  # stay in contact (at depth 0 exactly no contact is found)
-            d0, d1, f0 = d1, d_next, f1
-            f1 = normal_force(d1)
-        x0[f.r] = r_touch - max(d1, 0.0)
-    return x0
 
 
 def contact_events(t: np.ndarray, in_contact: np.ndarray, initial: np.ndarray) -> tuple[ContactEvent, ...]:
@@ -212,11 +156,11 @@ def _initial_state(model, data, plan: Plan, p: Perturbation, ctrl0: np.ndarray) 
     `mj_forward`."""
     x0 = _initial_offsets(np.asarray(plan.x[0], float), p)
     if p.geometry_changed:  # on the real rim, read from the compiled geometry
-        _set_plan_state(model, data, x0)
+        set_plan_state(model, data, x0)
         mujoco.mj_forward(model, data)
         x0 = place_on_rim(model, data, x0)
-    x0 = _seed_penetration(model, data, plan, x0, ctrl0)
-    _set_plan_state(model, data, x0)
+    x0 = seed_penetration(model, data, x0, plan.contact_force[0], ctrl0)
+    set_plan_state(model, data, x0)
     data.ctrl[:] = ctrl0
     set_motor_lag_state(model, data, ctrl0)
     mujoco.mj_forward(model, data)
@@ -266,7 +210,7 @@ def replay(plan: Plan, *, model: mujoco.MjModel | None = None, control: Control 
     p = perturbation or Perturbation()
     dt = float(model.opt.timestep)
     n_steps = replay_steps(plan.task.duration_s, dt)  # whole steps, within the memory budget, before allocating
-    n_settle = int(round(SETTLE_S / dt))
+    n_settle = settle_steps(dt)
     say(f"replaying {n_steps} steps of {dt * 1e3:g} ms in MuJoCo {mujoco.__version__} ({ctl.mode})")
     if ctl.tracking:
         rep = _tracking(plan, model, ctl, p, n_steps, n_settle)
@@ -281,9 +225,8 @@ def _feedforward(plan: Plan, model, p: Perturbation, n_steps: int, n_settle: int
     data = mujoco.MjData(model)
     dt = float(model.opt.timestep)
     n_run = n_steps + 1 + n_settle
-    t = np.arange(n_steps + 1) * dt  # samples t_0 .. t_N; N+1 steps give N+1 sensor rows
-    ctrl = control_averages(plan, t, dt) + liftoff_step_correction(plan, t, dt)
-    u_run = np.vstack([ctrl, np.repeat(hold_controls(plan)[None, :], n_settle, axis=0)])
+    u_run, _ = step_inputs(plan, dt, n_steps, n_settle)  # the recipe (planner.controls)
+    ctrl = u_run[: n_steps + 1]
     ctrl_run = _delayed(mjcf.control_matrix(model, u_run), p.control_delay_steps)
     state0 = _initial_state(model, data, plan, p, ctrl_run[0])
     noise = _motor_noise(plan, p, n_run, np.random.default_rng(p.noise_seed))
@@ -393,7 +336,7 @@ def _replay_from_rows(plan: Plan, model, sens_run: np.ndarray, n_steps: int, u: 
     sens = sens_run[: n_steps + 1]
 
     def col(name):
-        return sens[:, _sensor(model, name)]
+        return sens[:, mjcf.sensor_slice(model, name)]
 
     x_plan = sample_plan_states(plan, t)
     phi, phi_dot = col("disk_angle")[:, 0], col("disk_rate")[:, 0]
@@ -421,7 +364,7 @@ def _replay_from_rows(plan: Plan, model, sens_run: np.ndarray, n_steps: int, u: 
     # very end); every time series stops at the plan's duration
     in_contact_run = np.zeros((len(t_run), 2), bool)
     for k, i in enumerate(FINGERS):
-        c = sens_run[:, _sensor(model, f"finger{i}_contact")]
+        c = sens_run[:, mjcf.sensor_slice(model, f"finger{i}_contact")]
         in_contact_run[:, k] = (c[:, lay["found"]][:, 0] > 0) & (c[:, lay["dist"]][:, 0] < 0)
     events = contact_events(t_run, in_contact_run, initial)
     return Replay(
@@ -447,8 +390,8 @@ def mj_step_rate(model: mujoco.MjModel, n_steps: int = 20000, plan: Plan | None 
         dt = float(model.opt.timestep)
         t = np.arange(n_steps) * dt
         ctrl = mjcf.control_matrix(model, control_averages(plan, t, dt))
-        x0 = _seed_penetration(model, data, plan, np.asarray(plan.x[0], float), ctrl[0])
-        _set_plan_state(model, data, x0)
+        x0 = seed_penetration(model, data, np.asarray(plan.x[0], float), plan.contact_force[0], ctrl[0])
+        set_plan_state(model, data, x0)
     step = mujoco.mj_step
     t0 = time.perf_counter()
     for row in ctrl:

@@ -31,10 +31,11 @@ import math
 import numpy as np
 
 from graspgait.models.state import FINGER, PHI, PHI_DOT
+from graspgait.planner.controls import control_averages, hold_controls
 from graspgait.planner.interp import sample_knots
 from graspgait.planner.planfile import Plan
 from graspgait.validate.control import Control
-from graspgait.validate.plansample import control_averages, hold_controls, sample_plan_states
+from graspgait.validate.plansample import sample_plan_states
 
 HOLD, RELEASE, FREE = 0, 1, 2
 MODE_NAMES = ("hold", "release", "free")
