@@ -76,6 +76,9 @@ class SimSettings:
         integrator: MuJoCo integrator name.
         cone: "elliptic" or "pyramidal".
         solver_iterations, solver_tolerance: the constraint solver's Newton iterations and tolerance.
+        point_tip_radius_m: the radius, m, of the MuJoCo sphere tips a point-finger plan (tip_radius_m = 0,
+            the paper's constraint set) is replayed with, its fingers' centres moved out by it; None (the
+            default): such a plan is refused. Recorded in report.json's "simulator" block when set.
     """
 
     timestep_s: float = TIMESTEP_S
@@ -87,6 +90,7 @@ class SimSettings:
     cone: str = CONE
     solver_iterations: int = SOLVER_ITERATIONS
     solver_tolerance: float = SOLVER_TOLERANCE
+    point_tip_radius_m: float | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "contact_solimp", tuple(float(v) for v in self.contact_solimp))
@@ -108,6 +112,10 @@ class SimSettings:
                              f"pyramid's edges mix the normal direction into the friction, so a ratio > "
                              f"{PYRAMIDAL_IMPRATIO:g} stiffens the normal contact and the fingers chatter; allowed "
                              f"impratio <= {PYRAMIDAL_IMPRATIO:g} (the pyramid's default), or cone='elliptic'")
+        r = self.point_tip_radius_m
+        if r is not None and not (isinstance(r, (int, float)) and not isinstance(r, bool) and math.isfinite(r) and r > 0):
+            raise ValueError(f"simulator setting point_tip_radius_m={r!r} is invalid: allowed a finite number > 0 "
+                             f"(m), e.g. 0.001")
         if not (isinstance(self.solver_iterations, int) and self.solver_iterations >= 1):
             raise ValueError(f"simulator setting solver_iterations={self.solver_iterations!r} is invalid: "
                              f"allowed an integer >= 1")
@@ -127,6 +135,8 @@ class SimSettings:
     def to_dict(self) -> dict[str, Any]:
         """report.json's "simulator" block (docs/formats.md)."""
         d = dataclasses.asdict(self)
+        if self.point_tip_radius_m is None:  # only a point-finger plan's replay has one
+            del d["point_tip_radius_m"]
         d["contact_solimp"] = list(self.contact_solimp)
         d["effective_contact_timeconst_s"] = self.effective_contact_timeconst_s
         return d

@@ -175,6 +175,9 @@ def _add_sim_options(p) -> None:
     g.add_argument("--cone", choices=CONES, default=d.cone,
                    help=f"friction cone (default {d.cone}); each gets its own impratio (elliptic 10, pyramidal 1; "
                         f"docs/physics.md)")
+    g.add_argument("--tip-radius", type=_number(" of metres"), default=None, metavar="M",
+                   help="replay a point-finger plan (--constraints paper, tip radius 0) with MuJoCo sphere tips of "
+                        "this radius, m, e.g. 0.001 (recorded in report.json; docs/physics.md)")
 
 
 def _settings_from_args(a):
@@ -182,10 +185,11 @@ def _settings_from_args(a):
 
     try:
         return SimSettings(timestep_s=a.timestep, contact_timeconst_s=a.contact_timeconst,
-                           contact_dampratio=a.contact_dampratio, cone=getattr(a, "cone", SimSettings().cone))
+                           contact_dampratio=a.contact_dampratio, cone=getattr(a, "cone", SimSettings().cone),
+                           point_tip_radius_m=getattr(a, "tip_radius", None))
     except ValueError as e:
         option = {"timestep_s": "--timestep", "contact_timeconst_s": "--contact-timeconst",
-                  "contact_dampratio": "--contact-dampratio"}
+                  "contact_dampratio": "--contact-dampratio", "point_tip_radius_m": "--tip-radius"}
         text = str(e)
         for field, opt in option.items():
             text = text.replace(f"simulator setting {field}=", f"{opt} ")
@@ -675,6 +679,13 @@ def _replayable(plan, settings) -> None:
         raise CliError(f"plan status is {plan.status.value!r} ({plan.message or 'no message'}): only a solved plan "
                        f"can be replayed; plan again with graspgait plan", EXIT_BAD_INPUT)
     _replay_steps(plan.task.duration_s, f"the plan's duration_s = {plan.task.duration_s!r} s", settings.timestep_s)
+    rho = settings.point_tip_radius_m
+    if rho is not None and plan.task.tip_radius_m > 0:
+        raise CliError(f"--tip-radius is for point-finger plans (tip radius 0, --constraints paper); this plan's tips "
+                       f"have tip_radius_m = {plan.task.tip_radius_m:g} m: leave --tip-radius out", EXIT_BAD_INPUT)
+    if rho is not None and rho >= plan.task.disk_radius_m:
+        raise CliError(f"--tip-radius {rho:g} must be below the disk radius {plan.task.disk_radius_m:g} m, e.g. 0.001",
+                       EXIT_BAD_INPUT)
 
 
 def _check_video() -> None:
@@ -762,8 +773,9 @@ def do_run(a) -> int:
 
     if a.constraints == "paper":
         raise CliError("run: --constraints paper plans the paper's point fingers (r = R), which a MuJoCo "
-                       "sphere cannot represent; reproduce the paper with `graspgait plan --constraints "
-                       "paper`, or simulate the realistic set (the default)", EXIT_BAD_INPUT)
+                       "sphere cannot represent; plan with `graspgait plan --constraints paper --out plan.json`, "
+                       "then replay on small sphere tips: `graspgait simulate plan.json --tip-radius 0.001`",
+                       EXIT_BAD_INPUT)
     _check_out_dir(a.out, OUTPUT_NAMES + ((VIDEO_NAME,) if a.video else ()))
     settings = _settings_from_args(a)
     _check_tracking_step(a.control, settings)

@@ -144,6 +144,20 @@ def step_inputs(plan: Plan, dt: float, n_steps: int, n_settle: int) -> tuple[np.
     return u_run, lift
 
 
+def sphere_tip_plan(plan: Plan, settings: SimSettings | None) -> Plan:
+    """The plan a simulator with sphere tips executes: `plan` itself, or, for a point-finger plan (tip
+    radius 0, the paper's set) with `settings.point_tip_radius_m` = ρ, the same plan on tips of radius ρ:
+    every finger's r moved out by ρ (a touching finger's centre at R + ρ, a free finger's surface gap
+    kept), everything else as planned (the O(ρ/R) change in the fingers' lever arms is not re-planned)."""
+    rho = None if settings is None else settings.point_tip_radius_m
+    if rho is None or plan.task.tip_radius_m > 0:
+        return plan
+    x = np.array(plan.x, float)
+    for i in FINGERS:
+        x[:, FINGER[i].r] += rho
+    return dataclasses.replace(plan, task=plan.task.replace(tip_radius_m=float(rho)), x=x)
+
+
 def settle_steps(dt: float) -> int:
     """Steps of the settling window after the plan's end (`SETTLE_S`)."""
     return int(round(SETTLE_S / dt))
@@ -213,6 +227,7 @@ def plan_controls(plan: Plan, timestep_s: float, settings: SimSettings | None = 
     from graspgait.models.sim_settings import SimSettings
 
     st = (settings or SimSettings()).replace(timestep_s=float(timestep_s))
+    plan = sphere_tip_plan(plan, st)
     n_steps = replay_steps(plan.task.duration_s, st.timestep_s)
     u_run, lift = step_inputs(plan, st.timestep_s, n_steps, settle_steps(st.timestep_s))
     model = mjcf.compile_model(plan.task, st)

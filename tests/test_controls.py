@@ -1,10 +1,12 @@
 """The replay recipe (`Plan.controls`, `graspgait controls`): a plan executed in a simulator graspgait did
 not build, from the written file alone; the recipe is what graspgait's own replay applies; the file
-formats agree with each other and refuse what they cannot be."""
+formats agree with each other and refuse what they cannot be. And the simulator settings a plan meets:
+point fingers on sphere tips of a given radius, each friction cone with its own impratio."""
 
 from __future__ import annotations
 
 import csv
+import dataclasses
 import math
 import subprocess
 import sys
@@ -14,11 +16,12 @@ import mujoco
 import numpy as np
 import pytest
 
-from graspgait.models.sim_settings import SimSettings
-from graspgait.planner.controls import ACTUATOR_NAMES
+from graspgait.models.sim_settings import CONE_IMPRATIO, PYRAMIDAL_IMPRATIO, SimSettings
+from graspgait.models.state import R_COLS
+from graspgait.planner.controls import ACTUATOR_NAMES, sphere_tip_plan
 from graspgait.planner.planfile import save_plan
 from graspgait.validate.metrics import planned_events
-from graspgait.validate.replay import replay
+from graspgait.validate.replay import ReplayInputError, replay
 
 GRASPGAIT = Path(sys.executable).with_name("graspgait")
 OWN_TIMESTEP_S = 0.001
@@ -170,3 +173,27 @@ def test_controls_refuses_bad_input_in_one_line(small_plan, tmp_path, args, word
     assert r.returncode == 2
     assert len(r.stderr.strip().splitlines()) == 1 and words in r.stderr
     assert not (tmp_path / args[-1]).exists()
+
+
+def test_point_finger_plan_replays_on_sphere_tips_of_the_given_radius(small_plan):
+    rho = small_plan.task.tip_radius_m
+    x = np.array(small_plan.x)
+    x[:, R_COLS] -= rho  # the same motion planned for point fingers: touching at r = R
+    point = dataclasses.replace(small_plan, task=small_plan.task.replace(tip_radius_m=0.0), x=x)
+    assert sphere_tip_plan(point, SimSettings()) is point  # no radius given: the replay refuses it (below)
+    back = sphere_tip_plan(point, SimSettings(point_tip_radius_m=rho))
+    assert back.task == small_plan.task and np.array_equal(back.x, small_plan.x)
+    assert sphere_tip_plan(small_plan, SimSettings(point_tip_radius_m=0.001)) is small_plan  # real tips stay
+    with pytest.raises(ReplayInputError, match="--tip-radius"):
+        replay(point)
+    assert SimSettings(point_tip_radius_m=rho).to_dict()["point_tip_radius_m"] == rho  # recorded in report.json
+    assert "point_tip_radius_m" not in SimSettings().to_dict()
+
+
+def test_each_cone_gets_its_own_impratio():
+    assert SimSettings().impratio == CONE_IMPRATIO["elliptic"] > 1  # friction stiffer than the normal: no creep
+    assert SimSettings(cone="pyramidal").impratio == PYRAMIDAL_IMPRATIO == 1.0
+    assert SimSettings().replace(cone="pyramidal").impratio == PYRAMIDAL_IMPRATIO
+    assert SimSettings(impratio=3.0).replace(cone="elliptic").impratio == 3.0  # a given ratio is kept
+    with pytest.raises(ValueError, match="impratio=10.*pyramidal"):
+        SimSettings(cone="pyramidal", impratio=10.0)

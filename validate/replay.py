@@ -62,7 +62,7 @@ from graspgait.models.task import Task
 from graspgait.planner.interp import sample_knots
 from graspgait.planner.planfile import Plan
 from graspgait.models.mjstate import seed_penetration, set_motor_lag_state, set_plan_state
-from graspgait.planner.controls import SETTLE_S, control_averages, settle_steps, step_inputs
+from graspgait.planner.controls import SETTLE_S, control_averages, settle_steps, sphere_tip_plan, step_inputs
 from graspgait.validate.bench import Sensors, build_model, place_on_rim
 from graspgait.validate.control import Control, resolve_control
 from graspgait.validate.perturb import Perturbation, perturbed_task
@@ -90,8 +90,9 @@ def _check_plan(plan: Plan, model: mujoco.MjModel | None, sim_task: Task | None 
     task = plan.task
     if task.tip_radius_m <= 0:
         raise ReplayInputError(
-            f"tip_radius_m={task.tip_radius_m!r}: a point finger cannot be a MuJoCo sphere (radius must be > 0); "
-            f"plan with a small tip radius, e.g. 0.001 m, to approximate the paper's point fingers")
+            f"tip_radius_m={task.tip_radius_m!r}: a point finger (the paper's constraint set) cannot be a MuJoCo "
+            f"sphere; replay it with sphere tips of a small radius: graspgait simulate PLAN --tip-radius 0.001 "
+            f"(SimSettings(point_tip_radius_m=0.001))")
     if model is not None:
         want = sim_task or task
         checks = {
@@ -203,9 +204,10 @@ def replay(plan: Plan, *, model: mujoco.MjModel | None = None, control: Control 
         ReplayDivergedError: the simulation became non-finite or MuJoCo warned.
     """
     say = progress or (lambda msg: None)
+    settings = settings or SimSettings()
+    plan = sphere_tip_plan(plan, settings)  # a point-finger plan on the settings' sphere tips
     _check_plan(plan, None)
     ctl = resolve_control(control, plan)
-    settings = settings or SimSettings()
     model = simulation_model(plan, settings, perturbation, model)
     p = perturbation or Perturbation()
     dt = float(model.opt.timestep)

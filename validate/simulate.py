@@ -9,6 +9,7 @@ from typing import Callable
 import mujoco
 
 from graspgait.models.sim_settings import SimSettings
+from graspgait.planner.controls import sphere_tip_plan
 from graspgait.planner.planfile import Plan, from_json_dict, load_plan, to_json_dict
 from graspgait.validate.control import Control, resolve_control
 from graspgait.validate.metrics import Report, compute_report
@@ -55,8 +56,9 @@ def simulate(plan: Plan | str | os.PathLike, *, model: mujoco.MjModel | None = N
     if not plan.ok:
         raise ReplayInputError(f"plan status is {plan.status.value!r} ({plan.message or 'no message'}): only a "
                                f"solved plan can be replayed")
-    ctl = resolve_control(control, plan)
     settings = settings or SimSettings()
+    plan = sphere_tip_plan(plan, settings)  # what is simulated and scored (docs/physics.md, point fingers)
+    ctl = resolve_control(control, plan)
     say(f"plan: {len(plan.t)} knots, modes {'-'.join(plan.modes)}, "
         f"switches at {', '.join(f'{t:.3f}' for t in plan.switch_times) or 'none'} s")
     rep = replay(plan, model=model, control=ctl, settings=settings, perturbation=perturbation, progress=progress)
