@@ -133,9 +133,19 @@ def _fresh_plan(args: list[str], env: dict) -> float:
     return wall
 
 
+def _await_compiles(folder: Path) -> None:
+    """Wait until no detached compile is under way in the cache folder (`planner.cache`)."""
+    from graspgait.planner import cache
+
+    deadline = time.monotonic() + cache.COMPILE_TIMEOUT_S
+    while cache.background_compiles(folder) and time.monotonic() < deadline:
+        time.sleep(0.2)
+
+
 def bench_process(runs: int = 5, args: tuple[str, ...] = ()) -> dict:
     """`graspgait plan` wall time in fresh processes: the old flat-graph path (no disk cache), a cold
-    cache (the transcription and the compile included), a warm one (transcription snapshot and kernels
+    cache (the transcription included; the compile runs detached and is waited for before the warm
+    run), a warm one (transcription snapshot and kernels
     on disk), and the kernels without a compiler (snapshot on disk); runs interleaved."""
     with tempfile.TemporaryDirectory() as cache_dir:
         base = {"GRASPGAIT_CACHE": cache_dir}
@@ -146,6 +156,7 @@ def bench_process(runs: int = 5, args: tuple[str, ...] = ()) -> dict:
             for f in Path(cache_dir).iterdir():
                 f.unlink()
             cold.append(_fresh_plan(list(args), base))
+            _await_compiles(Path(cache_dir))  # the cold plan's detached compile fills the cache for the warm one
             warm.append(_fresh_plan(list(args), base))
             flat.append(_fresh_plan(list(args), old))
             uncompiled.append(_fresh_plan(list(args), nocc))

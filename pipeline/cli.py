@@ -16,6 +16,10 @@ from __future__ import annotations
 import argparse
 import os
 import sys
+import time
+
+_STARTED_S = time.monotonic()
+"""When the command began (this module is the console script's first import after its signal handlers)."""
 
 from graspgait.models.literals import parse_decimal, parse_integer
 from graspgait.pipeline.signals import INTERRUPTED_LINE, SIGNALS, write_line
@@ -595,7 +599,8 @@ def _plan_line(p, out_path) -> str:
     line = (f"plan: {s['status']} in {s['solve_time_s']:.3f} s ({s['iterations']} iterations, {s['name']}); "
             f"modes {'-'.join(p.modes)}; switch times {sw}; cost {p.cost:.6g} N²s; "
             f"max violation {p.max_violation:.1e}{_defect_text(p)}"
-            + (f" -> {out_path}" if out_path is not None else ""))
+            + (f" -> {out_path}" if out_path is not None else "")
+            + f"; {time.monotonic() - _STARTED_S:.1f} s wall")
     if p.sensitivity:
         line += "\nsensitivity dJ/d(task field), N²s per unit: " + ", ".join(
             f"{k} {v:+.4g}" for k, v in p.sensitivity.items())
@@ -704,7 +709,7 @@ def _video_progress(done: int, total: int) -> None:
         print(f"\rvideo: {done}/{total} frames", end=end, file=sys.stderr, flush=True)
 
 
-def _write_outputs(report, out_dir, spawn: bool, plan_line: str | None = None, video: bool = False) -> int:
+def _write_outputs(report, out_dir, spawn: bool, plan_line=None, video: bool = False) -> int:
     """Write the command's files into out_dir as one set (`models.files.OutputSet`): staged, then moved
     into place together once every one is written; on an error or an interrupt nothing of them remains and
     out_dir holds what it held before. A replay.mp4 of an earlier run that this one does not make goes with
@@ -734,8 +739,8 @@ def _write_outputs(report, out_dir, spawn: bool, plan_line: str | None = None, v
                 raise CliError(str(e), EXIT_BAD_INPUT) from None
         SIGNALS.check()
     paths = {k: Path(out_dir) / v.name for k, v in staged.items()}
-    if plan_line is not None:
-        print(plan_line)
+    if plan_line is not None:  # a callable: the line says how long the whole command took
+        print(plan_line() if callable(plan_line) else plan_line)
     print(summary_table(report))
     print(f"report: {paths['report']}")
     for line in open_instructions(paths):
@@ -787,7 +792,8 @@ def do_run(a) -> int:
     p = _plan(a, task, options)
     _replayable(p, settings)
     report = _simulate(p, a.control, settings)
-    return _write_outputs(report, a.out, a.spawn, plan_line=_plan_line(p, Path(a.out) / "plan.json"), video=a.video)
+    return _write_outputs(report, a.out, a.spawn, plan_line=lambda: _plan_line(p, Path(a.out) / "plan.json"),
+                          video=a.video)
 
 
 def do_bench(a) -> int:

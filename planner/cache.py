@@ -24,6 +24,17 @@ Trust (docs/formats.md, "The compiled-kernel cache"):
 - A compile builds in ``.build-<host>-<pid>-<random>``; one killed on the way (kill -9) is removed by the
   next process that uses the cache (its process is gone, or it is older than a compile may take).
 
+A structure's first plan does not wait for its compile (``GRASPGAIT_COMPILE`` unset or ``background``):
+it solves with the uncompiled kernels (the same plan, to the bit) while a detached copy of this process
+(`os.fork`, then its own session, lowest priority, no terminal, stdio on /dev/null) compiles them into
+the cache for the next plan, through the same path a waited-for compile takes: a build folder of its own,
+the record (with the library's SHA-256) written before the library is renamed into place, so a reader sees
+either no library or a complete, recorded one. A lock file ``.compiling-<key>`` (created exclusively,
+naming the compiler's host and process) keeps a second one of the same key from starting; a killed one
+leaves a lock whose process is gone (or older than a compile may take), which the next process removes.
+``GRASPGAIT_COMPILE=1`` (or ``wait``) compiles before solving, showing its progress against an estimate;
+where `os.fork` is missing (Windows) the compile is waited for.
+
 Where: ``$GRASPGAIT_CACHE`` if set (an empty value is an error), else the platform's cache folder
 (``$XDG_CACHE_HOME/graspgait`` or ``~/.cache/graspgait`` on Linux, ``~/Library/Caches/graspgait`` on
 macOS, ``%LOCALAPPDATA%\\graspgait\\Cache`` on Windows). Writes are atomic (a temporary file, then a
@@ -60,6 +71,11 @@ CFLAGS = ("-O2", "-fPIC", "-shared")
 FUNCTIONS = ("gg_nlp", "gg_grad_f", "gg_jac_g", "gg_hess_l", "adj1_gg_nlp")
 """The functions a library holds (`NLP._assemble`)."""
 COMPILE_TIMEOUT_S = 600
+COMPILE_ESTIMATE_S_PER_VARIABLE = 0.006
+"""A compile's expected seconds per NLP variable before the cache has timed one (the default structure's
+3582 variables: 12-21 s with gcc -O2 on 2 cores, 34 s on 2 cores under a load of 8); later estimates
+scale the compiles the cache recorded."""
+PROGRESS_EVERY_S = 5.0  # a waited-for compile says how far it is this often
 STALE_AFTER_S = 2 * COMPILE_TIMEOUT_S
 """A build folder or temporary file older than this is left over from a process that died (a compile
 is stopped after COMPILE_TIMEOUT_S), whatever its process id says."""
@@ -81,7 +97,8 @@ _LIB_RECORD_RE = re.compile(r"^[0-9a-f]{32}\.json$")
 _SNAP_RE = re.compile(r"^t[0-9a-f]{31}\.npz$")
 _SNAP_RECORD_RE = re.compile(r"^t[0-9a-f]{31}\.json$")
 _LEGACY_SNAP_RE = re.compile(r"^t[0-9a-f]{31}\.nlp$")
-_ENTRY_RES = (_LIB_RE, _LIB_RECORD_RE, _SNAP_RE, _SNAP_RECORD_RE, _LEGACY_SNAP_RE)
+_LOCK_RE = re.compile(r"^\.compiling-(?P<key>[0-9a-f]{32})$")  # a compile under way (`_take_lock`)
+_ENTRY_RES = (_LIB_RE, _LIB_RECORD_RE, _SNAP_RE, _SNAP_RECORD_RE, _LEGACY_SNAP_RE, _LOCK_RE)
 _TEMP_RE = re.compile(r"^\.(?P<name>[^/]+)\.[0-9a-f]{12}\.tmp$")  # models.files.atomic_path
 _LIB_TEMP_RE = re.compile(r"^\.[0-9a-f]{32}\.[0-9a-f]{12}" + re.escape(_SUFFIX) + "$")  # a compile's last step
 _BUILD_RE = re.compile(r"^\.build-(?:(?P<host>[0-9a-f]{8})-(?P<pid>[0-9]{1,10})-)?[a-z0-9_]{8}$")
@@ -293,6 +310,8 @@ def _alive(pid: int) -> bool:
         return False
     except (PermissionError, OverflowError, ValueError):
         return True
+    with contextlib.suppress(OSError, IndexError):  # a zombie (killed, not yet reaped) runs no more
+        return open(f"/proc/{pid}/stat").read().rsplit(")", 1)[1].split()[0] != "Z"
     return True
 
 
@@ -319,6 +338,10 @@ def clean_stale(folder: Path) -> int:
             if old or dead:
                 shutil.rmtree(path, ignore_errors=True)
                 n += 1
+        elif _LOCK_RE.match(name) and stat.S_ISREG(st.st_mode) and (old or _lock_dead(path, host)):
+            with contextlib.suppress(OSError):
+                os.unlink(path)
+                n += 1
         elif (_TEMP_RE.match(name) or _LIB_TEMP_RE.match(name)) and stat.S_ISREG(st.st_mode) and old:
             with contextlib.suppress(OSError):
                 os.unlink(path)
@@ -332,6 +355,15 @@ def compile_enabled(flag: bool | None = None) -> bool:
     if flag is not None:
         return bool(flag)
     return os.environ.get("GRASPGAIT_COMPILE", "1").strip().lower() not in _OFF
+
+
+def compile_mode() -> str:
+    """GRASPGAIT_COMPILE as a mode: "off" (0, no, false, off), "background" (unset or background: solve
+    uncompiled now, compile for the next plan) or "wait" (anything else, e.g. 1: compile, then solve)."""
+    v = os.environ.get("GRASPGAIT_COMPILE", "background").strip().lower()
+    if v in _OFF:
+        return "off"
+    return "background" if v == "background" else "wait"
 
 
 def compiler() -> str | None:
@@ -420,19 +452,23 @@ def _verified_library(key: str, folder: Path) -> Path | None:
 
 
 def load_or_compile(nlp_key: str, assemble: Callable[[], dict], progress: Callable[[str], None] | None = None,
-                    describe: dict | None = None) -> tuple[dict | None, str]:
-    """The NLP's compiled functions: from the cache, else compiled now (and cached), else None.
+                    describe: dict | None = None, wait: bool = True) -> tuple[dict | None, str]:
+    """The NLP's compiled functions: from the cache, else compiled now (and cached), else None; or, when
+    not `wait`, the uncompiled functions while a detached process compiles them for the next plan.
 
     Args:
         nlp_key: `NLP.key`.
         assemble: builds the functions to compile (`NLP._assemble`), called only on a cache miss; what it
             raises propagates (it is not a compiler failure).
-        progress: told, in one line, when a compile starts (it takes seconds).
+        progress: told when a compile starts (with its estimate) and, while one is waited for, how far it is.
         describe: a readable summary of the structure, stored beside the library.
+        wait: compile before returning (True), or return the uncompiled functions and compile in the
+            background (where `os.fork` exists; module docstring).
 
     Returns:
-        (functions or None, event): event is "hit", "compiled", "no-compiler", "no-cache" (the folder
-        cannot be trusted) or "failed: ...".
+        (functions or None, event): event is "hit", "compiled", "background" (the functions are the
+        uncompiled ones; a detached compile started), "compiling" (uncompiled; one of the same key is
+        under way), "no-compiler", "no-cache" (the folder cannot be trusted) or "failed: ...".
     """
     folder = trusted_dir()
     if folder is None:
@@ -445,49 +481,191 @@ def load_or_compile(nlp_key: str, assemble: Callable[[], dict], progress: Callab
         except Exception as e:  # verified yet not loadable (another CasADi build): compile it again
             log.warning("cached kernel library %s cannot be loaded (%s); compiling it again", lib,
                         str(e).splitlines()[0] if str(e) else type(e).__name__)
-    lib = folder / f"{key}{_SUFFIX}"
     cc = compiler()
     if cc is None:
         log.info("no C compiler found: using the uncompiled planner kernels")
         return None, "no-compiler"
+    fns = assemble()
+    say = progress or (lambda _m: None)
+    estimate = compile_estimate_s(folder, (describe or {}).get("n_variables"))
+    if not wait and hasattr(os, "fork"):
+        if not _take_lock(folder / f".compiling-{key}"):  # taken here, so no second one starts meanwhile
+            return fns, "compiling"
+        _compile_detached(folder, key, nlp_key, fns, cc, describe)
+        say(f"solving with the uncompiled kernels; compiling them for the next plan of this structure in the "
+            f"background ({Path(cc).name}, about {estimate:.0f} s; cached in {folder})")
+        return fns, "background"
+    say(f"compiling the planner's kernels for this problem structure with {Path(cc).name} "
+        f"(once, about {estimate:.0f} s; cached in {folder})")
+    try:
+        _compile_into(folder, key, nlp_key, fns, cc, describe, say, estimate)
+        return _load(folder / f"{key}{_SUFFIX}"), "compiled"
+    except Exception as e:  # no working compiler after all: the uncompiled kernels do the same work
+        log.warning("compiling the planner kernels failed (%s); using the uncompiled kernels",
+                    str(e).splitlines()[0] if str(e) else type(e).__name__)
+        return None, f"failed: {str(e).splitlines()[0][:200] if str(e) else type(e).__name__}"
+
+
+def compile_estimate_s(folder: Path, n_variables: int | None) -> float:
+    """Expected seconds of a compile of an NLP of `n_variables`: the recorded compiles' seconds per
+    variable (their median) times it, else `COMPILE_ESTIMATE_S_PER_VARIABLE`'s."""
+    rates = []
+    for path in folder.glob("*.json"):
+        if not _LIB_RECORD_RE.match(path.name):
+            continue
+        with contextlib.suppress(OSError, ValueError):
+            rec = _read_record(path, LIBRARY_RECORD)
+            nv = (rec.get("structure") or {}).get("n_variables")
+            if isinstance(nv, int) and nv > 0 and isinstance(rec.get("compile_s"), (int, float)):
+                rates.append(rec["compile_s"] / nv)
+    rate = sorted(rates)[len(rates) // 2] if rates else COMPILE_ESTIMATE_S_PER_VARIABLE
+    return rate * (n_variables or 0)
+
+
+def _compile_into(folder: Path, key: str, nlp_key: str, fns: dict, cc: str, describe: dict | None,
+                  say: Callable[[str], None] = lambda _m: None, estimate_s: float = 0.0) -> None:
+    """Generate C for `fns`, compile it in a build folder of this process and put the library and its
+    record into the cache: the record first, then the library by one rename, so a reader finds no library
+    or a complete, recorded one. Progress (`say`) every PROGRESS_EVERY_S while the compiler runs."""
     import secrets  # only a compile needs these (a cache hit stays light)
     import subprocess
     import tempfile
 
-    fns = assemble()
-    say = progress or (lambda _m: None)
-    say(f"compiling the planner's kernels for this problem structure with {Path(cc).name} "
-        f"(once, a few seconds; cached in {folder})")
+    lib = folder / f"{key}{_SUFFIX}"
     t0 = time.perf_counter()
-    try:
-        with tempfile.TemporaryDirectory(dir=folder, prefix=_build_prefix()) as tmp:
-            cg = ca.CodeGenerator(f"k{key}.c")
-            for name in FUNCTIONS:
-                cg.add(fns[name])
-            cg.generate(tmp + os.sep)
-            src = Path(tmp) / f"k{key}.c"
-            out = Path(tmp) / f"k{key}{_SUFFIX}"
-            r = subprocess.run([cc, *CFLAGS, "-o", str(out), str(src), "-lm"], capture_output=True, text=True,
-                               timeout=COMPILE_TIMEOUT_S)
-            if r.returncode != 0:
-                raise RuntimeError(f"{Path(cc).name} exited {r.returncode}: {r.stderr.strip()[-300:]}")
-            data = out.read_bytes()
-            os.chmod(out, 0o700)
-            # a unique name beside the target, then one rename: readers see no half-written library
-            final_tmp = folder / f".{key}.{secrets.token_hex(6)}{_SUFFIX}"
-            shutil.move(str(out), final_tmp)
-            os.replace(final_tmp, lib)
+    with tempfile.TemporaryDirectory(dir=folder, prefix=_build_prefix()) as tmp:
+        cg = ca.CodeGenerator(f"k{key}.c")
+        for name in FUNCTIONS:
+            cg.add(fns[name])
+        cg.generate(tmp + os.sep)
+        src = Path(tmp) / f"k{key}.c"
+        out = Path(tmp) / f"k{key}{_SUFFIX}"
+        with subprocess.Popen([cc, *CFLAGS, "-o", str(out), str(src), "-lm"], stdout=subprocess.DEVNULL,
+                              stderr=subprocess.PIPE, text=True) as proc:
+            while True:
+                try:
+                    _, err = proc.communicate(timeout=PROGRESS_EVERY_S)
+                    break
+                except subprocess.TimeoutExpired:
+                    done = time.perf_counter() - t0
+                    if done > COMPILE_TIMEOUT_S:
+                        proc.kill()
+                        raise RuntimeError(f"{Path(cc).name} took more than {COMPILE_TIMEOUT_S} s") from None
+                    say(f"  compiling: {done:.0f} s of about {estimate_s:.0f} s")
+        if proc.returncode != 0:
+            raise RuntimeError(f"{Path(cc).name} exited {proc.returncode}: {(err or '').strip()[-300:]}")
+        data = out.read_bytes()
+        os.chmod(out, 0o700)
         compile_s = time.perf_counter() - t0
         record = {"format": LIBRARY_RECORD, "key": key, "nlp_key": nlp_key, "code_version": CODE_VERSION,
                   "casadi": ca.__version__, "compiler": Path(cc).name, "cflags": list(CFLAGS),
                   "compile_s": round(compile_s, 3), "created_unix_s": int(time.time()), "bytes": len(data),
                   "sha256": _sha256(data), "structure": describe or {}}
         atomic_write_text(folder / f"{key}.json", _record_text(record))
-        return _load(lib), "compiled"
-    except Exception as e:  # no working compiler after all: the uncompiled kernels do the same work
-        log.warning("compiling the planner kernels failed (%s); using the uncompiled kernels",
-                    str(e).splitlines()[0] if str(e) else type(e).__name__)
-        return None, f"failed: {str(e).splitlines()[0][:200] if str(e) else type(e).__name__}"
+        # a unique name beside the target, then one rename: readers see no half-written library
+        final_tmp = folder / f".{key}.{secrets.token_hex(6)}{_SUFFIX}"
+        shutil.move(str(out), final_tmp)
+        os.replace(final_tmp, lib)
+
+
+# --- the detached compile ----------------------------------------------------------------------------------
+def _lock_owner(path: Path) -> tuple[str, int] | None:
+    """(host hash, pid) a compile lock names, or None (unreadable, not ours, not a lock)."""
+    try:
+        doc = json.loads(_read_entry(path, 4096).decode("utf-8"))
+        return str(doc["host"]), int(doc["pid"])
+    except (OSError, ValueError, KeyError, TypeError, UnicodeDecodeError):
+        return None
+
+
+def _lock_dead(path: Path, host: str) -> bool:
+    """Whether the compile a lock names is gone: a process of this host that no longer runs."""
+    owner = _lock_owner(path)
+    return owner is None or (owner[0] == host and not _alive(owner[1]))
+
+
+def _lock_live(path: Path) -> bool:
+    """Whether a compile of this lock's key is under way (the lock exists, is recent and its process runs)."""
+    try:
+        st = os.lstat(path)
+    except OSError:
+        return False
+    host = _build_prefix().split("-")[1]
+    return time.time() - st.st_mtime <= STALE_AFTER_S and not _lock_dead(path, host)
+
+
+def _lock_text() -> str:
+    return json.dumps({"host": _build_prefix().split("-")[1], "pid": os.getpid(), "created_unix_s": int(time.time())})
+
+
+def _take_lock(path: Path) -> bool:
+    """Create the compile lock exclusively, naming this process; a stale one is replaced (once)."""
+    doc = _lock_text()
+    for _ in range(2):
+        try:
+            fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+        except FileExistsError:
+            if _lock_live(path):
+                return False
+            with contextlib.suppress(OSError):
+                os.unlink(path)
+            continue
+        with os.fdopen(fd, "w") as f:
+            f.write(doc)
+        return True
+    return False
+
+
+def background_compiles(folder: Path | None = None) -> list[str]:
+    """Keys of the compiles under way in the cache folder (their locks are live)."""
+    folder = folder or trusted_dir(create=False)
+    if folder is None:
+        return []
+    with contextlib.suppress(OSError):
+        return sorted(m.group("key") for name in os.listdir(folder) if (m := _LOCK_RE.match(name))
+                      and _lock_live(folder / name))
+    return []
+
+
+def _compile_detached(folder: Path, key: str, nlp_key: str, fns: dict, cc: str, describe: dict | None) -> None:
+    """Fork a detached compiler of `fns` (double fork: it belongs to no one's session and is reaped by
+    init) and return at once; the caller solves meanwhile."""
+    pid = os.fork()
+    if pid:  # this process: the first child exits as soon as it forked the compiler
+        os.waitpid(pid, 0)
+        return
+    try:
+        os.setsid()  # no controlling terminal: a Ctrl-C or hang-up of the caller's terminal is not its
+        if os.fork() == 0:
+            _detached_compile(folder, key, nlp_key, fns, cc, describe)
+    finally:
+        os._exit(0)  # never the caller's atexit handlers, buffers or teardown
+
+
+def _detached_compile(folder: Path, key: str, nlp_key: str, fns: dict, cc: str, describe: dict | None) -> None:
+    """The detached compiler's work: claim the key's lock (the caller took it), compile into the cache
+    unless the library appeared meanwhile, drop the lock. Silent: stdio is /dev/null."""
+    import signal
+
+    for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
+        signal.signal(sig, signal.SIG_DFL)  # the caller's handlers (graceful exits) are not this process's
+    null = os.open(os.devnull, os.O_RDWR)
+    for fd in (0, 1, 2):
+        os.dup2(null, fd)
+    os.closerange(3, 65536)  # nothing of the caller's stays open here (pipes its reader waits on, files)
+    logging.disable(logging.CRITICAL)
+    with contextlib.suppress(OSError):
+        os.nice(19)  # the caller's solve comes first
+    lock = folder / f".compiling-{key}"
+    try:
+        atomic_write_text(lock, _lock_text())  # the lock now names this process (a kill leaves it stale)
+        if _verified_library(key, folder) is None:
+            _compile_into(folder, key, nlp_key, fns, cc, describe)
+    except Exception:  # the next plan compiles it (or runs uncompiled): nothing to tell anyone here
+        pass
+    finally:
+        with contextlib.suppress(OSError):
+            os.unlink(lock)
 
 
 # --- what it holds, and emptying it ------------------------------------------------------------------------

@@ -878,15 +878,18 @@ class NLP:
     def _load_functions(self, cache) -> dict:
         fns = None
         if cache.compile_enabled(self._compile) and (self._compile or self.nw >= COMPILE_MIN_VARIABLES):
+            # an explicit compile=True (or GRASPGAIT_COMPILE=1) waits for it; by default the first plan of a
+            # structure solves uncompiled while the compile runs for the next (planner.cache)
+            wait = self._compile is True or cache.compile_mode() == "wait"
             fns, self.cache_event = cache.load_or_compile(self.key, self._assemble, self._progress,
-                                                          describe=self.describe())
+                                                          describe=self.describe(), wait=wait)
             f = fns and fns["gg_nlp"]
             if f is not None and (f.size1_in(0), f.size1_in(1), f.size1_out(1)) != (self.nw, self.np, self.ng):
                 log.warning("the cached kernel library of this NLP has %d variables, %d parameters and %d rows, "
                             "not %d, %d and %d; using the uncompiled kernels", f.size1_in(0), f.size1_in(1),
                             f.size1_out(1), self.nw, self.np, self.ng)
                 fns, self.cache_event = None, "mismatch"
-            self.compiled = fns is not None
+            self.compiled = self.cache_event in ("hit", "compiled")
         if fns is None:
             fns = self._assemble()
         return fns

@@ -234,3 +234,85 @@ def test_cache_folder_follows_the_environment(monkeypatch, tmp_path):
     monkeypatch.setenv("GRASPGAIT_COMPILE", "0")
     assert not cache.compile_enabled()
     assert cache.compile_enabled(True)
+
+
+# --- the detached compile (the first plan of a structure does not wait for it) --------------------------------
+def _settled(folder: Path) -> list[str]:
+    """The folder's names once no compile is under way in it (polled up to the compile timeout)."""
+    import time
+
+    deadline = time.monotonic() + cache.COMPILE_TIMEOUT_S
+    while cache.background_compiles(folder) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    return sorted(os.listdir(folder))
+
+
+def test_first_plan_solves_uncompiled_while_a_detached_compile_fills_the_cache(tmp_path, monkeypatch):
+    if cache.compiler() is None:
+        pytest.skip("no C compiler here: nothing to compile in the background")
+    monkeypatch.setenv("GRASPGAIT_CACHE", str(tmp_path))
+    monkeypatch.delenv("GRASPGAIT_COMPILE")  # the default: compile in the background
+    said: list[str] = []
+    clear_solver_cache()
+    first = plan_grasp_gait(Task(), SMALL, progress=said.append)
+    nlp = transcribed(Task(), SMALL)[0]
+    assert nlp.cache_event == "background" and not nlp.compiled
+    assert any("background" in m and "about" in m for m in said), said  # says what happens, with an estimate
+    key = cache.library_key(nlp.key)
+    names = _settled(tmp_path)
+    # nothing partial is left: the library, its record and the snapshot's two files
+    assert names == sorted([f"{key}.json", f"{key}.so"] + [p.name for p in tmp_path.glob("t*")]), names
+    assert cache._verified_library(key, tmp_path) is not None  # its bytes match the recorded SHA-256
+    clear_solver_cache()
+    second = plan_grasp_gait(Task(), SMALL)
+    assert transcribed(Task(), SMALL)[0].cache_event == "hit"
+    assert json.dumps(_timeless(first)) == json.dumps(_timeless(second))  # the same plan, compiled or not
+    clear_solver_cache()
+
+
+def test_a_structure_compiles_once_while_its_compile_is_under_way(tmp_path, monkeypatch):
+    if cache.compiler() is None:
+        pytest.skip("no C compiler here: nothing to compile in the background")
+    monkeypatch.setenv("GRASPGAIT_CACHE", str(tmp_path))
+    monkeypatch.setenv("GRASPGAIT_COMPILE", "0")
+    clear_solver_cache()
+    nlp = transcribed(Task(), SMALL)[0]  # the NLP only (uncompiled)
+    events = [cache.load_or_compile(nlp.key, nlp._assemble, describe=nlp.describe(), wait=False)[1]
+              for _ in range(3)]
+    assert events == ["background", "compiling", "compiling"]
+    _settled(tmp_path)
+    assert cache.load_or_compile(nlp.key, nlp._assemble, wait=False)[1] == "hit"
+    records = [p for p in tmp_path.glob("*.json") if not p.name.startswith("t")]
+    assert len(records) == 1  # one library of the key, compiled once
+    clear_solver_cache()
+
+
+def test_a_killed_detached_compile_leaves_nothing_that_is_used(tmp_path, monkeypatch):
+    import signal
+    import time
+
+    if cache.compiler() is None:
+        pytest.skip("no C compiler here: nothing to compile in the background")
+    monkeypatch.setenv("GRASPGAIT_CACHE", str(tmp_path))
+    monkeypatch.setenv("GRASPGAIT_COMPILE", "0")
+    clear_solver_cache()
+    nlp = transcribed(Task(), SMALL)[0]
+    key = cache.library_key(nlp.key)
+    assert cache.load_or_compile(nlp.key, nlp._assemble, wait=False)[1] == "background"
+    lock = tmp_path / f".compiling-{key}"
+    deadline = time.monotonic() + 60
+    while cache._lock_owner(lock) in (None, (cache._build_prefix().split("-")[1], os.getpid())):
+        assert time.monotonic() < deadline, "the detached compiler never claimed its lock"
+        time.sleep(0.01)
+    os.kill(cache._lock_owner(lock)[1], signal.SIGKILL)  # mid-compile (its code generation or gcc)
+    time.sleep(0.5)
+    lib = tmp_path / f"{key}.so"
+    assert not lib.exists() or cache._verified_library(key, tmp_path) is not None  # none, or a recorded one
+    assert cache.background_compiles(tmp_path) == []  # its lock names a process that is gone
+    assert cache.clean_stale(tmp_path) >= 1  # the lock (and its build folder) go
+    assert not [n for n in os.listdir(tmp_path) if n.startswith(".")]
+    # and the next compile of the key starts afresh
+    assert cache.load_or_compile(nlp.key, nlp._assemble, wait=False)[1] in ("background", "hit")
+    _settled(tmp_path)
+    assert cache._verified_library(key, tmp_path) is not None
+    clear_solver_cache()

@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from graspgait.models.files import npz_bytes
 from graspgait.models.task import Task
 from graspgait.planner import cache, reuse, snapshot
 from graspgait.planner.grasp import PlannerOptions, plan_grasp_gait, structure_key, transcribed
@@ -130,7 +131,7 @@ def _rewrite_npz(path: Path, change) -> None:
     with np.load(path, allow_pickle=False) as z:
         arrays = {n: z[n].copy() for n in z.files}
     change(arrays)
-    path.write_bytes(snapshot._npz_bytes(arrays))
+    path.write_bytes(npz_bytes(arrays))
 
 
 def _widen_bounds(folder, snap, lib):
