@@ -232,6 +232,8 @@ def _add_controls_parser(sub) -> None:
                         f"{d.contact_timeconst_s:g}, raised to 2 timesteps as MuJoCo does)")
     c.add_argument("--contact-dampratio", type=_number(""), default=d.contact_dampratio, metavar="X",
                    help=f"your contact's solref damping ratio (default {d.contact_dampratio:g})")
+    c.add_argument("--tip-radius", type=_number(" of metres"), default=None, metavar="M",
+                   help="for a point-finger plan (--constraints paper): the sphere tips it is executed with, m")
 
 
 def do_controls(a) -> int:
@@ -249,6 +251,9 @@ def do_controls(a) -> int:
     except PlanFileError as e:
         raise CliError(str(e), EXIT_BAD_INPUT) from None
     _replayable(plan, settings)
+    if plan.task.tip_radius_m <= 0 and settings.point_tip_radius_m is None:
+        raise CliError("the plan has point fingers (tip radius 0, --constraints paper), which no simulator contact "
+                       "represents: give the sphere tips to execute it with, e.g. --tip-radius 0.001", EXIT_BAD_INPUT)
     try:
         c = plan.controls(settings.timestep_s, settings)
     except ValueError as e:  # a task the MuJoCo model cannot be (tip radius 0)
