@@ -16,6 +16,10 @@ from __future__ import annotations
 import argparse
 import os
 import sys
+import time
+
+_STARTED_S = time.monotonic()
+"""When the command began (this module is the console script's first import after its signal handlers)."""
 
 from graspgait.models.literals import parse_decimal, parse_integer
 from graspgait.models.literals import plural
@@ -158,7 +162,7 @@ def _metavar(o) -> str:
 
 
 def _add_sim_options(p) -> None:
-    from graspgait.models.sim_settings import SimSettings
+    from graspgait.models.sim_settings import CONE_IMPRATIO as CONES, SimSettings
     from graspgait.validate.control import CONTROL_MODES
 
     d = SimSettings()
@@ -174,6 +178,12 @@ def _add_sim_options(p) -> None:
                         f"to 2 timesteps)")
     g.add_argument("--contact-dampratio", type=_number(""), default=d.contact_dampratio, metavar="X",
                    help=f"contact solref damping ratio (default {d.contact_dampratio:g}; 1 is critical damping)")
+    g.add_argument("--cone", choices=CONES, default=d.cone,
+                   help=f"friction cone (default {d.cone}); each gets its own impratio (elliptic 10, pyramidal 1; "
+                        f"docs/physics.md)")
+    g.add_argument("--tip-radius", type=_number(" of metres"), default=None, metavar="M",
+                   help="replay a point-finger plan (--constraints paper, tip radius 0) with MuJoCo sphere tips of "
+                        "this radius, m, e.g. 0.001 (recorded in report.json; docs/physics.md)")
 
 
 def _settings_from_args(a):
@@ -181,10 +191,11 @@ def _settings_from_args(a):
 
     try:
         return SimSettings(timestep_s=a.timestep, contact_timeconst_s=a.contact_timeconst,
-                           contact_dampratio=a.contact_dampratio)
+                           contact_dampratio=a.contact_dampratio, cone=getattr(a, "cone", SimSettings().cone),
+                           point_tip_radius_m=getattr(a, "tip_radius", None))
     except ValueError as e:
         option = {"timestep_s": "--timestep", "contact_timeconst_s": "--contact-timeconst",
-                  "contact_dampratio": "--contact-dampratio"}
+                  "contact_dampratio": "--contact-dampratio", "point_tip_radius_m": "--tip-radius"}
         text = str(e)
         for field, opt in option.items():
             text = text.replace(f"simulator setting {field}=", f"{opt} ")
@@ -197,6 +208,67 @@ def _add_connect_timeout(p) -> None:
     p.add_argument("--connect-timeout", type=_number(" of seconds"), default=CONNECT_TIMEOUT_S, metavar="S",
                    help=f"with --executor ray --address: give up joining the cluster after S seconds "
                         f"(default {CONNECT_TIMEOUT_S:g})")
+
+
+def _add_controls_parser(sub) -> None:
+    """`graspgait controls`: the plan's replay recipe for anyone's fixed-step simulator."""
+    from pathlib import Path
+
+    from graspgait.models.sim_settings import SimSettings
+
+    d = SimSettings()
+    c = _command_parser(sub, "controls", "write a plan's per-step inputs and initial state for your own simulator "
+                                         "(CSV or NPZ)",
+                        "The recipe graspgait's own replay applies, for any fixed-step simulator: each "
+                        "step's motor forces by actuator name (the plan's u averaged over the step, the "
+                        "lift-off steps), then the final grasp held 0.1 s; the initial state by joint "
+                        "name with the initial penetration (docs/formats.md, \"Executing a plan in your "
+                        "own simulator\").",
+                        ("graspgait controls out/plan.json --timestep 0.001 --out controls.csv",
+                         "graspgait controls out/plan.json --timestep 0.0005 --contact-timeconst 0.004 --out c.npz"))
+    c.add_argument("plan", type=Path, metavar="PLAN.json")
+    c.add_argument("--timestep", type=_number(" of seconds"), required=True, metavar="S",
+                   help="your simulator's step, s; the plan's duration must be a whole number of steps")
+    c.add_argument("--out", type=Path, default=Path("controls.csv"), metavar="FILE",
+                   help="where to write the recipe (default controls.csv): FILE.csv or FILE.npz")
+    c.add_argument("--contact-timeconst", type=_number(" of seconds"), default=d.contact_timeconst_s, metavar="S",
+                   help=f"your contact's solref time constant, s, which sets the initial penetration (default "
+                        f"{d.contact_timeconst_s:g}, raised to 2 timesteps as MuJoCo does)")
+    c.add_argument("--contact-dampratio", type=_number(""), default=d.contact_dampratio, metavar="X",
+                   help=f"your contact's solref damping ratio (default {d.contact_dampratio:g})")
+    c.add_argument("--tip-radius", type=_number(" of metres"), default=None, metavar="M",
+                   help="for a point-finger plan (--constraints paper): the sphere tips it is executed with, m")
+
+
+def do_controls(a) -> int:
+    """Check the plan, the step and --out; write the plan's replay recipe (`Plan.controls`)."""
+    from graspgait.planner.controls import CONTROLS_SUFFIXES, write_controls
+    from graspgait.planner.planfile import PlanFileError, load_plan
+
+    if a.out.suffix.lower() not in CONTROLS_SUFFIXES:
+        raise CliError(f"--out {str(a.out)!r}: a controls file ends in .csv or .npz (e.g. controls.csv)",
+                       EXIT_BAD_INPUT)
+    _check_out_file(a.out)
+    settings = _settings_from_args(a)
+    try:
+        plan = load_plan(a.plan)
+    except PlanFileError as e:
+        raise CliError(str(e), EXIT_BAD_INPUT) from None
+    _replayable(plan, settings)
+    if plan.task.tip_radius_m <= 0 and settings.point_tip_radius_m is None:
+        raise CliError("the plan has point fingers (tip radius 0, --constraints paper), which no simulator contact "
+                       "represents: give the sphere tips to execute it with, e.g. --tip-radius 0.001", EXIT_BAD_INPUT)
+    try:
+        c = plan.controls(settings.timestep_s, settings)
+    except ValueError as e:  # a task the MuJoCo model cannot be (tip radius 0)
+        raise CliError(str(e), EXIT_BAD_INPUT) from None
+    write_controls(c, a.out)
+    lifts = ", ".join(f"finger {int(c.liftoff_finger[k])} at {c.time_s[k]:.4f} s"
+                      for k in c.liftoff_finger.nonzero()[0]) or "none"
+    print(f"controls: {len(c.time_s)} steps of {c.timestep_s:g} s (plan {c.duration_s:g} s, then the grasp held); "
+          f"lift-off steps {lifts}; initial penetration "
+          + ", ".join(f"{d * 1e6:.3g} µm" for d in c.initial_penetration_m) + f" -> {a.out}")
+    return EXIT_OK
 
 
 def build_parser():
@@ -225,6 +297,7 @@ def build_parser():
     s.add_argument("--spawn", action="store_true", help="open a Rerun viewer on the recording if possible")
     s.add_argument("--video", action="store_true", help=_VIDEO_HELP)
     _add_sim_options(s)
+    _add_controls_parser(sub)
     r = _command_parser(sub, "run", "plan then simulate (no arguments: the paper's α = 15° task)",
                         "Plan a task, replay the plan in MuJoCo and write plan.json with the replay's files into "
                         "--out\n(nothing is written unless every step worked). With no arguments: the paper's "
@@ -608,7 +681,8 @@ def _plan_line(p, out_path) -> str:
     line = (f"plan: {s['status']} in {s['solve_time_s']:.3f} s ({s['iterations']} iterations, {s['name']}); "
             f"modes {'-'.join(p.modes)}; switch times {sw}; cost {p.cost:.6g} N²s; "
             f"max violation {p.max_violation:.1e}{_defect_text(p)}"
-            + (f" -> {out_path}" if out_path is not None else ""))
+            + (f" -> {out_path}" if out_path is not None else "")
+            + f"; {time.monotonic() - _STARTED_S:.1f} s wall")
     if p.sensitivity:
         line += "\n" + _sensitivity_text(p.sensitivity)
     return line
@@ -708,6 +782,13 @@ def _replayable(plan, settings) -> None:
         raise CliError(f"plan status is {plan.status.value!r} ({plan.message or 'no message'}): only a solved plan "
                        f"can be replayed; plan again with graspgait plan", EXIT_BAD_INPUT)
     _replay_steps(plan.task.duration_s, f"the plan's duration_s = {plan.task.duration_s!r} s", settings.timestep_s)
+    rho = settings.point_tip_radius_m
+    if rho is not None and plan.task.tip_radius_m > 0:
+        raise CliError(f"--tip-radius is for point-finger plans (tip radius 0, --constraints paper); this plan's tips "
+                       f"have tip_radius_m = {plan.task.tip_radius_m:g} m: leave --tip-radius out", EXIT_BAD_INPUT)
+    if rho is not None and rho >= plan.task.disk_radius_m:
+        raise CliError(f"--tip-radius {rho:g} must be below the disk radius {plan.task.disk_radius_m:g} m, e.g. 0.001",
+                       EXIT_BAD_INPUT)
 
 
 def _check_video() -> None:
@@ -751,7 +832,7 @@ def _write_outputs(report, out_dir, spawn: bool, plan_line: str | None = None, v
         SIGNALS.check()
     paths = {k: Path(out_dir) / v.name for k, v in staged.items()}
     if plan_line is not None:
-        _out(plan_line)
+        _out(plan_line() if callable(plan_line) else plan_line)  # a callable: says how long the command took
     _out(summary_table(report))
     _out(f"report: {paths['report']}")
     for line in open_instructions(paths):  # a command to copy: `python`, not this interpreter's absolute path
@@ -789,8 +870,9 @@ def do_run(a) -> int:
 
     if a.constraints == "paper":
         raise CliError("run: --constraints paper plans the paper's point fingers (r = R), which a MuJoCo "
-                       "sphere cannot represent; reproduce the paper with `graspgait plan --constraints "
-                       "paper`, or simulate the realistic set (the default)", EXIT_BAD_INPUT)
+                       "sphere cannot represent; plan with `graspgait plan --constraints paper --out plan.json`, "
+                       "then replay on small sphere tips: `graspgait simulate plan.json --tip-radius 0.001`",
+                       EXIT_BAD_INPUT)
     _check_out_dir(a.out, OUTPUT_NAMES + ((VIDEO_NAME,) if a.video else ()))
     settings = _settings_from_args(a)
     _check_tracking_step(a.control, settings)
@@ -802,7 +884,8 @@ def do_run(a) -> int:
     p = _plan(a, task, options)
     _replayable(p, settings)
     report = _simulate(p, a.control, settings)
-    return _write_outputs(report, a.out, a.spawn, plan_line=_plan_line(p, Path(a.out) / "plan.json"), video=a.video)
+    return _write_outputs(report, a.out, a.spawn, plan_line=lambda: _plan_line(p, Path(a.out) / "plan.json"),
+                          video=a.video)
 
 
 def do_bench(a) -> int:
@@ -1087,6 +1170,8 @@ def _command(a) -> int:
         return do_simulate(a.plan, a.out, a.spawn, a.video, a)
     if a.command == "run":
         return do_run(a)
+    if a.command == "controls":
+        return do_controls(a)
     if a.command == "cache":
         return do_cache(a)
     if a.command == "sweep":
