@@ -441,15 +441,17 @@ def write_model_files(task: Task = Task()) -> list[Path]:
 MODEL_FILE_NAME, SCENE_FILE_NAME = "model.xml", "scene.xml"
 
 
-def write_task_model_files(task: Task, out_dir: str | Path) -> tuple[Path, Path]:
-    """Write `task`'s own model (model.xml) and viewer scene (scene.xml, which includes it) into `out_dir`.
+def write_task_model_files(task: Task, out_dir: str | Path,
+                           settings: SimSettings | None = None) -> tuple[Path, Path]:
+    """Write `task`'s own model (model.xml, under the replay's `settings`; default `SimSettings()`) and
+    viewer scene (scene.xml, which includes it) into `out_dir`.
 
     Returns:
         (model path, scene path).
     """
     out = Path(out_dir)
     model_path, scene_path = out / MODEL_FILE_NAME, out / SCENE_FILE_NAME
-    atomic_write_text(model_path, model_xml(task))
+    atomic_write_text(model_path, model_xml(task, settings))
     atomic_write_text(scene_path, scene_xml(task, model_file=MODEL_FILE_NAME))
     return model_path, scene_path
 

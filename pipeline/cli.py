@@ -835,8 +835,8 @@ def _write_outputs(report, out_dir, spawn: bool, plan_line: str | None = None, v
         _out(plan_line() if callable(plan_line) else plan_line)  # a callable: says how long the command took
     _out(summary_table(report))
     _out(f"report: {paths['report']}")
-    for line in open_instructions(paths):  # a command to copy: `python`, not this interpreter's absolute path
-        _out(line.replace(f"{sys.executable} -m ", "python -m "))
+    for line in open_instructions(paths):
+        _out(line)
     if spawn:
         from graspgait.validate.rerun_log import spawn_viewer
 

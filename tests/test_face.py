@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 import graspgait
+from graspgait.validate.metrics import compute_report
 from graspgait.models.state import STATE_NAMES
 from graspgait.models.task import Task
 from graspgait.validate.executor import make_executor
@@ -70,7 +71,14 @@ def test_reprs_are_one_line_and_name_the_result():
     assert f"{plan.cost:.6g}" in text
     rep = synthetic_replay(plan)
     assert "\n" not in repr(rep) and repr(rep).startswith("Replay(")
-    for html in (plan._repr_html_(), rep._repr_html_()):
+    report = compute_report(plan, rep)
+    name, score = report.worst_metric()
+    text = repr(report)
+    assert "\n" not in text and text.startswith("Report(") and name in text and len(text) < 200
+    assert ("passed" in text) == report.passed
+    ratios = {k: report.metrics[k] / v for k, v in report.thresholds.items() if v > 0 and report.metrics[k] is not None}
+    assert score >= max(ratios.values())  # the worst metric is the one furthest toward its limit
+    for html in (plan._repr_html_(), rep._repr_html_(), report._repr_html_()):
         assert html.startswith("<table>") and "</table>" in html
 
 

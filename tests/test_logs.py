@@ -437,7 +437,8 @@ def test_open_instructions_and_spawn(out, monkeypatch):
     text = "\n".join(lines)
     assert f"rerun {out['rrd']}" in text and "Foxglove" in text and f"rerun {out['mcap']}" in text
     assert f"Layouts → Import from file → {out['layout']}" in text
-    assert f"{sys.executable} -m mujoco.viewer --mjcf {out['scene']}" in text  # the task's own scene
+    assert f"python -m mujoco.viewer --mjcf {out['scene']}" in text  # the task's own scene, a command to copy
+    assert sys.executable not in text
     monkeypatch.delenv("DISPLAY", raising=False)
     monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
     if sys.platform.startswith("linux"):
@@ -460,6 +461,22 @@ def test_out_folder_holds_the_tasks_own_model(tmp_path, data):
     assert scene_model.body("disk").inertia[2] == pytest.approx(2.0)
     assert scene_model.pair_friction[0, 0] == pytest.approx(0.7)
     assert f"--mjcf {paths['scene']}" in "\n".join(open_instructions(paths))
+
+
+def test_out_folder_model_has_the_replays_simulator_settings(tmp_path, data):
+    """model.xml beside a replay run with other settings (a 1 ms step, a pyramidal cone) is that replay's
+    model, not the default one."""
+    import mujoco
+
+    from graspgait.models.sim_settings import SimSettings
+
+    plan, replay, _ = data
+    settings = SimSettings(timestep_s=1e-3, cone="pyramidal")
+    paths = write_logs(compute_report(plan, replay, simulator=settings.to_dict()), tmp_path, figure=False)
+    model = mujoco.MjModel.from_xml_path(str(paths["model"]))
+    assert model.opt.timestep == pytest.approx(1e-3)
+    assert model.opt.cone == mujoco.mjtCone.mjCONE_PYRAMIDAL
+    assert model.opt.impratio == pytest.approx(settings.impratio)
 
 
 FRICTION_MARGIN = 0.4

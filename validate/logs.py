@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import os
-import sys
 from pathlib import Path
 
 from graspgait.validate.metrics import Report, write_report
@@ -28,6 +27,7 @@ def write_logs(report: Report, out_dir: str | os.PathLike, *, figure: bool = Tru
         {"report", "mcap", "rrd", "layout", "model", "scene"[, "figure"]} → path of each file written.
     """
     from graspgait.models.mjcf import write_task_model_files
+    from graspgait.models.sim_settings import SimSettings
     from graspgait.validate.foxglove_layout import write_layout
     from graspgait.validate.mcap_log import write_mcap
     from graspgait.validate.rerun_log import write_rrd
@@ -39,7 +39,9 @@ def write_logs(report: Report, out_dir: str | os.PathLike, *, figure: bool = Tru
     write_mcap(report.plan, report.replay, paths["mcap"], report=report)
     write_layout(report.plan, paths["layout"])
     write_rrd(report.plan, report.replay, report, paths["rrd"])
-    paths["model"], paths["scene"] = write_task_model_files(report.plan.task, out)
+    sim = report.simulator
+    settings = SimSettings.from_dict(sim) if sim is not None and sim.get("model") != "given" else None
+    paths["model"], paths["scene"] = write_task_model_files(report.plan.task, out, settings)  # the replay's settings
     if figure:
         from graspgait.validate.figure import write_figure5
 
@@ -69,5 +71,6 @@ def open_instructions(paths: dict[str, Path], scene_xml: str | os.PathLike | Non
         from graspgait.models.mjcf import SCENE_PATH
 
         scene_xml = SCENE_PATH
-    lines.append(f"MuJoCo model of this task: {sys.executable} -m mujoco.viewer --mjcf {scene_xml}")
+    # a command to copy: `python` (the environment's), not this interpreter's absolute path
+    lines.append(f"MuJoCo model of this task: python -m mujoco.viewer --mjcf {scene_xml}")
     return lines

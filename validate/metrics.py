@@ -144,6 +144,27 @@ def feedback_effort(replay: Replay) -> dict[str, float]:
     return out
 
 
+def severity(metrics: dict[str, Any], thresholds: dict[str, float]) -> tuple[float, str | None]:
+    """How far a replay is from passing, and by which metric: the largest metric/limit ratio, a count
+    metric (limit 0: any event fails) scored by its count; (0, None) when nothing is measurable.
+
+    A metric that could not be measured (None, or not finite) does not count: the severity stays finite,
+    so replays that missed the same kind of threshold are ranked by how far they missed it.
+
+    Returns:
+        (severity, metric name or None): a ratio (> 1 for a missed threshold), or the count.
+    """
+    worst, which = 0.0, None
+    for name, limit in thresholds.items():
+        v = metrics.get(name)
+        if v is None or not math.isfinite(v):
+            continue
+        score = v / limit if limit > 0 else float(v)
+        if score > worst:
+            worst, which = score, name
+    return worst, which
+
+
 # --- the report ---------------------------------------------------------------------------------------
 @dataclasses.dataclass(frozen=True, eq=False)
 class Report:
@@ -185,6 +206,27 @@ class Report:
     def failed(self) -> list[str]:
         """Names of the thresholds missed."""
         return [k for k, ok in self.checks.items() if not ok]
+
+    def worst_metric(self) -> tuple[str, float] | None:
+        """(name, `severity`) of the metric furthest toward or past its limit, or None if none is measurable."""
+        score, name = severity(self.metrics, self.thresholds)
+        return None if name is None else (name, score)
+
+    def __repr__(self) -> str:
+        worst = self.worst_metric()
+        mode = (self.control or {}).get("mode", "feedforward")
+        what = "passed" if self.passed else f"failed {', '.join(self.failed)}"
+        tail = f"; worst {worst[0]} {self.metrics[worst[0]]:.4g} (limit {self.thresholds[worst[0]]:g})" if worst else ""
+        return f"Report({what}, {mode}, {len(self.contact_events)} contact events{tail})"
+
+    def _repr_html_(self) -> str:
+        from graspgait.planner.planfile import html_table
+
+        return html_table("Report", (
+            ("verdict", "passed every threshold" if self.passed else "failed " + ", ".join(self.failed)),
+            ("control", (self.control or {}).get("mode", "feedforward")),
+            *((k, f"{self.metrics.get(k)!s} (limit {v:g}) {'pass' if self.checks.get(k) else 'FAIL'}")
+              for k, v in self.thresholds.items())))
 
     def to_dict(self) -> dict[str, Any]:
         """The report.json object."""

@@ -30,6 +30,7 @@ from graspgait.models.sim_settings import SimSettings
 from graspgait.planner.planfile import Plan
 from graspgait.validate.control import resolve_control
 from graspgait.validate.metrics import THRESHOLDS
+from graspgait.validate.metrics import severity as metric_severity
 from graspgait.validate.perturb import (DEFAULT_DISTRIBUTION, FACTORS, Distribution, Perturbation,
                                        PerturbationError, resolve_distribution)
 
@@ -213,24 +214,8 @@ ERROR_PANELS = (("final_angle_error_deg", "final angle error (°)"),
 
 
 def severity(r: dict[str, Any]) -> tuple[float, str | None]:
-    """How far a trial is from passing, and by which metric: the largest metric/limit ratio, a count
-    metric (limit 0: any event fails) scored by its count; 0 when nothing is measurable.
-
-    A metric that could not be measured (None, or not finite) does not count: the severity stays finite,
-    so trials that missed the same kind of threshold are ranked by how far they missed it.
-
-    Returns:
-        (severity, metric name or None): a ratio (> 1 for a missed threshold), or the count.
-    """
-    worst, which = 0.0, None
-    for name, limit in THRESHOLDS.items():
-        v = r.get("metrics", {}).get(name)
-        if v is None or not math.isfinite(v):
-            continue
-        score = v / limit if limit > 0 else float(v)
-        if score > worst:
-            worst, which = score, name
-    return worst, which
+    """A trial's (severity, metric name) by report.json's thresholds (`metrics.severity`)."""
+    return metric_severity(r.get("metrics", {}), THRESHOLDS)
 
 
 def _rank(r: dict[str, Any]) -> tuple:
@@ -369,16 +354,22 @@ def write_figure(study: Study, path: str | os.PathLike) -> None:
     plt.close(fig)
 
 
-def write_study(study: Study, out_dir: str | os.PathLike, *, figure: bool = True) -> dict[str, Path]:
-    """Write robustness.json (and robustness.png) into out_dir, each atomically."""
+def _write_pair(out_dir, json_name: str, text: str, figure_name: str | None, draw) -> dict[str, Path]:
+    """A result's JSON (and, with `figure_name`, its figure drawn by `draw(path)`) into out_dir, each atomically."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    paths = {"json": out / JSON_NAME}
-    atomic_write_text(paths["json"], study_text(study))
-    if figure:
-        paths["figure"] = out / FIGURE_NAME
-        write_figure(study, paths["figure"])
+    paths = {"json": out / json_name}
+    atomic_write_text(paths["json"], text)
+    if figure_name is not None:
+        paths["figure"] = out / figure_name
+        draw(paths["figure"])
     return paths
+
+
+def write_study(study: Study, out_dir: str | os.PathLike, *, figure: bool = True) -> dict[str, Path]:
+    """Write robustness.json (and robustness.png) into out_dir, each atomically."""
+    return _write_pair(out_dir, JSON_NAME, study_text(study), FIGURE_NAME if figure else None,
+                       lambda path: write_figure(study, path))
 
 
 def summary_text(study: Study) -> str:
@@ -577,14 +568,8 @@ def write_envelope_figure(envelope: Envelope, path: str | os.PathLike) -> None:
 
 def write_envelope(envelope: Envelope, out_dir: str | os.PathLike, *, figure: bool = True) -> dict[str, Path]:
     """Write envelope.json (and envelope.png) into out_dir, each atomically."""
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    paths = {"json": out / ENVELOPE_JSON}
-    atomic_write_text(paths["json"], envelope_text(envelope))
-    if figure:
-        paths["figure"] = out / ENVELOPE_FIGURE
-        write_envelope_figure(envelope, paths["figure"])
-    return paths
+    return _write_pair(out_dir, ENVELOPE_JSON, envelope_text(envelope), ENVELOPE_FIGURE if figure else None,
+                       lambda path: write_envelope_figure(envelope, path))
 
 
 def envelope_summary(envelope: Envelope) -> str:
