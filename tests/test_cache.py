@@ -250,6 +250,7 @@ def _settled(folder: Path) -> list[str]:
     return sorted(os.listdir(folder))
 
 
+@pytest.mark.slow
 def test_first_plan_solves_uncompiled_while_a_detached_compile_fills_the_cache(tmp_path, monkeypatch):
     if cache.compiler() is None:
         pytest.skip("no C compiler here: nothing to compile in the background")
@@ -273,6 +274,7 @@ def test_first_plan_solves_uncompiled_while_a_detached_compile_fills_the_cache(t
     clear_solver_cache()
 
 
+@pytest.mark.slow
 def test_a_structure_compiles_once_while_its_compile_is_under_way(tmp_path, monkeypatch):
     if cache.compiler() is None:
         pytest.skip("no C compiler here: nothing to compile in the background")
@@ -290,6 +292,7 @@ def test_a_structure_compiles_once_while_its_compile_is_under_way(tmp_path, monk
     clear_solver_cache()
 
 
+@pytest.mark.slow
 def test_a_killed_detached_compile_leaves_nothing_that_is_used(tmp_path, monkeypatch):
     import signal
     import time

@@ -223,6 +223,7 @@ def test_a_damaged_or_foreign_entry_is_rebuilt_with_one_warning_and_the_plan_is_
         assert loaded == [], "a library that does not match its record is never loaded"
 
 
+@pytest.mark.slow
 def test_an_intact_cache_is_used_silently(tmp_path, monkeypatch, caplog, default_plan, compiled_cache):
     if cache.compiler() is None:
         pytest.skip("no C compiler")

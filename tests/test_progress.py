@@ -103,6 +103,7 @@ def test_quiet_display_writes_nothing():
     assert stream.getvalue() == ""
 
 
+@pytest.mark.slow
 def test_video_rendering_reports_progress_at_the_command_call_site(tmp_path, monkeypatch):
     """`_write_outputs(..., video=True)`, the command's own call site, on a 1 s synthetic replay: the frame
     bar appears within LINE_EVERY_S and no silence between lines lasts longer (plus slack)."""
@@ -133,6 +134,7 @@ STUB_COMPILE_S = 6.0
 """How long the stub compiler takes (then fails, so the planner goes on uncompiled): three heartbeats' worth."""
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(sys.platform == "win32", reason="a POSIX shell script stands in for the compiler")
 def test_compile_wait_has_a_heartbeat(tmp_path):
     """`graspgait plan` whose compiler takes STUB_COMPILE_S: the planner's real compile call site says it is
