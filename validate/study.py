@@ -296,14 +296,17 @@ def write_figure(study: Study, path: str | os.PathLike) -> None:
     worst = worst_trials(study)
     lines = _failure_lines(study, worst)
     n_lines = len(lines)
+    empty = nrow_f * ncol - len(varied)
+    text_in_row = empty >= 2 and 0.155 * n_lines <= 2.5  # the failure text fills the last factor row's empty cells
     # inches: a row of panels each, the failure text as tall as its lines; a title band and a foot
-    heights = [2.5] * (nrow_f + 1) + [max(0.45, 0.155 * n_lines)]
+    heights = [2.5] * (nrow_f + 1) + ([] if text_in_row else [max(0.45, 0.155 * n_lines)])
     gap = 0.55 * 2.5
     grid_h = sum(heights) + gap * (len(heights) - 1)
-    fig_h = grid_h + 0.75 + 0.25
+    foot = 0.65 if text_in_row else 0.25  # inches below the last row: the histograms' axis labels, else the text's
+    fig_h = grid_h + 0.75 + foot
     fig = plt.figure(figsize=(16, fig_h), dpi=100)
     gs = fig.add_gridspec(len(heights), ncol, height_ratios=heights, hspace=gap / (grid_h / len(heights)),
-                          wspace=0.3, top=1 - 0.75 / fig_h, bottom=0.25 / fig_h, left=0.05, right=0.98)
+                          wspace=0.3, top=1 - 0.75 / fig_h, bottom=foot / fig_h, left=0.05, right=0.98)
     fig.suptitle(f"Robustness of {study.plan_name} ({study.control['mode']}, {study.distribution.get('name', 'custom')} "
                  f"distribution): {study.n_passed} of {study.trials} "
                  f"trials pass every threshold ({100 * study.success_rate:.1f} %), seed {study.seed}",
@@ -345,10 +348,10 @@ def write_figure(study: Study, path: str | os.PathLike) -> None:
         ax.set_xlabel(label + (f"  ({missing} not measurable)" if missing else ""))
         ax.set_ylabel("trials")
         ax.legend(fontsize=7)
-    ax = fig.add_subplot(gs[row + 1, :])
+    ax = fig.add_subplot(gs[nrow_f - 1, ncol - empty:] if text_in_row else gs[row + 1, :])
     ax.axis("off")
-    ax.text(0.0, 1.0, "\n".join(lines), va="top", ha="left", family="monospace", fontsize=8.5,
-            transform=ax.transAxes)
+    ax.text(0.04 if text_in_row else 0.0, 1.0, "\n".join(lines), va="top", ha="left", family="monospace",
+            fontsize=8.5, transform=ax.transAxes, wrap=True)
     with atomic_path(path) as tmp:
         fig.savefig(tmp, format="png")
     plt.close(fig)
