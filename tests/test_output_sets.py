@@ -192,8 +192,10 @@ def _mounted(path: Path, size: str) -> bool:
 def test_a_full_disk_leaves_out_as_it_was_and_names_the_file(tmp_path):
     if os.geteuid() != 0:
         pytest.skip("mounting a tmpfs needs root")
-    small, big = tmp_path / "600k", tmp_path / "2m"
-    if not (_mounted(small, "600k") and _mounted(big, "2m")):
+    # 600 kB holds no set; 6 MB holds one default run's set (about 4 MB, sim.mcap 2.3 MB of it with the
+    # logs' envelopes) but not a second one staged beside it
+    small, big = tmp_path / "600k", tmp_path / "6m"
+    if not (_mounted(small, "600k") and _mounted(big, "6m")):
         pytest.skip("cannot mount a tmpfs here")
     try:
         r = subprocess.run([str(GRASPGAIT), "run", "--out", str(small)], capture_output=True, text=True, timeout=900)
@@ -202,7 +204,7 @@ def test_a_full_disk_leaves_out_as_it_was_and_names_the_file(tmp_path):
         assert list(small.iterdir()) == []
         r = subprocess.run([str(GRASPGAIT), "run", *TASKS[1], "--out", str(big)], capture_output=True, text=True,
                            timeout=900)
-        assert r.returncode == 0, r.stderr  # the whole set fits in 2 MB
+        assert r.returncode == 0, r.stderr  # the whole set fits in 6 MB
         before = _digests(big)
         for args, out in ((TASKS[0], big), (TASKS[0], big / "sub")):  # no room for a second set
             r = subprocess.run([str(GRASPGAIT), "run", *args, "--out", str(out)], capture_output=True, text=True,
